@@ -1,0 +1,663 @@
+"""The declarative schema of a granflow experiment spec.
+
+Every key of every section is one :class:`Field` row below; the loader
+(:mod:`granflow.spec.loader`) takes type checks, ranges, defaults and did-you-mean
+candidates from these rows, and :mod:`granflow.spec.docs` renders them to ``docs/spec.md``.
+Keys that depend on more than one value are checked by the :data:`RULES` at the end.
+
+Units are the paper's (Liu & Henann, Soft Matter 2018): lengths in the mean grain diameter
+d, densities in the grain-material area density rho_s, stresses in the wall pressure
+P_wall, hence times in sqrt(m / P_wall) with m = rho_s pi d^2 / 4 (section 2.1), energies in
+P_wall d^2 (section 4.3) and the DEM time step in the paper's binary collision time tau_c
+(section 2.1).
+
+The parameter values used as defaults are the paper's: contact model and ``mu_surf`` from
+section 2.1, wall servo from section 2.2, run lengths from sections 2.2 and 4.1-4.3, NGF
+parameters mu_s = 0.272, b = 1.168 (fit of eq. 1, section 2.2) and A = 0.90 (section 4).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from dataclasses import field as dc_field
+from dataclasses import fields as dc_fields
+from typing import Any, Callable, Mapping
+
+#: the four DEM/NGF configurations (sections 2.2, 4.1, 4.2, 4.3)
+CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "annular", "chute")
+
+#: boundary-driven configurations, swept in the wall speed (sections 2.2, 4.1, 4.2)
+WALL_SPEED_CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "annular")
+#: gravity-driven configurations, swept in the target mu_wall (section 4.3)
+GRAVITY_CONFIGS: tuple[str, ...] = ("chute",)
+#: configurations with two parallel walls and a periodic direction (sections 2.2, 4.1, 4.3)
+PERIODIC_CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "chute")
+
+#: what ``geometry.sizes`` means in each configuration
+SIZE_MEANING: dict[str, str] = {
+    "planar_shear": "wall gap H/d (section 2.2)",
+    "planar_gravity": "loading length ell/d = P_wall / (phi rho_s G d) (section 4.1)",
+    "annular": "inner radius R/d, to the outermost points of the inner-wall grains (section 4.2)",
+    "chute": "nominal chute width W/d (section 4.3)",
+}
+
+#: the sweep mode each configuration uses
+SWEEP_MODE: dict[str, str] = {
+    "planar_shear": "wall_speed",
+    "planar_gravity": "wall_speed",
+    "annular": "wall_speed",
+    "chute": "gravity",
+}
+
+
+class _Required:
+    """Marker: the key has no default and must be given (where it applies)."""
+
+    _instance = None
+
+    def __new__(cls):
+        if cls._instance is None:
+            cls._instance = super().__new__(cls)
+        return cls._instance
+
+    def __repr__(self) -> str:
+        return "REQUIRED"
+
+
+REQUIRED: Any = _Required()
+
+
+class _FileStem:
+    """Marker: the default is the stem of the spec file's name."""
+
+    def __repr__(self) -> str:
+        return "FILE_STEM"
+
+
+FILE_STEM: Any = _FileStem()
+
+
+@dataclass(frozen=True)
+class ByConfig:
+    """A default that depends on ``experiment.config``."""
+
+    values: Mapping[str, Any]
+
+    def for_config(self, config: str) -> Any:
+        return self.values[config]
+
+
+@dataclass(frozen=True)
+class Field:
+    """One key of a section: its type, default, unit, allowed values and meaning.
+
+    ``kind`` is one of ``float``, ``int``, ``bool``, ``str``, ``float_list`` and
+    ``float_or_list`` (a float, or a list with one float per ``geometry.sizes`` entry).
+    Ints are accepted where floats are expected; bools are never numbers.  ``min``/``max``
+    bound every number (for lists: every element), ``min_inclusive``/``max_inclusive``
+    say whether the bound itself is allowed.  ``applies_to`` restricts the key to some
+    configurations: elsewhere it must not be given and it resolves to ``None``.
+    """
+
+    name: str
+    kind: str
+    default: Any = REQUIRED
+    unit: str = "-"
+    doc: str = ""
+    min: float | None = None
+    max: float | None = None
+    min_inclusive: bool = True
+    max_inclusive: bool = True
+    choices: tuple[str, ...] | None = None
+    min_len: int = 1
+    increasing: bool = False
+    odd: bool = False
+    pattern: str | None = None
+    applies_to: tuple[str, ...] | None = None
+
+    def applies(self, config: str | None) -> bool:
+        return self.applies_to is None or config is None or config in self.applies_to
+
+    def default_for(self, config: str | None) -> Any:
+        if isinstance(self.default, ByConfig):
+            return None if config is None else self.default.for_config(config)
+        return self.default
+
+    def range_text(self, symbol: str | None = None) -> str:
+        """Human text of the allowed numeric range, e.g. ``0 < e <= 1``."""
+        s = symbol or self.name
+        lo = hi = ""
+        if self.min is not None:
+            lo = f"{_num(self.min)} {'<=' if self.min_inclusive else '<'} "
+        if self.max is not None:
+            hi = f" {'<=' if self.max_inclusive else '<'} {_num(self.max)}"
+        if not lo and not hi:
+            return f"any finite {s}"
+        return f"{lo}{s}{hi}"
+
+    def in_range(self, x: float) -> bool:
+        if isinstance(x, float) and not math.isfinite(x):
+            return False
+        if self.min is not None and (x < self.min or (x == self.min and not self.min_inclusive)):
+            return False
+        if self.max is not None and (x > self.max or (x == self.max and not self.max_inclusive)):
+            return False
+        return True
+
+    def allowed_text(self) -> str:
+        """Everything a value of this key must satisfy, in words (used in docs and errors)."""
+        parts: list[str] = []
+        if self.kind == "bool":
+            parts.append("true or false")
+        elif self.kind == "str":
+            if self.choices:
+                parts.append("one of " + ", ".join(f'"{c}"' for c in self.choices))
+            elif self.pattern:
+                parts.append(f"text matching {self.pattern}")
+            else:
+                parts.append("any text")
+        elif self.kind in ("float", "int"):
+            word = "an integer" if self.kind == "int" else "a number"
+            parts.append(f"{word}, {self.range_text()}")
+            if self.odd:
+                parts.append("odd")
+        elif self.kind == "float_list":
+            parts.append(f"a list of numbers, each {self.range_text('x')}")
+            parts.append(f"length >= {self.min_len}" if self.min_len else "may be empty")
+            if self.increasing:
+                parts.append("strictly increasing")
+        elif self.kind == "float_or_list":
+            parts.append(
+                f"a number or a list with one number per geometry.sizes entry, each {self.range_text('x')}"
+            )
+        return "; ".join(parts)
+
+    def type_text(self) -> str:
+        return {
+            "float": "float",
+            "int": "int",
+            "bool": "bool",
+            "str": "string",
+            "float_list": "list of float",
+            "float_or_list": "float or list of float",
+        }[self.kind]
+
+
+def _num(x: float) -> str:
+    """Compact number text for messages and docs: 100, 0.2, 1e8, 1e-4."""
+    if isinstance(x, int):
+        return str(x)
+    if x != 0 and (abs(x) >= 1e5 or abs(x) < 1e-3):
+        mant, exp = f"{x:.10e}".split("e")
+        mant = mant.rstrip("0").rstrip(".")
+        return f"{mant}e{int(exp)}"
+    return f"{x:.10g}"
+
+
+@dataclass(frozen=True)
+class Section:
+    """A ``[section]`` of the spec: its rows and the paper section it implements."""
+
+    name: str
+    doc: str
+    fields: tuple[Field, ...]
+
+    def field(self, key: str) -> Field:
+        for f in self.fields:
+            if f.name == key:
+                return f
+        raise KeyError(key)
+
+    def keys(self) -> list[str]:
+        return [f.name for f in self.fields]
+
+
+_WS = WALL_SPEED_CONFIGS
+_GR = GRAVITY_CONFIGS
+
+SECTIONS: tuple[Section, ...] = (
+    Section(
+        "experiment",
+        "What is run: the configuration and its bookkeeping.",
+        (
+            Field("name", "str", FILE_STEM, doc="Run name; outputs go to runs/<name> unless output.dir is set. "
+                  "Default: the spec file's stem.", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"),
+            Field("config", "str", REQUIRED, doc="Flow configuration: planar shear (section 2.2), planar shear "
+                  "with gravity (4.1), annular shear (4.2) or vertical chute (4.3).", choices=CONFIGS),
+            Field("description", "str", "", doc="Free text (expected grain counts, provenance)."),
+            Field("seed", "int", 0, doc="Seed of the random packing and polydispersity.", min=0, max=2**63 - 1),
+        ),
+    ),
+    Section(
+        "material",
+        "Grains and contact law, section 2.1: linear spring-dashpot normal force "
+        "F_n = k_n delta_n + g_n d(delta_n)/dt with g_n from e, tangential spring k_t (g_t = 0) "
+        "capped by Coulomb friction mu_surf |F_n|.",
+        (
+            Field("kn_over_P", "float", 1e4, "P_wall", "Normal contact stiffness k_n / P_wall (both force per length in 2D); the paper "
+                  "requires k_n / P > 1e4 for quasi-rigid grains and uses 1e4 (section 2.1, footnote ††).",
+                  min=1e2, max=1e8),
+            Field("kt_over_kn", "float", 0.5, doc="Tangential to normal stiffness k_t / k_n (section 2.1: 1/2).",
+                  min=0.0, max=10.0, min_inclusive=False),
+            Field("e", "float", 0.1, doc="Binary coefficient of restitution; sets g_n (section 2.1: 0.1).",
+                  min=0.0, max=1.0, min_inclusive=False),
+            Field("mu_surf", "float", 0.4, doc="Inter-particle sliding friction coefficient (section 2.1: 0.4).",
+                  min=0.0, max=10.0),
+            Field("polydispersity", "float", 0.2, doc="Half-width of the uniform diameter distribution, "
+                  "d_i in d (1 +- polydispersity) (section 2.1: +-20%).", min=0.0, max=0.5, max_inclusive=False),
+            Field("precision", "str", "float64", doc="Floating-point precision of the DEM engine.",
+                  choices=("float64", "float32")),
+        ),
+    ),
+    Section(
+        "geometry",
+        "DEM cell (sections 2.2, 4.1, 4.2, 4.3). One DEM cell (and one NGF domain) per entry of sizes.",
+        (
+            Field("sizes", "float_list", REQUIRED, "d", "System sizes, one run series each: "
+                  + "; ".join(f"{c}: {m}" for c, m in SIZE_MEANING.items()) + ".",
+                  min=0.0, max=1e5, min_inclusive=False, increasing=True),
+            Field("length_over_d", "float", 60.0, "d", "Periodic length L/d along the flow (planar cells: x, "
+                  "chute: z); the paper uses 60 (sections 2.2, 4.1, 4.3).", min=4.0, max=1e5,
+                  applies_to=PERIODIC_CONFIGS),
+            Field("height_over_d", "float", 60.0, "d", "Initial wall gap H/d of planar shear with gravity "
+                  "(section 4.1: 60). For planar_shear the gap is geometry.sizes.", min=4.0, max=1e5,
+                  applies_to=("planar_gravity",)),
+            Field("outer_radius_over_R", "float_or_list", 2.0, "R", "Outer radius R_o / R of the annulus "
+                  "(servo-controlled, section 4.2): one number for all sizes or one per size; "
+                  "the paper uses 4 for R/d = 11 and 2 otherwise.", min=1.0, max=100.0, min_inclusive=False,
+                  applies_to=("annular",)),
+            Field("wall_grain_diameter", "float", 1.0, "d", "Diameter of the glued wall grains; 1 for the planar "
+                  "and chute walls (section 2.2), 2 for the annulus (section 4.2, footnote ¶).",
+                  min=0.1, max=10.0),
+        ),
+    ),
+    Section(
+        "loading",
+        "Wall pressure and its servo control (section 2.2): dH/dt = (F_grains_on_wall / L - P_wall) L / g_p.",
+        (
+            Field("P_wall", "float", 1.0, "P_wall", "Target wall pressure; the stress unit, so normally 1 "
+                  "(sections 2.2, 4).", min=0.0, max=1e6, min_inclusive=False),
+            Field("g_p_over_sqrt_mkn", "float", 100.0, "sqrt(m k_n)", "Wall servo damping g_p / sqrt(m k_n) "
+                  "(section 2.2: 100; section 4.3 discusses < 1 and > 1e4).", min=1e-3, max=1e8),
+        ),
+    ),
+    Section(
+        "sweep",
+        "What is varied at each size: the wall speed (boundary-driven flows, sections 2.2, 4.1, 4.2) "
+        "or the gravity that sets mu_wall (vertical chute, section 4.3).",
+        (
+            Field("mode", "str", ByConfig(SWEEP_MODE), doc="wall_speed for planar_shear, planar_gravity and "
+                  "annular; gravity for chute (must match experiment.config).", choices=("wall_speed", "gravity")),
+            Field("v_tilde", "float_list", REQUIRED, "-", "Dimensionless wall speeds "
+                  "v_tilde = (v_wall / ell) sqrt(m / P_wall) (section 4.1) with ell -> R for annular "
+                  "(section 4.2) and ell -> H for planar_shear, where v_tilde is then the nominal inertial "
+                  "number I of a slip-free linear profile.", min=0.0, max=1.0, min_inclusive=False,
+                  increasing=True, applies_to=_WS),
+            Field("mu_wall", "float_list", REQUIRED, "-", "Target wall stress ratios "
+                  "mu_wall = phi rho_s G W / (2 P_wall) of the chute; G is set from these and the measured "
+                  "phi (section 4.3).", min=0.0, max=2.0, min_inclusive=False, increasing=True,
+                  applies_to=_GR),
+            Field("refine_bounds", "bool", True, doc="Bisect between flowing and arrested mu_wall targets to "
+                  "refine the chute's upper and lower flow-threshold bounds (section 4.3).", applies_to=_GR),
+        ),
+    ),
+    Section(
+        "run",
+        "Time integration and run lengths (sections 2.1, 2.2, 4.1, 4.2, 4.3).",
+        (
+            Field("dt_over_tau_c", "float", 0.01, "tau_c", "Time step over the paper's binary collision time "
+                  "tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)); section 2.1 uses 0.01 and at most 0.1 "
+                  "(footnote ‡).", min=0.0, max=0.2, min_inclusive=False),
+            Field("steady_displacement_over_d", "float",
+                  ByConfig({"planar_shear": 24000.0, "planar_gravity": 5500.0, "annular": 48.0}), "d",
+                  "Wall displacement before averaging starts: 400 H (section 2.2), 5500 d (4.1), 48 d (4.2).",
+                  min=0.0, max=1e9, applies_to=_WS),
+            Field("average_displacement_over_d", "float",
+                  ByConfig({"planar_shear": 15000.0, "planar_gravity": 5500.0, "annular": 48.0}), "d",
+                  "Wall displacement over which snapshots are averaged: 250 H (section 2.2), 5500 d (4.1), "
+                  "48 d (4.2).", min=0.0, max=1e9, min_inclusive=False, applies_to=_WS),
+            Field("steady_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute: time to reach steady state after "
+                  "G is lowered to its target (section 4.3: 19470).", min=0.0, max=1e9, applies_to=_GR),
+            Field("average_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute: time over which E_kin(t) is "
+                  "sampled (section 4.3: 19470).", min=0.0, max=1e9, min_inclusive=False, applies_to=_GR),
+            Field("snapshots", "int", ByConfig({"planar_shear": 1000, "planar_gravity": 2000, "annular": 1000,
+                  "chute": 5000}), doc="Snapshots, evenly spaced over the averaging window: 1000 (sections "
+                  "2.2, 4.2), 2000 (4.1), 5000 (4.3).", min=1, max=10**7),
+            Field("ekin_flow", "float", 1e-2, "P_wall d^2", "Chute upper bound: flow is continuous while the mean "
+                  "kinetic energy per grain exceeds this (section 4.3: 1e-2).", min=0.0, max=1e3,
+                  min_inclusive=False, applies_to=_GR),
+            Field("ekin_arrest", "float", 1e-7, "P_wall d^2", "Chute lower bound: flow has ceased when the "
+                  "median-filtered mean kinetic energy per grain falls below this (section 4.3: 1e-7; tied to "
+                  "k_n / P = 1e4, footnote ††).", min=0.0, max=1e3, min_inclusive=False, applies_to=_GR),
+            Field("median_filter_width", "int", 51, "snapshots", "Width of the median filter applied to E_kin(t) "
+                  "before averaging (section 4.3; the paper does not give the width, 51 is granflow's choice).",
+                  min=1, max=10**6, odd=True, applies_to=_GR),
+            Field("threads", "int", 0, doc="CPU threads for the engine; 0 = automatic.", min=0, max=4096),
+            Field("backend", "str", "cpu", doc="Compute backend of the DEM engine.",
+                  choices=("cpu", "cuda", "vulkan")),
+        ),
+    ),
+    Section(
+        "ngf",
+        "Nonlocal granular fluidity model (sections 3 and 4): material parameters {mu_s, b, A} "
+        "(mu_s, b from the fit of eq. 1, section 2.2; A = 0.90, section 4) and the numerics of "
+        "the steady solutions of eqs. (2)-(3) and of the flow-threshold loci (12), (16), (19).",
+        (
+            Field("mu_s", "float", 0.272, doc="Static yield stress ratio of eq. (1) (section 2.2: 0.272).",
+                  min=0.0, max=2.0, min_inclusive=False, max_inclusive=False),
+            Field("b", "float", 1.168, doc="Rate sensitivity of eq. (1) (section 2.2: 1.168).",
+                  min=0.0, max=100.0, min_inclusive=False, max_inclusive=False),
+            Field("A", "float", 0.90, doc="Nonlocal amplitude of eq. (3) (section 4: 0.90).",
+                  min=0.0, max=10.0, min_inclusive=False, max_inclusive=False),
+            Field("flowcurve_mu_wall", "float_list", [], doc="mu_wall values at which the steady NGF model is "
+                  "solved for the flow curves mu_wall(v_tilde) (sections 4.1, 4.2); empty = chosen "
+                  "automatically.", min=0.0, max=2.0, min_inclusive=False, min_len=0, increasing=True),
+            Field("grid_spacing", "float", 0.02, "d", "Grid spacing dz/d of the finite-difference solver of the "
+                  "steady NGF equations (section 4.1: dz << d).", min=1e-4, max=0.5),
+            Field("locus_points", "int", 100, doc="Number of sizes at which the analytic flow-threshold locus "
+                  "is evaluated.", min=2, max=10**6),
+            Field("locus_size_min", "float", 5.0, "d", "Smallest size (ell/d, R/d or W/d) of the drawn locus.",
+                  min=0.0, max=1e5, min_inclusive=False),
+            Field("locus_size_max", "float", 200.0, "d", "Largest size of the drawn locus.",
+                  min=0.0, max=1e5, min_inclusive=False),
+        ),
+    ),
+    Section(
+        "output",
+        "Where results go and what is written.",
+        (
+            Field("dir", "str", "", doc="Output directory; empty = runs/<experiment.name>."),
+            Field("figures", "bool", True, doc="Draw the paper's figures after the run."),
+            Field("snapshot_stresses", "bool", False, doc="Also store per-snapshot stress fields "
+                  "(large); the averaged fields are always stored (Appendix A)."),
+        ),
+    ),
+)
+
+SECTION_BY_NAME: dict[str, Section] = {s.name: s for s in SECTIONS}
+
+
+def all_paths() -> list[str]:
+    """Every ``section.key`` of the schema, in schema order."""
+    return [f"{s.name}.{f.name}" for s in SECTIONS for f in s.fields]
+
+
+def lookup(path: str) -> Field:
+    section, key = path.split(".", 1)
+    return SECTION_BY_NAME[section].field(key)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cross-field rules.  Each gets the resolved values ({section: {key: value}}) and returns a
+# list of (key path, message) problems; the loader adds the file name and where the value came
+# from.  Rules run only when every single key is valid.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A check that involves several keys; ``doc`` is rendered into docs/spec.md."""
+
+    doc: str
+    check: Callable[[dict[str, dict[str, Any]]], list[tuple[str, str]]]
+
+
+def _fmt(x: Any) -> str:
+    from granflow.spec.toml_writer import format_value
+
+    return format_value(x)
+
+
+def _rule_mode(v):
+    config, mode = v["experiment"]["config"], v["sweep"]["mode"]
+    if mode != SWEEP_MODE[config]:
+        return [("sweep.mode", f'sweep.mode = "{mode}" does not fit experiment.config = "{config}": '
+                 f'allowed "{SWEEP_MODE[config]}" ("wall_speed" for {", ".join(WALL_SPEED_CONFIGS)}; '
+                 f'"gravity" for {", ".join(GRAVITY_CONFIGS)})')]
+    return []
+
+
+def _rule_outer_radius(v):
+    ratio, sizes = v["geometry"]["outer_radius_over_R"], v["geometry"]["sizes"]
+    if isinstance(ratio, tuple) and len(ratio) != len(sizes):
+        return [("geometry.outer_radius_over_R",
+                 f"geometry.outer_radius_over_R = {_fmt(ratio)} has {len(ratio)} entries but geometry.sizes "
+                 f"= {_fmt(sizes)} has {len(sizes)}: allowed one number, or one entry per size")]
+    return []
+
+
+def _rule_annulus_gap(v):
+    g = v["geometry"]
+    if v["experiment"]["config"] != "annular" or g["outer_radius_over_R"] is None:
+        return []
+    ratios = g["outer_radius_over_R"]
+    if not isinstance(ratios, tuple):
+        ratios = (ratios,) * len(g["sizes"])
+    out = []
+    for R, q in zip(g["sizes"], ratios):
+        if R <= g["wall_grain_diameter"]:
+            out.append(("geometry.sizes", f"geometry.sizes entry R/d = {_fmt(R)} is not larger than "
+                        f"geometry.wall_grain_diameter = {_fmt(g['wall_grain_diameter'])}: the inner ring "
+                        f"needs R > wall grain diameter"))
+        elif (q - 1.0) * R < 2.0 * g["wall_grain_diameter"]:
+            out.append(("geometry.outer_radius_over_R", f"annular gap (R_o - R)/d = {_fmt((q - 1.0) * R)} "
+                        f"for R/d = {_fmt(R)} (outer_radius_over_R = {_fmt(q)}): allowed at least "
+                        f"2 wall grain diameters ({_fmt(2.0 * g['wall_grain_diameter'])} d)"))
+    return out
+
+
+def _rule_planar_gap(v):
+    g, config = v["geometry"], v["experiment"]["config"]
+    out = []
+    if config in PERIODIC_CONFIGS:
+        gaps = list(g["sizes"]) if config != "planar_gravity" else [g["height_over_d"]]
+        name = "geometry.height_over_d" if config == "planar_gravity" else "geometry.sizes"
+        for h in gaps:
+            if h < 2.0 * g["wall_grain_diameter"]:
+                out.append((name, f"{name} value {_fmt(h)} leaves no room between the walls: allowed at "
+                            f"least 2 wall grain diameters ({_fmt(2.0 * g['wall_grain_diameter'])} d)"))
+    return out
+
+
+def _rule_locus(v):
+    n = v["ngf"]
+    if n["locus_size_min"] >= n["locus_size_max"]:
+        return [("ngf.locus_size_min", f"ngf.locus_size_min = {_fmt(n['locus_size_min'])} is not below "
+                 f"ngf.locus_size_max = {_fmt(n['locus_size_max'])}: allowed locus_size_min < locus_size_max")]
+    return []
+
+
+def _rule_ekin(v):
+    r = v["run"]
+    if r["ekin_arrest"] is not None and r["ekin_arrest"] >= r["ekin_flow"]:
+        return [("run.ekin_arrest", f"run.ekin_arrest = {_fmt(r['ekin_arrest'])} is not below run.ekin_flow = "
+                 f"{_fmt(r['ekin_flow'])}: allowed ekin_arrest < ekin_flow")]
+    return []
+
+
+def _rule_median(v):
+    r = v["run"]
+    w = r["median_filter_width"]
+    if w is not None and w > r["snapshots"]:
+        return [("run.median_filter_width", f"run.median_filter_width = {w} exceeds run.snapshots = "
+                 f"{r['snapshots']}: allowed median_filter_width <= snapshots")]
+    return []
+
+
+RULES: tuple[Rule, ...] = (
+    Rule('sweep.mode must be "wall_speed" for planar_shear, planar_gravity and annular, and "gravity" '
+         "for chute.", _rule_mode),
+    Rule("geometry.outer_radius_over_R, when a list, has exactly one entry per geometry.sizes entry.",
+         _rule_outer_radius),
+    Rule("annular: every R/d exceeds geometry.wall_grain_diameter, and the gap (R_o - R)/d is at least "
+         "2 wall grain diameters.", _rule_annulus_gap),
+    Rule("planar and chute cells: the wall gap (sizes, or height_over_d for planar_gravity) is at least "
+         "2 wall grain diameters.", _rule_planar_gap),
+    Rule("ngf.locus_size_min < ngf.locus_size_max.", _rule_locus),
+    Rule("chute: run.ekin_arrest < run.ekin_flow.", _rule_ekin),
+    Rule("chute: run.median_filter_width <= run.snapshots.", _rule_median),
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Typed, frozen result.  The field lists are checked against SECTIONS at import time, so the
+# table above stays the single source of truth.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """``[experiment]``: configuration and bookkeeping."""
+
+    name: str
+    config: str
+    description: str
+    seed: int
+
+
+@dataclass(frozen=True)
+class Material:
+    """``[material]``: grains and contact law (section 2.1)."""
+
+    kn_over_P: float
+    kt_over_kn: float
+    e: float
+    mu_surf: float
+    polydispersity: float
+    precision: str
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """``[geometry]``: DEM cell (sections 2.2, 4.1-4.3).  ``None`` = not used by this config."""
+
+    sizes: tuple[float, ...]
+    length_over_d: float | None
+    height_over_d: float | None
+    outer_radius_over_R: float | tuple[float, ...] | None
+    wall_grain_diameter: float
+
+    def outer_radius_ratios(self) -> tuple[float, ...]:
+        """R_o / R for each entry of ``sizes`` (annular only; section 4.2)."""
+        if self.outer_radius_over_R is None:
+            raise ValueError("outer_radius_over_R is only defined for the annular configuration")
+        if isinstance(self.outer_radius_over_R, tuple):
+            return self.outer_radius_over_R
+        return (self.outer_radius_over_R,) * len(self.sizes)
+
+
+@dataclass(frozen=True)
+class Loading:
+    """``[loading]``: wall pressure and servo (section 2.2)."""
+
+    P_wall: float
+    g_p_over_sqrt_mkn: float
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """``[sweep]``: wall speeds (sections 2.2, 4.1, 4.2) or chute mu_wall targets (section 4.3)."""
+
+    mode: str
+    v_tilde: tuple[float, ...] | None
+    mu_wall: tuple[float, ...] | None
+    refine_bounds: bool | None
+
+
+@dataclass(frozen=True)
+class Run:
+    """``[run]``: time step and run lengths (sections 2.1, 2.2, 4.1-4.3)."""
+
+    dt_over_tau_c: float
+    steady_displacement_over_d: float | None
+    average_displacement_over_d: float | None
+    steady_time: float | None
+    average_time: float | None
+    snapshots: int
+    ekin_flow: float | None
+    ekin_arrest: float | None
+    median_filter_width: int | None
+    threads: int
+    backend: str
+
+
+@dataclass(frozen=True)
+class NGF:
+    """``[ngf]``: NGF parameters and numerics (sections 3, 4)."""
+
+    mu_s: float
+    b: float
+    A: float
+    flowcurve_mu_wall: tuple[float, ...]
+    grid_spacing: float
+    locus_points: int
+    locus_size_min: float
+    locus_size_max: float
+
+
+@dataclass(frozen=True)
+class Output:
+    """``[output]``: output location and contents."""
+
+    dir: str
+    figures: bool
+    snapshot_stresses: bool
+
+
+SECTION_CLASSES: dict[str, type] = {
+    "experiment": Experiment,
+    "material": Material,
+    "geometry": Geometry,
+    "loading": Loading,
+    "sweep": Sweep,
+    "run": Run,
+    "ngf": NGF,
+    "output": Output,
+}
+
+
+def _check_classes() -> None:
+    for sec in SECTIONS:
+        names = [f.name for f in dc_fields(SECTION_CLASSES[sec.name])]
+        if names != sec.keys():  # pragma: no cover - guards edits of this file
+            raise AssertionError(f"dataclass for [{sec.name}] has fields {names}, schema has {sec.keys()}")
+    if list(SECTION_CLASSES) != [s.name for s in SECTIONS]:  # pragma: no cover
+        raise AssertionError("SECTION_CLASSES out of order with SECTIONS")
+
+
+_check_classes()
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A validated experiment: one frozen dataclass per section, plus provenance.
+
+    ``source`` (the spec file) and ``profile`` (the applied ``[profiles.NAME]``, or None) do
+    not take part in equality, so a spec equals its :func:`~granflow.spec.format_spec` round trip.
+    """
+
+    experiment: Experiment
+    material: Material
+    geometry: Geometry
+    loading: Loading
+    sweep: Sweep
+    run: Run
+    ngf: NGF
+    output: Output
+    source: Any = dc_field(default=None, compare=False)
+    profile: str | None = dc_field(default=None, compare=False)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain nested dicts ``{section: {key: value}}`` (lists, not tuples; None = not used)."""
+        out: dict[str, dict[str, Any]] = {}
+        for sec in SECTIONS:
+            obj = getattr(self, sec.name)
+            out[sec.name] = {f.name: _plain(getattr(obj, f.name)) for f in sec.fields}
+        return out
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, tuple):
+        return [_plain(y) for y in x]
+    return x

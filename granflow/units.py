@@ -1,0 +1,74 @@
+"""Dimensionless groups of the paper (sections 1, 2.1 and 4).
+
+Inside granflow lengths are in grain diameters d, densities in rho_s and stresses in P_wall
+(d = rho_s = P_wall = 1), so times are in sqrt(m/P_wall) with the characteristic grain mass
+m = rho_s pi d^2 / 4 (section 2.1).  The helpers below convert once, at the edges.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: characteristic grain mass m = rho_s pi d^2 / 4 with d = rho_s = 1 (section 2.1)
+GRAIN_MASS = math.pi / 4.0
+
+
+def grain_mass(d: float = 1.0, rho_s: float = 1.0) -> float:
+    """m = rho_s pi d^2 / 4 (section 2.1)."""
+    return rho_s * math.pi * d * d / 4.0
+
+
+def tau_c(k_n: float, e: float, m: float = GRAIN_MASS) -> float:
+    """Binary collision time as printed in section 2.1: tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)).
+
+    (It is sqrt(2) shorter than the real contact time of two grains of mass m; granflow keeps
+    it as the paper's unit of the time step, see shared/notes/paper-notes.md.)
+    """
+    if k_n <= 0:
+        raise ValueError(f"k_n must be > 0, got {k_n}")
+    if not 0.0 < e <= 1.0:
+        raise ValueError(f"e must be in (0, 1], got {e}")
+    return math.sqrt(m * (math.pi**2 + math.log(e) ** 2) / (4.0 * k_n))
+
+
+def g_n(k_n: float, e: float, m: float = GRAIN_MASS) -> float:
+    """Normal damping g_n = sqrt(m k_n) (-2 ln e) / sqrt(2 (pi^2 + ln^2 e)) (section 2.1)."""
+    if not 0.0 < e <= 1.0:
+        raise ValueError(f"e must be in (0, 1], got {e}")
+    le = math.log(e)
+    return math.sqrt(m * k_n) * (-2.0 * le) / math.sqrt(2.0 * (math.pi**2 + le * le))
+
+
+def g_p(k_n: float, factor: float = 100.0, m: float = GRAIN_MASS) -> float:
+    """Wall servo damping g_p = factor sqrt(m k_n) (section 2.2, factor 100)."""
+    return factor * math.sqrt(m * k_n)
+
+
+def inertial_number(gamma_dot: float, P: float, m: float = GRAIN_MASS) -> float:
+    """I = gamma_dot sqrt(m / P) (section 1)."""
+    return gamma_dot * math.sqrt(m / P)
+
+
+def v_tilde_planar(v_wall: float, ell: float, P_wall: float = 1.0, m: float = GRAIN_MASS) -> float:
+    """v_tilde = (v_wall / ell) sqrt(m / P_wall) (section 4.1)."""
+    return v_wall / ell * math.sqrt(m / P_wall)
+
+
+def v_tilde_annular(v_wall: float, R: float, P_wall: float = 1.0, m: float = GRAIN_MASS) -> float:
+    """v_tilde = (v_wall / R) sqrt(m / P_wall) (section 4.2)."""
+    return v_wall / R * math.sqrt(m / P_wall)
+
+
+def loading_length(P_wall: float, phi: float, G: float, rho_s: float = 1.0) -> float:
+    """ell = P_wall / (phi rho_s G) (section 4.1, below eq. 9)."""
+    return P_wall / (phi * rho_s * G)
+
+
+def gravity_for_loading_length(ell: float, phi: float, P_wall: float = 1.0, rho_s: float = 1.0) -> float:
+    """G such that P_wall / (phi rho_s G) = ell."""
+    return P_wall / (phi * rho_s * ell)
+
+
+def chute_mu_wall(phi: float, G: float, W: float, P_wall: float = 1.0, rho_s: float = 1.0) -> float:
+    """mu_wall = phi rho_s G W / (2 P_wall) (section 4.3, below eq. 17)."""
+    return phi * rho_s * G * W / (2.0 * P_wall)
