@@ -1,38 +1,248 @@
-"""The ``granflow`` command: parse, call, print (nothing physical lives here)."""
+"""The ``granflow`` command: parse, call, print (nothing physical lives here).
+
+    granflow check SPEC [--profile NAME]
+    granflow run SPEC [--profile NAME] [--out DIR]
+    granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
+    granflow ngf flowcurve CONFIG --size S --mu-wall M [M ...] [--json]
+    granflow ngf plot --out DIR
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
+import time
+from pathlib import Path
+
+NGF_CONFIGS = ("inclined", "planar_gravity", "annular", "chute")
+FLOW_CONFIGS = ("planar_gravity", "annular", "chute")
+
+
+class UsageError(Exception):
+    """Bad input found after argument parsing: printed as one line, exit status 2."""
+
+
+def _progress(msg: str) -> None:
+    print(f"[granflow {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _load(args):
+    from granflow.spec import load_spec
+
+    return load_spec(args.spec, profile=args.profile)
 
 
 def _cmd_check(args) -> int:
-    from granflow.spec import SpecError, format_spec, load_spec
+    from granflow.spec import format_spec
 
-    try:
-        spec = load_spec(args.spec, profile=args.profile)
-    except SpecError as exc:
-        print(f"granflow: {exc}", file=sys.stderr)
-        return 2
-    print(format_spec(spec), end="")
+    print(format_spec(_load(args)), end="")
     return 0
 
 
+def _cmd_run(args) -> int:
+    from granflow.plots.ngf import ngf_figures
+    from granflow.runner import default_run_dir, run_ngf, write_run
+    from granflow.spec import format_spec
+
+    spec = _load(args)
+    out = Path(args.out) if args.out else default_run_dir(spec)
+    _progress(f"run {spec.experiment.name} ({spec.experiment.config}"
+              f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
+    _progress("DEM: not part of this release (engine lands with the DEM issues); NGF only")
+    ngf, tables = run_ngf(spec, progress=_progress)
+    results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
+               "profile": spec.profile, "spec": spec.to_dict(), "ngf": ngf,
+               "software": _versions()}
+    figs = ngf_figures(ngf) if spec.output.figures else []
+    write_run(out, results, tables, figs)
+    (out / "spec.resolved.toml").write_text(format_spec(spec))
+    _summary(ngf)
+    _progress(f"done in {ngf['seconds']:.1f} s: {out}/results.json")
+    return 0
+
+
+def _summary(ngf: dict) -> None:
+    print(f"{'size':>10} {'mu_wall (threshold)':>20}")
+    for t in ngf["thresholds"]:
+        print(f"{t['size']:>10g} {t['mu_wall']:>20.10f}")
+
+
+def _versions() -> dict:
+    import platform
+
+    import mpmath
+    import numpy
+    import scipy
+
+    import granflow
+    return {"granflow": granflow.__version__, "python": platform.python_version(),
+            "numpy": numpy.__version__, "scipy": scipy.__version__, "mpmath": mpmath.__version__}
+
+
+def _check_sizes(sizes):
+    for s in sizes:
+        if not (math.isfinite(s) and s > 0):
+            raise UsageError(f"--size must be finite and > 0 (got {s})")
+
+
+def _check_params(args):
+    for name in ("mu_s", "A", "b"):
+        v = getattr(args, name, None)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise UsageError(f"--{name.replace('_', '-')} must be finite and > 0 (got {v})")
+
+
+def _cmd_threshold(args) -> int:
+    from granflow.ngf.thresholds import threshold_locus
+
+    _check_sizes(args.size)
+    _check_params(args)
+    res = threshold_locus(args.config, args.size, mu_s=args.mu_s, A=args.A, method=args.method)
+    if args.json:
+        print(json.dumps({"config": args.config, "mu_s": args.mu_s, "A": args.A,
+                          "method": args.method,
+                          "thresholds": [{"size": t.size, "mu_wall": t.mu_wall} for t in res]}))
+        return 0
+    head = "tan(theta)" if args.config == "inclined" else "mu_wall"
+    print(f"# {args.config}: flow threshold, mu_s = {args.mu_s}, A = {args.A}, "
+          f"method = {args.method}")
+    print(f"{'size':>12} {head:>18}  route")
+    for t in res:
+        print(f"{t.size:>12g} {t.mu_wall:>18.12f}  {t.route}")
+    return 0
+
+
+def _cmd_flowcurve(args) -> int:
+    from granflow.ngf.fields import cell_problem
+    from granflow.ngf.steady import flow_curve
+
+    if args.config not in FLOW_CONFIGS:
+        raise UsageError(f"flowcurve: CONFIG must be one of {', '.join(FLOW_CONFIGS)} "
+                         f"(got {args.config!r}; the inclined plane has no steady solver here)")
+    _check_sizes([args.size])
+    _check_params(args)
+    for m in args.mu_wall:
+        if not (math.isfinite(m) and m >= 0):
+            raise UsageError(f"--mu-wall must be finite and >= 0 (got {m})")
+    if not (1e-4 <= args.grid_spacing <= 0.5):
+        raise UsageError(f"--grid-spacing must be in [1e-4, 0.5] (got {args.grid_spacing})")
+    kw = {}
+    if args.config == "planar_gravity" and args.height is not None:
+        kw["height"] = args.height
+    if args.config == "annular" and args.outer_ratio is not None:
+        kw["outer_ratio"] = args.outer_ratio
+    problem = cell_problem(args.config, args.size, **kw)
+    res = flow_curve(problem, args.mu_wall, mu_s=args.mu_s, b=args.b, A=args.A,
+                     grid_spacing=args.grid_spacing)
+    if args.json:
+        import numpy as np
+
+        n = res[0].x.size if res else 0
+        # thin long profiles, always keeping both walls
+        idx = np.unique(np.r_[np.arange(0, n, max(1, n // max(2, args.max_points))), n - 1])
+        pts = [{"mu_wall": r.mu_wall, "v_tilde": r.v_tilde, "x": r.x[idx].tolist(),
+                "v": r.v[idx].tolist()} for r in res]
+        print(json.dumps({"config": args.config, "size": args.size, "points": pts}))
+        return 0
+    print(f"# {args.config} cell [{problem.x0:g}, {problem.x1:g}], size {args.size:g}")
+    print(f"{'mu_wall':>12} {'v_tilde':>14}")
+    for r in res:
+        vt = "no flow" if r.v_tilde is None else f"{r.v_tilde:.6e}"
+        print(f"{r.mu_wall:>12.6f} {vt:>14}")
+    return 0
+
+
+def _cmd_plot(args) -> int:
+    import numpy as np
+
+    from granflow.ngf.thresholds import threshold_locus
+    from granflow.plots.ngf import plot_fig5
+
+    _check_params(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sizes = np.geomspace(1.0, 100.0, args.points)
+    loci = {c: [{"size": t.size, "mu_wall": t.mu_wall}
+                for t in threshold_locus(c, sizes, mu_s=args.mu_s, A=args.A)]
+            for c in NGF_CONFIGS}
+    path = out / "fig5_ngf_loci.png"
+    plot_fig5(loci, path)
+    (out / "fig5_ngf_loci.json").write_text(json.dumps(loci))
+    print(path)
+    return 0
+
+
+def _add_params(p, b=False):
+    p.add_argument("--mu-s", dest="mu_s", type=float, default=0.272, help="mu_s (default 0.272)")
+    p.add_argument("--A", type=float, default=0.90, help="nonlocal amplitude A (default 0.90)")
+    if b:
+        p.add_argument("--b", type=float, default=1.168, help="b of eq. (1) (default 1.168)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="granflow", description=__doc__)
+    p = argparse.ArgumentParser(prog="granflow", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("check", help="validate a TOML experiment spec and print it resolved")
     c.add_argument("spec")
     c.add_argument("--profile", default=None, help="apply [profiles.NAME] overrides")
     c.set_defaults(func=_cmd_check)
+
+    r = sub.add_parser("run", help="run an experiment spec (NGF part until the DEM lands)")
+    r.add_argument("spec")
+    r.add_argument("--profile", default=None, help="apply [profiles.NAME] overrides")
+    r.add_argument("--out", default=None, help="run folder (default: runs/<name>[-<profile>])")
+    r.set_defaults(func=_cmd_run)
+
+    n = sub.add_parser("ngf", help="nonlocal granular fluidity model (sections 3-4)")
+    nsub = n.add_subparsers(dest="ngf_command", required=True)
+    t = nsub.add_parser("threshold", help="flow threshold mu_wall (tan(theta) for inclined)")
+    t.add_argument("config", choices=NGF_CONFIGS)
+    t.add_argument("--size", type=float, nargs="+", required=True,
+                   help="H/d, ell/d, R/d or W/d")
+    _add_params(t)
+    t.add_argument("--method", choices=("analytic", "numerical"), default="analytic")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=_cmd_threshold)
+
+    f = nsub.add_parser("flowcurve", help="steady NGF solution on the paper's DEM cell")
+    f.add_argument("config", choices=NGF_CONFIGS)
+    f.add_argument("--size", type=float, required=True)
+    f.add_argument("--mu-wall", dest="mu_wall", type=float, nargs="+", required=True)
+    _add_params(f, b=True)
+    f.add_argument("--grid-spacing", type=float, default=0.02, help="dz/d (default 0.02)")
+    f.add_argument("--height", type=float, default=None, help="planar cell H/d (default 60)")
+    f.add_argument("--outer-ratio", type=float, default=None,
+                   help="annular R_o/R (default 2; 4 for R/d = 11)")
+    f.add_argument("--max-points", type=int, default=400,
+                   help="at most this many profile points per solution in --json")
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(func=_cmd_flowcurve)
+
+    pl = nsub.add_parser("plot", help="draw the paper's Fig. 5 (the four analytic loci)")
+    pl.add_argument("--out", required=True)
+    pl.add_argument("--points", type=int, default=100)
+    _add_params(pl)
+    pl.set_defaults(func=_cmd_plot)
     return p
 
 
 def main(argv=None) -> int:
+    from granflow.spec import SpecError
+
     parser = build_parser()
     args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except (SpecError, UsageError, ValueError) as exc:
+        print(f"granflow: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("granflow: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,0 +1,1 @@
+"""Figures drawn from stored results only (never re-running physics)."""

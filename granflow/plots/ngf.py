@@ -1,0 +1,128 @@
+"""NGF figures in the style of the paper: loci (Figs. 2c, 3c, 4b, 5), flow curves (2b, 3b),
+normalised velocity profiles with mu-field insets (2d, 3d).  Inputs are the plain dicts of
+results.json, so a figure can be redrawn from a run folder without recomputing anything."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+SIZE_LABEL = {"inclined": r"$H/d$", "planar_gravity": r"$\ell/d$", "annular": r"$R/d$",
+              "chute": r"$W/d$", "planar_shear": r"$H/d$"}
+MU_LABEL = {"inclined": r"$\tan\theta$", "planar_gravity": r"$\mu_{\rm wall}$",
+            "annular": r"$\mu_{\rm wall}$", "chute": r"$\mu_{\rm wall}$"}
+EQ = {"inclined": "(8)", "planar_gravity": "(12)", "annular": "(16)", "chute": "(19)"}
+X_LABEL = {"planar_gravity": r"$z/d$", "annular": r"$(r-R)/d$", "chute": r"$x/d$"}
+
+
+def plot_locus(ngf: dict, path) -> None:
+    """Flow-threshold locus: size against mu_wall, flowing to the right (Figs. 2c, 3c, 4b)."""
+    c = ngf["config"]
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    loc = ngf["locus"]
+    ax.plot([p["mu_wall"] for p in loc], [p["size"] for p in loc], "k-",
+            label=f"NGF analytic {EQ[c]}")
+    th = ngf["thresholds"]
+    ax.plot([p["mu_wall"] for p in th], [p["size"] for p in th], "o", mfc="w", mec="C3",
+            label="spec sizes")
+    ax.axvline(ngf["mu_s"], color="0.6", ls=":", label=r"$\mu_s$")
+    ax.set_xlabel(MU_LABEL[c])
+    ax.set_ylabel(SIZE_LABEL[c])
+    ax.set_title(f"flow threshold locus, {c}")
+    ax.text(0.97, 0.5, "flow", transform=ax.transAxes, ha="right", color="0.4")
+    ax.text(0.03, 0.03, "no flow", transform=ax.transAxes, ha="left", va="bottom", color="0.4")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_flowcurves(ngf: dict, path) -> None:
+    """mu_wall against v_tilde per size, with the threshold as a dashed plateau (Figs. 2b, 3b)."""
+    c = ngf["config"]
+    fig, ax = plt.subplots(figsize=(5, 4))
+    thr = {p["size"]: p["mu_wall"] for p in ngf["thresholds"]}
+    for k, cur in enumerate(ngf["flow_curves"]):
+        pts = [p for p in cur["points"] if p["v_tilde"]]
+        col = f"C{k}"
+        ax.semilogx([p["v_tilde"] for p in pts], [p["mu_wall"] for p in pts], "-", color=col,
+                    label=f"{SIZE_LABEL[c]} = {cur['size']:g}")
+        ax.axhline(thr[cur["size"]], color=col, ls="--", lw=0.8)
+    ax.set_xlabel(r"$\tilde v_{\rm wall}$")
+    ax.set_ylabel(r"$\mu_{\rm wall}$")
+    ax.set_title(f"NGF flow curves (2)+(3), {c}\n(dashed: analytic threshold {EQ[c]})",
+                 fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_profiles(ngf: dict, path) -> None:
+    """Normalised steady velocity v/v_wall with inset mu/mu_wall (Figs. 2d, 3d)."""
+    c = ngf["config"]
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ins = ax.inset_axes([0.55, 0.45, 0.4, 0.45])
+    for k, pr in enumerate(ngf["profiles"]):
+        x = np.asarray(pr["x"], dtype=float)
+        if c == "annular":
+            x = x - x[0]
+        ax.plot(x, pr["v_over_v_wall"], color=f"C{k}", label=f"{SIZE_LABEL[c]} = {pr['size']:g}")
+        ins.plot(x, pr["mu_over_mu_wall"], color=f"C{k}")
+    ax.set_xlabel(X_LABEL[c])
+    ax.set_ylabel(r"$v/v_{\rm wall}$" if c != "chute" else r"$v/v(0)$")
+    ins.set_ylabel(r"$\mu/\mu_{\rm wall}$", fontsize=7)
+    ins.tick_params(labelsize=7)
+    ax.set_title(rf"NGF steady profiles at $\tilde v_{{\rm wall}}$ = {ngf['profile_v_tilde']:g}, {c}",
+                 fontsize=9)
+    ax.legend(fontsize=8, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_mu_I(ngf: dict, path) -> None:
+    """Local rheology (1), mu = mu_s + b I, as in Fig. 1b."""
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    I = np.linspace(0, 0.25, 50)
+    ax.plot(I, ngf["mu_s"] + ngf["b"] * I, "k-",
+            label=rf"$\mu_s + bI$, $\mu_s$={ngf['mu_s']}, $b$={ngf['b']}")
+    ax.plot([p["I"] for p in ngf["mu_I"]], [p["mu"] for p in ngf["mu_I"]], "o", mfc="w",
+            label="sweep points")
+    ax.set_xlabel(r"$I$")
+    ax.set_ylabel(r"$\mu$")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def plot_fig5(loci: dict, path) -> None:
+    """Fig. 5: the four analytic loci, size against the largest mu of each configuration."""
+    fig, ax = plt.subplots(figsize=(5, 4.2))
+    for k, (c, pts) in enumerate(loci.items()):
+        ax.plot([p["mu_wall"] for p in pts], [p["size"] for p in pts], color=f"C{k}",
+                label=f"{c} {EQ[c]}: {SIZE_LABEL[c]}")
+    ax.set_xlabel(r"max $\mu$  ($\tan\theta$ or $\mu_{\rm wall}$)")
+    ax.set_ylabel("size / d")
+    ax.set_xlim(left=0.25, right=0.6)
+    ax.set_ylim(0, 100)
+    ax.set_title("NGF flow thresholds (Fig. 5)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def ngf_figures(ngf: dict) -> list:
+    """(filename, draw(path)) pairs for a run's NGF results."""
+    if ngf["config"] == "planar_shear":
+        return [("ngf_mu_I.png", lambda p: plot_mu_I(ngf, p))]
+    figs = [("ngf_locus.png", lambda p: plot_locus(ngf, p)),
+            ("ngf_flowcurves.png", lambda p: plot_flowcurves(ngf, p))]
+    if ngf.get("profiles"):
+        figs.append(("ngf_profiles.png", lambda p: plot_profiles(ngf, p)))
+    return figs

@@ -1,0 +1,141 @@
+"""The NGF part of a run: thresholds, locus, flow curves and profiles for a spec's sizes.
+
+Pure computation (no files): returns the results dict and the CSV tables; the figures are
+drawn from those results by :mod:`granflow.plots.ngf`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from scipy.optimize import brentq
+
+from granflow.ngf.fields import cell_problem
+from granflow.ngf.steady import flow_curve, lambda_cell, solve_steady
+from granflow.ngf.thresholds import threshold_locus
+
+#: spec configuration -> NGF configuration (planar shear without gravity is homogeneous:
+#: the NGF model reduces to the local rheology (1), threshold mu_s at every size)
+NGF_CONFIG = {"planar_gravity": "planar_gravity", "annular": "annular", "chute": "chute",
+              "planar_shear": None}
+
+#: the dimensionless wall speed at which the paper shows profiles (Figs. 2d, 3d)
+PROFILE_V_TILDE = {"planar_gravity": 1e-3, "annular": 1e-4, "chute": 1e-3}
+
+#: the Bingham form (1) is used up to mu = 0.5 (section 3, comment 1)
+MU_MAX = 0.5
+
+
+def _cell(spec, config: str, i: int, size: float):
+    if config == "planar_gravity":
+        return cell_problem(config, size, height=spec.geometry.height_over_d or 60.0)
+    if config == "annular":
+        return cell_problem(config, size, outer_ratio=spec.geometry.outer_radius_ratios()[i])
+    return cell_problem(config, size)
+
+
+def cell_threshold(problem, mu_s: float, A: float, grid_spacing: float) -> float:
+    """mu_wall at which the top eigenvalue of the discrete cell operator crosses zero."""
+    f = lambda mw: lambda_cell(problem, mw, mu_s=mu_s, A=A, grid_spacing=grid_spacing)
+    hi = mu_s * 1.01
+    while f(hi) <= 0:
+        hi = mu_s + 2.0 * (hi - mu_s)
+        if hi > 1e6:
+            raise RuntimeError("no finite-cell threshold")
+    return brentq(f, mu_s, hi, xtol=1e-14, rtol=1e-13)
+
+
+def auto_mu_walls(mu_c: float, n: int = 24) -> list[float]:
+    """Two points below the cell threshold, then mu_c + geometric steps up to MU_MAX."""
+    top = max(MU_MAX, mu_c + 0.05)
+    deltas = np.geomspace(1e-5, top - mu_c, n)
+    below = [mu_c * (1 - 0.02), mu_c * (1 - 1e-4)]
+    return below + [float(mu_c + d) for d in deltas]
+
+
+def _profile(problem, target: float, mu_c: float, kw: dict):
+    """Steady solution whose v_tilde equals ``target`` (Figs. 2d, 3d), or None."""
+    hi = max(MU_MAX, mu_c + 0.05)
+    top = solve_steady(problem, hi, **kw)
+    if not top.flowing or top.v_tilde < target:
+        return None
+    lo = mu_c * (1 + 1e-9)
+
+    def f(mw):
+        r = solve_steady(problem, mw, **kw)
+        return (r.v_tilde if r.flowing else 0.0) - target
+
+    mw = brentq(f, lo, hi, xtol=1e-12, rtol=1e-10)
+    return solve_steady(problem, mw, **kw)
+
+
+def run_ngf(spec, progress=None) -> tuple[dict, dict]:
+    """Compute the NGF results of ``spec``; returns (results["ngf"], csv tables)."""
+    say = progress or (lambda msg: None)
+    ngf = spec.ngf
+    sizes = [float(s) for s in spec.geometry.sizes]
+    config = NGF_CONFIG[spec.experiment.config]
+    params = {"mu_s": ngf.mu_s, "b": ngf.b, "A": ngf.A}
+    out: dict = {"config": config or "planar_shear", **params}
+    tables: dict[str, list[dict]] = {}
+    t0 = time.perf_counter()
+
+    if config is None:
+        # Homogeneous planar shear: g = g_loc, mu = mu_s + b I (eqs. 1, 4); size-independent.
+        out["thresholds"] = [{"size": s, "mu_wall": ngf.mu_s} for s in sizes]
+        I = list(spec.sweep.v_tilde or np.geomspace(1e-3, 0.2, 20))
+        out["mu_I"] = [{"I": float(i), "mu": ngf.mu_s + ngf.b * float(i)} for i in I]
+        tables["ngf_thresholds"] = out["thresholds"]
+        tables["ngf_mu_I"] = out["mu_I"]
+        out["seconds"] = time.perf_counter() - t0
+        return out, tables
+
+    say(f"NGF thresholds ({config}) at sizes {sizes}")
+    ana = threshold_locus(config, sizes, mu_s=ngf.mu_s, A=ngf.A, method="analytic")
+    num = threshold_locus(config, sizes, mu_s=ngf.mu_s, A=ngf.A, method="numerical")
+    out["thresholds"] = [{"size": t.size, "mu_wall": t.mu_wall} for t in ana]
+    out["thresholds_detail"] = [
+        {"size": a.size, "mu_wall": a.mu_wall, "route": a.route, "mu_wall_numerical": n.mu_wall,
+         "relative_difference": abs(a.mu_wall - n.mu_wall) / n.mu_wall}
+        for a, n in zip(ana, num)]
+    tables["ngf_thresholds"] = out["thresholds_detail"]
+
+    lo, hi = ngf.locus_size_min, ngf.locus_size_max
+    say(f"NGF locus: {ngf.locus_points} sizes in [{lo}, {hi}]")
+    locus = threshold_locus(config, np.geomspace(lo, hi, ngf.locus_points), mu_s=ngf.mu_s,
+                            A=ngf.A)
+    out["locus"] = [{"size": t.size, "mu_wall": t.mu_wall} for t in locus]
+    tables["ngf_locus"] = out["locus"]
+
+    kw = dict(mu_s=ngf.mu_s, b=ngf.b, A=ngf.A, grid_spacing=ngf.grid_spacing)
+    curves, profiles, rows = [], [], []
+    for i, s in enumerate(sizes):
+        problem = _cell(spec, config, i, s)
+        mu_c = cell_threshold(problem, ngf.mu_s, ngf.A, ngf.grid_spacing)
+        mws = list(ngf.flowcurve_mu_wall) or auto_mu_walls(mu_c)
+        say(f"NGF flow curve size {s:g}: {len(mws)} points (cell threshold {mu_c:.6f})")
+        res = flow_curve(problem, mws, **kw)
+        pts = [{"mu_wall": r.mu_wall, "v_tilde": r.v_tilde} for r in res]
+        curves.append({"size": s, "cell": [problem.x0, problem.x1], "mu_wall_cell_threshold": mu_c,
+                       "points": pts})
+        rows += [{"size": s, **p} for p in pts]
+        target = PROFILE_V_TILDE[config]
+        prof = _profile(problem, target, mu_c, kw)
+        if prof is not None:
+            n = prof.x.size
+            idx = np.unique(np.r_[np.arange(0, n, max(1, n // 400)), n - 1])
+            profiles.append({"size": s, "v_tilde": prof.v_tilde, "mu_wall": prof.mu_wall,
+                             "x": prof.x[idx], "v_over_v_wall": (prof.v / prof.v_wall)[idx],
+                             "mu_over_mu_wall": (prof.mu / prof.mu_wall)[idx]})
+    out["flow_curves"] = curves
+    out["profiles"] = profiles
+    out["profile_v_tilde"] = PROFILE_V_TILDE[config]
+    tables["ngf_flowcurves"] = rows
+    out["seconds"] = time.perf_counter() - t0
+    return out, tables
+
+
+def finite(x) -> bool:
+    return x is not None and math.isfinite(x)

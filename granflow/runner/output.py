@@ -1,0 +1,78 @@
+"""Writing a run folder atomically: everything goes to a temporary sibling, then one rename.
+
+An interrupted run therefore leaves either the previous complete folder or nothing new,
+never a half-written one.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+
+def default_run_dir(spec) -> Path:
+    """``output.dir`` if set, else ``runs/<experiment name>[-<profile>]``."""
+    if spec.output.dir:
+        return Path(spec.output.dir)
+    name = spec.experiment.name + (f"-{spec.profile}" if spec.profile else "")
+    return Path("runs") / name
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, float) and obj != obj:  # NaN is not JSON
+        return None
+    return obj
+
+
+def write_run(out_dir: Path, results: dict, tables: dict[str, list[dict]], figures) -> Path:
+    """Write results.json, one CSV per table and the figures (callables taking a folder).
+
+    ``figures`` is a list of ``(filename, draw(path))``; they are drawn into the temporary
+    folder, so a plotting failure also leaves nothing half-written.
+    """
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        for name, rows in tables.items():
+            if not rows:
+                continue
+            keys = list(rows[0].keys())
+            with open(tmp / f"{name}.csv", "w", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=keys)
+                w.writeheader()
+                for r in rows:
+                    w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in keys})
+        written = []
+        for filename, draw in figures:
+            draw(tmp / filename)
+            written.append(filename)
+        results = dict(results)
+        results["files"] = sorted([f"{n}.csv" for n, r in tables.items() if r] + written
+                                  + ["results.json"])
+        with open(tmp / "results.json", "w") as fh:
+            json.dump(_jsonable(results), fh, indent=1)
+            fh.write("\n")
+        if out_dir.exists():
+            old = out_dir.with_name(f".{out_dir.name}.old")
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(out_dir, old)
+            os.replace(tmp, out_dir)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
