@@ -503,7 +503,7 @@ def main(argv=None) -> int:
     parts += ["### Steady solver vs grid spacing (tol = 1e-10)", "",
               "Paper cells (planar: H = 60 d; annular: R_o = 2R; chute: full width). "
               "mu_c is the analytic threshold (" + ", ".join(
-                  f"{c} {s:g}: {mu_c[(c, s)]:.6f}, cell {cell_c[(c, s)]:.6f}"
+                  f"{c} {s:g}: {mu_c[(c, s)]:.8f}, cell (h = 0.02) {cell_c[(c, s)]:.8f}"
                   for c, s in FLOW_CASES) + "); the near-threshold point is mu_c + "
               f"{FLOW_MU_OFFSET}. Reference: Richardson extrapolation (order 2) of the two "
               f"finest grids ({fine[1]}, {fine[0]}), so the finest rows measure only the "

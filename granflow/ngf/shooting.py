@@ -107,11 +107,14 @@ def initial_delta(config: str, sizes, mu_s: float, A: float) -> np.ndarray:
     """Rough mu_wall - mu_s at the threshold (large-size Airy asymptote, any size order-right).
 
     Near the wall every mu-field is locally linear, mu ~ mu_wall (1 - x / L_eff), and a linear
-    mu-field with a Neumann wall has its ground state at mu_wall - mu_s = |a'_1| (A^2 mu/L)^(2/3).
+    mu-field with a Neumann wall has its ground state at mu_wall - mu_s = |a'_1| (A mu_s/L)^(2/3)
+    (x = (A^2 L / mu)^(1/3) t turns A^2 g'' + (delta - mu x / L) g = 0 into Airy's equation in
+    t - delta (L / (A mu))^(2/3); Ai'(-|a'_1|) = 0 at the wall.  A, not A^2: the error would
+    leave a factor A^(2/3) in the limit).  L_eff = ell (eq. 9), R/2 (eq. 13), W/2 (eq. 17).
     """
     sizes = np.asarray(sizes, dtype=float)
     leff = {"planar_gravity": sizes, "annular": 0.5 * sizes}[config]
-    return AIP_ZERO * (A * A * mu_s / leff) ** (2.0 / 3.0)
+    return AIP_ZERO * (A * mu_s / leff) ** (2.0 / 3.0)
 
 
 def shooting_threshold(config: str, sizes, *, mu_s: float = 0.272, A: float = 0.90,

@@ -69,8 +69,14 @@ class Grid:
     keep: np.ndarray       # boolean mask of unknown nodes (Dirichlet nodes removed)
 
 
-def _grid(x0: float, x1: float, h_target: float, bc0: str, bc1: str) -> Grid:
-    n = max(4, int(math.ceil((x1 - x0) / h_target)))
+def _cells(x0: float, x1: float, h_target: float) -> int:
+    """Number of cells of a uniform grid on [x0, x1] with spacing <= h_target."""
+    return max(4, int(math.ceil((x1 - x0) / h_target)))
+
+
+def _grid(x0: float, x1: float, h_target: float, bc0: str, bc1: str,
+          n: int | None = None) -> Grid:
+    n = _cells(x0, x1, h_target) if n is None else int(n)
     x = np.linspace(x0, x1, n + 1)
     keep = np.ones(n + 1, dtype=bool)
     if bc0 == DIRICHLET:
@@ -81,13 +87,14 @@ def _grid(x0: float, x1: float, h_target: float, bc0: str, bc1: str) -> Grid:
 
 
 def operator(problem: Problem, mu_wall: float, mu_s: float, A: float, x1: float, bc1: str,
-             h: float):
+             h: float, *, n: int | None = None):
     """Diagonal and off-diagonal of the symmetrised discrete operator of eq. (6), and the grid.
 
     S = M^{-1/2} (-K + M diag(mu - mu_s)) M^{-1/2}, K the stiffness of A^2 (w g')', M the
-    lumped mass (integral of w over each node's dual cell).
+    lumped mass (integral of w over each node's dual cell).  ``n`` (optional) fixes the number
+    of cells; by default it is the smallest giving a spacing <= h.
     """
-    grid = _grid(problem.x0, x1, h, problem.bc0, bc1)
+    grid = _grid(problem.x0, x1, h, problem.bc0, bc1, n)
     x, hh = grid.x, grid.h
     polar = problem.geometry == "polar"
     xm = 0.5 * (x[1:] + x[:-1])
@@ -131,12 +138,21 @@ def growth_rate(problem: Problem, mu_wall: float, *, mu_s: float = 0.272, A: flo
     if problem.semi_infinite:
         end = far_end(problem, mu_wall, mu_s, A, decay) if x1 is None else x1
         bc1 = DIRICHLET
+        # Extend the truncated domain to a whole number of cells of exactly h (this only moves
+        # the Dirichlet end further out): the grid spacing then does not depend on where the
+        # far field was cut, so the truncation error can be tested on its own.
+        n = _cells(problem.x0, end, h)
+        end = problem.x0 + n * h
     else:
         end, bc1 = problem.x1, problem.bc1
-    lam_h = top_eigenvalue(*operator(problem, mu_wall, mu_s, A, end, bc1, h)[:2])
+        n = _cells(problem.x0, end, h)
+    lam_h = top_eigenvalue(*operator(problem, mu_wall, mu_s, A, end, bc1, h, n=n)[:2])
     if not richardson:
         return lam_h
-    lam_h2 = top_eigenvalue(*operator(problem, mu_wall, mu_s, A, end, bc1, 0.5 * h)[:2])
+    # Richardson needs the spacing halved exactly: 2n cells (ceil(2L/h) may be 2n - 1, which
+    # leaves an O(h^2 / n) residual of the leading error term).
+    lam_h2 = top_eigenvalue(*operator(problem, mu_wall, mu_s, A, end, bc1, 0.5 * h,
+                                      n=2 * n)[:2])
     return (4.0 * lam_h2 - lam_h) / 3.0
 
 
@@ -161,17 +177,21 @@ def numerical_threshold(problem: Problem, *, mu_s: float = 0.272, A: float = 0.9
     else:
         raise RuntimeError("no flow threshold found below mu_wall = 2^200")
     hi = mu_s + delta
-    end = far_end(problem, hi, mu_s, A, decay) if problem.semi_infinite else None
     # shrink the bracket from below geometrically (cheap, keeps the relative accuracy of
     # mu_wall - mu_s at large sizes where the root approaches mu_s)
     lo = mu_s
     d = delta
     for _ in range(200):
         d *= 0.25
-        if lam(mu_s + d, end) < 0:
+        if lam(mu_s + d) < 0:
             lo = mu_s + d
             break
         hi = mu_s + d
+    # Fix the truncation from the *final* upper bracket (the turning point grows with mu_wall,
+    # so this end is conservative for every mu_wall in [lo, hi]).  Taking it from the first
+    # bracket (mu_wall >= 2 mu_s) put the end far beyond what ``decay`` asks for: the decay
+    # criterion then had no effect, and the domain was up to ~3x longer than needed.
+    end = far_end(problem, hi, mu_s, A, decay) if problem.semi_infinite else None
     f_lo = lam(lo, end)
     if f_lo >= 0:
         raise RuntimeError("lambda(mu_s) >= 0: degenerate mu-field")

@@ -95,6 +95,28 @@ def annular_condition(mu_wall, R, mu_s=MU_S, A=A_NL, dps: int = MPMATH_DPS):
         return -mp.re(mp.besselk(1 + 1j * alpha, x))
 
 
+#: beyond this a, Ai'(a)/Bi'(a) < exp(-2 (2/3) 1000^1.5) underflows to 0 in float64
+_AIRY_RATIO_MAX = 1.0e3
+#: below b = -this, Ai'(b), Bi'(b) from their asymptotic expansions (DLMF 9.7.9, 9.7.11)
+_AIRY_ASYM_MIN = 1.0e4
+
+
+def _airy_prime_negative(x):
+    """Ai'(-x), Bi'(-x) for x >= 1e4 to two terms (omitted term ~ 1e-12 relative).
+
+    zeta = (2/3) x^1.5, v_1 = -7/72:
+      Ai'(-x) ~ x^(1/4)/sqrt(pi) [sin(zeta - pi/4) - cos(zeta - pi/4) v_1/zeta]
+      Bi'(-x) ~ x^(1/4)/sqrt(pi) [cos(zeta - pi/4) + sin(zeta - pi/4) v_1/zeta]
+    (the phase of float64 zeta is only good to ~1e-16 zeta: that limit is the argument's own).
+    """
+    zeta = (2.0 / 3.0) * x**1.5
+    ph = zeta - 0.25 * math.pi
+    sn, cs = np.sin(ph), np.cos(ph)
+    v1 = -7.0 / 72.0
+    pre = x**0.25 / math.sqrt(math.pi)
+    return pre * (sn - cs * v1 / zeta), pre * (cs + sn * v1 / zeta)
+
+
 def chute_condition(mu_wall, W, mu_s=MU_S, A=A_NL):
     """Eq. (19) divided by Bi'(a) > 0, in float64 (vectorised over mu_wall and W)."""
     mu_wall = np.asarray(mu_wall, dtype=float)
@@ -102,10 +124,23 @@ def chute_condition(mu_wall, W, mu_s=MU_S, A=A_NL):
     s = (2.0 * A * mu_wall / W) ** (2.0 / 3.0)
     a = mu_s / s
     b = (mu_s - mu_wall) / s
-    _, eaip, _, ebip = airye(a)
-    zeta = (2.0 / 3.0) * a**1.5
-    ratio = np.exp(-2.0 * zeta) * (eaip / ebip)  # Ai'(a)/Bi'(a): underflows harmlessly to 0
-    _, aip_b, _, bip_b = airy(b)                 # b < 0 above mu_s: oscillatory, O(|b|^1/4)
+    # Ai'(a)/Bi'(a) = exp(-2 zeta) Aie'(a)/Bie'(a) underflows harmlessly to 0 from a ~ 70 on;
+    # scipy's airye itself returns NaN above a ~ 1.5e6 (W/d ~ 1e10), so it is only called
+    # where the ratio is representable (a <= _AIRY_RATIO_MAX) and the ratio is 0 beyond.
+    big = a > _AIRY_RATIO_MAX
+    a_c = np.where(big, 1.0, a)
+    _, eaip, _, ebip = airye(a_c)
+    zeta = (2.0 / 3.0) * a_c**1.5
+    ratio = np.where(big, 0.0, np.exp(-2.0 * zeta) * (eaip / ebip))
+    # b < 0 above mu_s: oscillatory, O(|b|^1/4).  scipy's airy returns NaN below b ~ -1e6
+    # (high modes, or any mu_wall once W/d >~ 1e10): use the asymptotic forms there.
+    far = b < -_AIRY_ASYM_MIN
+    _, aip_b, _, bip_b = airy(np.where(far, -1.0, b))
+    if np.any(far):
+        aip_f, bip_f = _airy_prime_negative(-b[far])
+        aip_b = np.asarray(aip_b).copy()
+        bip_b = np.asarray(bip_b).copy()
+        aip_b[far], bip_b[far] = aip_f, bip_f
     return ratio * bip_b - aip_b
 
 
@@ -121,7 +156,11 @@ def _polish(cond, root: float, mu_s: float) -> float:
             c = lo - f_lo * (hi - lo) / (f_hi - f_lo)
             if eps <= 1e-7:
                 return float(mu_s + c)
-            return float(mu_s + brentq(lambda d: float(cond(mu_s + d)), lo, hi,
+            # the mpf condition can be far outside float64's range (K_{i alpha} ~
+            # exp(-pi alpha / 2) is ~1e-329 at R/d = 800; W_{alpha,1/2} ~ 1e190 at ell/d = 400):
+            # scale it by |f_lo| before converting, or brentq sees 0 or inf, not a sign
+            scale = abs(f_lo)
+            return float(mu_s + brentq(lambda d: float(cond(mu_s + d) / scale), lo, hi,
                                        xtol=1e-300, rtol=1e-14))
     raise RuntimeError("special-function condition has no root next to the ground-state root")
 

@@ -1,0 +1,61 @@
+"""The contact law of section 2.1 as a pure Taichi function.
+
+Hookean spring-dashpot in the normal direction, F_n = k_n delta_n + g_n d(delta_n)/dt, and a
+tangential spring F_t = k_t delta_t (g_t = 0) capped by Coulomb friction |F_t| <= mu_surf |F_n|.
+
+Conventions (chosen to match LAMMPS ``pair_style gran/hooke/history``, the paper's engine, see
+shared/notes/paper-notes.md):
+* F_n is not clipped at zero (it can be slightly attractive while the dashpot separates the
+  grains); the Coulomb cap uses |F_n| with the dashpot included, and on sliding the stored
+  history is rescaled to the cap.
+* Damping per pair: g_n = sqrt(2 m_eff k_n) (-2 ln e) / sqrt(2 (pi^2 + ln^2 e)), i.e. the
+  paper's g_n with m -> 2 m_eff (m_eff the pair's reduced mass; a wall grain counts as
+  infinitely heavy, so m_eff is the free grain's mass).  For the paper's mean pair
+  (m_eff = m/2) this is exactly the printed g_n, and every pair, wall contacts included, then
+  has restitution e (a linear spring-dashpot's e depends only on g / sqrt(m_eff k_n)).
+  ``damping_ratio`` below is the factor (-2 ln e)/sqrt(2 (pi^2 + ln^2 e)) * sqrt(2).
+* In 2D the tangent is t = rot90(n); the history is a scalar along t, so "rotating it into the
+  current contact frame" (LAMMPS's projection that keeps its magnitude) is the identity.
+* Rotational relative velocity uses the full radii (as LAMMPS does), torques r_i F_t.
+"""
+
+
+import math
+
+import taichi as ti
+
+
+def damping_ratio(e: float) -> float:
+    """c such that g_n(pair) = c sqrt(m_eff k_n) gives restitution e for every pair."""
+    if not 0.0 < e <= 1.0:
+        raise ValueError(f"restitution e must be in (0, 1], got {e}")
+    le = math.log(e)
+    return math.sqrt(2.0) * (-2.0 * le) / math.sqrt(2.0 * (math.pi**2 + le * le))
+
+
+@ti.func
+def hooke_history(n, vrel, wsum, overlap, meff, kn, kt, cdamp, mu, hist, dt,
+                  friction: ti.template()):
+    """Force on grain i from grain j and the updated tangential history.
+
+    n: unit vector from i to j; vrel = v_i - v_j; wsum = r_i omega_i + r_j omega_j;
+    overlap = r_i + r_j - |x_j - x_i| > 0.  Returns (f_i, F_t, hist_new): the force on i
+    (j gets -f_i), the signed tangential force along t (torque on both grains is r F_t), and
+    the new history.
+    """
+    vn = vrel.dot(n)                       # d(delta_n)/dt (> 0 approaching)
+    fn = kn * overlap + cdamp * ti.sqrt(meff * kn) * vn
+    f = -fn * n
+    ft = 0.0 * fn
+    hnew = hist
+    if ti.static(friction):
+        t = ti.Vector([-n[1], n[0]])
+        vt = vrel.dot(t) + wsum
+        hnew = hist + vt * dt
+        ft = -kt * hnew
+        cap = mu * ti.abs(fn)
+        if ti.abs(ft) > cap:
+            ft = ti.math.sign(ft) * cap
+            hnew = -ft / kt
+        f += ft * t
+    return f, ft, hnew

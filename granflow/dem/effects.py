@@ -1,0 +1,65 @@
+"""What a scene calls for, as data: the engine compiles exactly these effects.
+
+An :class:`Effects` record is hashable; the engine turns it into ``ti.static`` branches, so an
+effect that is absent is not in the compiled kernel at all (and, for friction, its tangential
+history is not even allocated).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+
+class WallMode(enum.Enum):
+    FIXED = "fixed"            # glued grains at rest
+    TRANSLATE = "translate"    # prescribed velocity (vx, vy)
+    ROTATE = "rotate"          # prescribed angular velocity about a centre (grains co-rotate)
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A rigid group of glued grains.
+
+    ``mode`` sets the prescribed motion; ``servo`` adds pressure control:
+    ``"none"``, ``"translate"`` (along the unit vector ``servo_dir``, outward from the grains)
+    or ``"radial"`` (a ring about ``centre``: its radius follows the servo).  The servo law
+    (section 2.2, sign as in shared/notes/paper-notes.md):
+        dH/dt = (F_n / L - P_wall) L / g_p,
+    with F_n the force of the grains on the wall along the outward normal and L the wall's
+    length (the periodic length, or 2 pi R_o for a ring).
+    """
+
+    name: str
+    mode: WallMode = WallMode.FIXED
+    servo: str = "none"
+    servo_dir: tuple[float, float] = (0.0, 1.0)
+    centre: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self):
+        if self.servo not in ("none", "translate", "radial"):
+            raise ValueError(f"wall {self.name!r}: servo must be none, translate or radial")
+        if self.servo == "radial" and self.mode == WallMode.TRANSLATE:
+            raise ValueError(f"wall {self.name!r}: a radial servo ring cannot also translate")
+
+
+@dataclass(frozen=True)
+class Effects:
+    """The effects of a scene.  ``periodic`` = (x, y); ``walls`` in the order of wall ids 1..n."""
+
+    friction: bool = True
+    gravity: bool = False
+    periodic: tuple[bool, bool] = (False, False)
+    walls: tuple[Wall, ...] = field(default_factory=tuple)
+
+    @property
+    def n_walls(self) -> int:
+        return len(self.walls)
+
+    @property
+    def any_rotation(self) -> bool:
+        return any(w.mode == WallMode.ROTATE for w in self.walls)
+
+    @property
+    def any_servo(self) -> bool:
+        return any(w.servo != "none" for w in self.walls)

@@ -1,0 +1,697 @@
+"""DEM engine: state, neighbour lists and the time loop (section 2.1).
+
+Design (see shared/notes/prior-art.md for the measurements behind it):
+
+* One kernel launch advances many steps: every step until the Verlet list must be rebuilt
+  (largest displacement since the build > skin/2) or the requested count is reached.  Per-step
+  launches cost 70-100 us each on this CPU backend, more than the work of a small system.
+* The time loop runs serially (one worker thread).  Forces are accumulated in a fixed pair
+  order, so a trajectory is bitwise identical whatever the thread count, no floating-point
+  atomics feed back into the dynamics, and a restart from a checkpoint continues exactly.
+  Sweeps use the cores by running one engine per sweep point.
+* Half neighbour list (j > i), built by a counting sort into cells; the tangential history
+  is carried across rebuilds by looking the partner up in the old row.
+* Effects (friction, gravity, periodic axes, each wall's motion and servo) are compile-time
+  constants: an absent effect is not in the kernel, and a frictionless scene allocates no
+  history.
+* Integration: velocity Verlet (kick-drift-kick); the dashpot and the tangential increment
+  use the half-step velocities, as LAMMPS's ``fix nve/sphere`` + ``gran/hooke/history`` do.
+* Errors (neighbour-list overflow, non-finite values, lost grains, absurd overlaps) are
+  raised through a flag checked after every launch, naming the grain and the step.
+
+Units: d = rho_s = 1 (grain mass pi r^2, moment of inertia m r^2 / 2 for a disk).
+"""
+
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+from granflow.dem import backend
+from granflow.dem.contacts import damping_ratio, hooke_history
+from granflow.dem.effects import Effects, WallMode
+from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grain
+
+ERR_NONE, ERR_OVERFLOW, ERR_NONFINITE, ERR_LOST, ERR_OVERLAP, ERR_CELLS = range(6)
+ERR_TEXT = {
+    ERR_OVERFLOW: "neighbour list overflow (more than {cap} pairs); raise max_pairs_per_grain",
+    ERR_NONFINITE: "non-finite position or velocity of grain {grain}",
+    ERR_LOST: "grain {grain} left the domain bounds",
+    ERR_OVERLAP: "overlap of grain {grain} exceeds half its radius (bad packing or dt too large)",
+    ERR_CELLS: "cell grid too large for the domain bounds (grain {grain} far outside)",
+}
+
+
+class EngineError(RuntimeError):
+    """A run stopped by a physical or numerical failure (which grain, which step)."""
+
+
+@dataclass(frozen=True)
+class Material:
+    """Contact parameters {k_n, k_t, e, mu_surf} (section 2.1), in units d = rho_s = P = 1."""
+
+    kn: float = 1e4
+    kt_over_kn: float = 0.5
+    e: float = 0.1
+    mu_surf: float = 0.4
+
+    @property
+    def kt(self) -> float:
+        return self.kt_over_kn * self.kn
+
+    def tau_c(self, m: float = math.pi / 4) -> float:
+        """tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)) as printed in section 2.1."""
+        return math.sqrt(m * (math.pi**2 + math.log(self.e) ** 2) / (4.0 * self.kn))
+
+
+@ti.data_oriented
+class Engine:
+    """A DEM system of ``n_grains`` disks (free grains first, then wall grains)."""
+
+    def __init__(self, effects: Effects, material: Material, n_grains: int, *, dt: float,
+                 bounds, skin: float = 0.2, max_pairs_per_grain: int = 12,
+                 precision: str = "float64", arch: str = "cpu", threads: int = 1,
+                 max_radius: float = 0.6):
+        self.gen = backend.ensure(arch, precision, threads)
+        self.effects = effects
+        self.material = material
+        self.precision = precision
+        self.real = ti.f64 if precision == "float64" else ti.f32
+        self.N = int(n_grains)
+        self.W = max(1, effects.n_walls)
+        self.dt_value = float(dt)
+        self.skin_value = float(skin)
+        self.cap = int(max_pairs_per_grain * self.N)
+        (xlo, xhi), (ylo, yhi) = bounds
+        self.bounds = ((float(xlo), float(xhi)), (float(ylo), float(yhi)))
+        self.max_radius = float(max_radius)
+        cs = 2.0 * self.max_radius + self.skin_value
+        self.cell_size = cs
+        nx = int(math.floor((xhi - xlo) / cs)) + 2
+        ny = int(math.floor((yhi - ylo) / cs)) + 2
+        for axis, (lo, hi) in enumerate(self.bounds):
+            if effects.periodic[axis] and math.floor((hi - lo) / cs) < 3:
+                raise ValueError(f"periodic length {hi - lo} along axis {axis} is shorter than "
+                                 f"3 cells of {cs} (2 max radius + skin)")
+        self.max_cells = nx * ny
+        R = self.real
+        N, W = self.N, self.W
+        self.x = ti.Vector.field(2, R, N)
+        self.v = ti.Vector.field(2, R, N)
+        self.om = ti.field(R, N)
+        self.vp = ti.Vector.field(2, R, N)    # predicted v(t + dt) for the dashpot
+        self.omp = ti.field(R, N)
+        self.f = ti.Vector.field(2, R, N)
+        self.tq = ti.field(R, N)
+        self.rad = ti.field(R, N)
+        self.inv_m = ti.field(R, N)
+        self.inv_I = ti.field(R, N)
+        self.kind = ti.field(ti.i32, N)
+        self.x0 = ti.Vector.field(2, R, N)
+        self.dsp = ti.Vector.field(2, R, N)
+        # walls
+        self.w_disp = ti.Vector.field(2, R, W)
+        self.w_vel = ti.Vector.field(2, R, W)
+        self.w_phi = ti.field(R, W)
+        self.w_omega = ti.field(R, W)
+        self.w_centre = ti.Vector.field(2, R, W)
+        self.w_dR = ti.field(R, W)
+        self.w_sv = ti.field(R, W)
+        self.w_P = ti.field(R, W)
+        self.w_L = ti.field(R, W)
+        self.w_gp = ti.field(R, W)
+        self.w_dir = ti.Vector.field(2, R, W)
+        self.w_force = ti.Vector.field(2, R, W)
+        self.w_torque = ti.field(R, W)
+        self.w_fn = ti.field(R, W)
+        self.w_fsum = ti.Vector.field(2, ti.f64, W)
+        self.w_tsum = ti.field(ti.f64, W)
+        self.w_fnsum = ti.field(ti.f64, W)
+        # globals
+        self.gravity = ti.Vector.field(2, R, ())
+        self.dt = ti.field(R, ())
+        self.box = ti.Vector.field(2, R, ())
+        self.lo = ti.Vector.field(2, R, ())
+        self.hi = ti.Vector.field(2, R, ())
+        self.err = ti.field(ti.i32, ())
+        self.err_grain = ti.field(ti.i32, ())
+        self.err_step = ti.field(ti.i64, ())
+        self.n_free = ti.field(ti.i32, ())
+        self.steps_done = ti.field(ti.i32, ())
+        self.maxd2 = ti.field(R, ())
+        # contacts
+        self.np = ti.field(ti.i32, ())
+        self.pi = ti.field(ti.i32, self.cap)
+        self.pj = ti.field(ti.i32, self.cap)
+        self.opi = ti.field(ti.i32, self.cap)
+        self.opj = ti.field(ti.i32, self.cap)
+        self.row = ti.field(ti.i32, N + 1)
+        self.orow = ti.field(ti.i32, N + 1)
+        if effects.friction:
+            self.hist = ti.field(R, self.cap)
+            self.ohist = ti.field(R, self.cap)
+        else:
+            self.hist = None
+            self.ohist = None
+        # cells
+        self.cell_count = ti.field(ti.i32, self.max_cells)
+        self.cell_start = ti.field(ti.i32, self.max_cells + 1)
+        self.cell_grains = ti.field(ti.i32, N)
+        self.grain_cell = ti.field(ti.i32, N)
+        self.ncell = ti.Vector.field(2, ti.i32, ())
+        self.corigin = ti.Vector.field(2, R, ())
+        # host-side bookkeeping
+        self.step = 0
+        self.n_rebuilds = 0
+        self.sum_steps = 0
+        self._have_state = False
+        self._kn = material.kn
+        self._kt = material.kt
+        self._cdamp = damping_ratio(material.e)
+        self._mu = material.mu_surf
+        self.dt[None] = self.dt_value
+        self.box[None] = [xhi - xlo, yhi - ylo]
+        self.lo[None] = [xlo, ylo]
+        self.hi[None] = [xhi, yhi]
+        for w, wall in enumerate(effects.walls):
+            self.w_dir[w] = list(wall.servo_dir)
+            self.w_centre[w] = list(wall.centre)
+        self._mode = tuple(MODE_CODE[w.mode] for w in effects.walls)
+        self._servo = tuple(SERVO_CODE[w.servo] for w in effects.walls)
+        self._walls_move = effects.any_servo or any(m != 0 for m in self._mode)
+
+    # ------------------------------------------------------------------ host API
+    def set_state(self, x, radius, kind, v=None, omega=None):
+        """Positions, radii and kinds (0 free, w + 1 for grains of wall w); free grains first."""
+        x = np.asarray(x, dtype=float)
+        radius = np.asarray(radius, dtype=float)
+        kind = np.asarray(kind, dtype=np.int32)
+        N = self.N
+        if x.shape != (N, 2) or radius.shape != (N,) or kind.shape != (N,):
+            raise ValueError(f"state arrays must have shapes ({N}, 2), ({N},), ({N},)")
+        n_free = int(np.sum(kind == 0))
+        if np.any(kind[:n_free] != 0):
+            raise ValueError("free grains (kind 0) must come before wall grains")
+        if np.any(kind > self.effects.n_walls) or np.any(kind < 0):
+            raise ValueError(f"kind must be in 0..{self.effects.n_walls}")
+        if np.any(radius <= 0) or radius.max() > self.max_radius:
+            raise ValueError(f"radii must be in (0, max_radius = {self.max_radius}]")
+        m = np.pi * radius**2
+        inv_m = np.where(kind == 0, 1.0 / m, 0.0)
+        inv_I = np.where(kind == 0, 2.0 / (m * radius**2), 0.0)
+        self.x.from_numpy(self._wrap(x))
+        self.x0.from_numpy(x)
+        self.rad.from_numpy(radius)
+        self.kind.from_numpy(kind)
+        self.inv_m.from_numpy(inv_m)
+        self.inv_I.from_numpy(inv_I)
+        self.v.from_numpy(np.zeros((N, 2)) if v is None else np.asarray(v, dtype=float))
+        self.om.from_numpy(np.zeros(N) if omega is None else np.asarray(omega, dtype=float))
+        self.vp.copy_from(self.v)
+        self.omp.copy_from(self.om)
+        self.n_free[None] = n_free
+        self.np[None] = 0
+        self.row.fill(0)
+        if self.hist is not None:
+            self.hist.fill(0)
+        self._have_state = True
+        self._rebuild_and_forces()
+
+    def _wrap(self, x):
+        x = np.array(x, dtype=float)
+        for a in range(2):
+            if self.effects.periodic[a]:
+                lo, hi = self.bounds[a]
+                x[:, a] = lo + np.mod(x[:, a] - lo, hi - lo)
+        return x
+
+    def set_gravity(self, g):
+        if not self.effects.gravity:
+            raise ValueError("this scene was built without gravity (Effects.gravity = False)")
+        self.gravity[None] = list(map(float, g))
+
+    def set_wall_velocity(self, w: int, vel):
+        self._wall(w, (WallMode.TRANSLATE,))
+        self.w_vel[w] = list(map(float, vel))
+
+    def set_wall_omega(self, w: int, omega: float):
+        self._wall(w, (WallMode.ROTATE,))
+        self.w_omega[w] = float(omega)
+
+    def set_servo(self, w: int, P: float, L: float, g_p: float):
+        """Target pressure P_wall, wall length L and damping g_p of wall w's servo."""
+        wall = self.effects.walls[w]
+        if wall.servo == "none":
+            raise ValueError(f"wall {wall.name!r} has no servo")
+        if not (g_p > 0 and L > 0):
+            raise ValueError("servo needs g_p > 0 and L > 0")
+        self.w_P[w], self.w_L[w], self.w_gp[w] = float(P), float(L), float(g_p)
+
+    def _wall(self, w, modes):
+        wall = self.effects.walls[w]
+        if wall.mode not in modes:
+            raise ValueError(f"wall {wall.name!r} is {wall.mode.value}, not {modes[0].value}")
+
+    def set_dt(self, dt: float):
+        self.dt_value = float(dt)
+        self.dt[None] = self.dt_value
+
+    def run(self, nsteps: int, callback=None, every: int = 0):
+        """Advance ``nsteps`` steps (rebuilding neighbour lists as needed)."""
+        if not self._have_state:
+            raise RuntimeError("set_state() first")
+        if backend.generation() != self.gen:
+            raise RuntimeError("Taichi was re-initialised; this engine's fields are gone")
+        left = int(nsteps)
+        while left > 0:
+            chunk = left if not every else min(left, every - self.step % every)
+            k = self._advance(chunk, self.step, self._kn, self._kt, self._cdamp, self._mu)
+            self.step += k
+            self.sum_steps += k
+            left -= k
+            self._check()
+            if self.maxd2[None] > (0.5 * self.skin_value) ** 2:
+                self._rebuild()
+                self._check()
+            if callback is not None and every and self.step % every == 0:
+                callback(self)
+
+    def _rebuild_and_forces(self):
+        self._rebuild()
+        self._check()
+        self._forces_kernel(self._kn, self._kt, self._cdamp, self._mu)
+        self._check()
+
+    def _rebuild(self):
+        self._build(self.step)
+        self.n_rebuilds += 1
+
+    def _check(self):
+        code = int(self.err[None])
+        if code == ERR_NONE:
+            return
+        grain = int(self.err_grain[None])
+        step = int(self.err_step[None])
+        self.err[None] = 0
+        msg = ERR_TEXT[code].format(grain=grain, cap=self.cap)
+        raise EngineError(f"step {step}: {msg}")
+
+    # ------------------------------------------------------------------ readout
+    def state(self) -> dict:
+        """Copies of the dynamic state (numpy), enough to restart bitwise (checkpoint)."""
+        out = {k: getattr(self, k).to_numpy() for k in
+               ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
+                "w_force", "w_torque")}
+        n = int(self.np[None])
+        out["pairs"] = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
+        out["row"] = self.row.to_numpy()
+        if self.hist is not None:
+            out["hist"] = self.hist.to_numpy()[:n]
+        out["step"] = np.int64(self.step)
+        return out
+
+    def restore(self, st: dict):
+        """Continue from :meth:`state` output of an engine of the same scene."""
+        for k in ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
+                  "w_force", "w_torque"):
+            getattr(self, k).from_numpy(np.asarray(st[k]))
+        pairs = np.asarray(st["pairs"], dtype=np.int32)
+        n = pairs.shape[0]
+        if n > self.cap:
+            raise ValueError("checkpoint has more pairs than this engine's capacity")
+        pi = np.zeros(self.cap, np.int32)
+        pj = np.zeros(self.cap, np.int32)
+        pi[:n], pj[:n] = pairs[:, 0], pairs[:, 1]
+        self.pi.from_numpy(pi)
+        self.pj.from_numpy(pj)
+        self.np[None] = n
+        self.row.from_numpy(np.asarray(st["row"], dtype=np.int32))
+        if self.hist is not None:
+            h = np.zeros(self.cap)
+            h[:n] = st["hist"]
+            self.hist.from_numpy(h.astype(self.hist.to_numpy().dtype))
+        self.step = int(st["step"])
+
+    def kinetic_energy(self) -> np.ndarray:
+        """Translational + rotational kinetic energy of each free grain."""
+        nf = int(self.n_free[None])
+        v = self.v.to_numpy()[:nf]
+        om = self.om.to_numpy()[:nf]
+        r = self.rad.to_numpy()[:nf]
+        m = np.pi * r**2
+        return 0.5 * m * np.sum(v * v, axis=1) + 0.25 * m * r * r * om * om
+
+    def wall_forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Force (vector) and torque about each wall's centre from the grains, last step."""
+        W = self.effects.n_walls
+        return self.w_force.to_numpy()[:W], self.w_torque.to_numpy()[:W]
+
+    def wall_sums(self, reset: bool = True) -> dict:
+        """Sums over steps of each wall's force, torque and servo normal force since the last reset."""
+        W = self.effects.n_walls
+        out = {"force": self.w_fsum.to_numpy()[:W], "torque": self.w_tsum.to_numpy()[:W],
+               "normal": self.w_fnsum.to_numpy()[:W], "steps": self.sum_steps}
+        if reset:
+            self.w_fsum.fill(0)
+            self.w_tsum.fill(0)
+            self.w_fnsum.fill(0)
+            self.sum_steps = 0
+        return out
+
+    def n_contacts(self) -> int:
+        return int(self._count_contacts())
+
+    def contacts(self) -> dict:
+        """Current pair list (i, j) with overlap > 0 and their tangential histories."""
+        n = int(self.np[None])
+        pairs = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
+        out = {"pairs": pairs}
+        if self.hist is not None:
+            out["hist"] = self.hist.to_numpy()[:n]
+        return out
+
+    # ------------------------------------------------------------------ kernels
+    @ti.func
+    def _min_image(self, d):
+        if ti.static(self.effects.periodic[0]):
+            L = self.box[None][0]
+            d[0] -= L * ti.round(d[0] / L)
+        if ti.static(self.effects.periodic[1]):
+            L = self.box[None][1]
+            d[1] -= L * ti.round(d[1] / L)
+        return d
+
+    @ti.func
+    def _wrap_pos(self, p):
+        if ti.static(self.effects.periodic[0]):
+            L = self.box[None][0]
+            lo = self.lo[None][0]
+            p[0] = lo + (p[0] - lo) - L * ti.floor((p[0] - lo) / L)
+        if ti.static(self.effects.periodic[1]):
+            L = self.box[None][1]
+            lo = self.lo[None][1]
+            p[1] = lo + (p[1] - lo) - L * ti.floor((p[1] - lo) / L)
+        return p
+
+    @ti.func
+    def _kick_drift(self, dt):
+        m2 = 0.0 * dt
+        for i in range(self.n_free[None]):
+            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
+            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
+            self.vp[i] = self.v[i] + 0.5 * dt * self.inv_m[i] * self.f[i]
+            self.omp[i] = self.om[i] + 0.5 * dt * self.inv_I[i] * self.tq[i]
+            step = self.v[i] * dt
+            self.x[i] = self._wrap_pos(self.x[i] + step)
+            self.dsp[i] += step
+            m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
+        return m2
+
+    @ti.func
+    def _kick(self, dt):
+        for i in range(self.n_free[None]):
+            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
+            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
+
+    @ti.func
+    def _move_walls(self, dt):
+        m2 = 0.0 * dt
+        if ti.static(self.effects.n_walls > 0):
+            for w in ti.static(range(self.effects.n_walls)):
+                if ti.static(self._servo[w] == 1):
+                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]) / self.w_gp[w]
+                    self.w_disp[w] += self.w_sv[w] * dt * self.w_dir[w]
+                if ti.static(self._servo[w] == 2):
+                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]) / self.w_gp[w]
+                    self.w_dR[w] += self.w_sv[w] * dt
+                if ti.static(self._mode[w] == 1):
+                    self.w_disp[w] += self.w_vel[w] * dt
+                if ti.static(self._mode[w] == 2):
+                    self.w_phi[w] += self.w_omega[w] * dt
+            if ti.static(self._walls_move):
+                for i in range(self.n_free[None], self.N):
+                    w = self.kind[i] - 1
+                    old = self.x[i]
+                    p, vel, spin = self._wall_grain(i, w)
+                    self.x[i] = self._wrap_pos(p)
+                    self.v[i] = vel
+                    self.om[i] = spin
+                    self.vp[i] = vel
+                    self.omp[i] = spin
+                    d = self._min_image(self.x[i] - old)
+                    self.dsp[i] += d
+                    m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
+        return m2
+
+    @ti.func
+    def _wall_grain(self, i, w):
+        p = self.x0[i]
+        vel = ti.Vector([0.0, 0.0], dt=self.real)
+        spin = ti.cast(0.0, self.real)
+        for k in ti.static(range(self.effects.n_walls)):
+            if w == k:
+                if ti.static(self._mode[k] == 2):
+                    rel, vr = rotating_grain(self.x0[i], self.w_centre[k], self.w_phi[k],
+                                             self.w_omega[k])
+                    p = self.w_centre[k] + rel
+                    vel += vr
+                    spin = self.w_omega[k]
+                if ti.static(self._mode[k] == 1):
+                    vel += self.w_vel[k]
+                if ti.static(self._servo[k] == 1):
+                    vel += self.w_sv[k] * self.w_dir[k]
+                if ti.static(self._servo[k] == 2):
+                    er = radial_unit(self.x0[i], self.w_centre[k])
+                    p += self.w_dR[k] * er
+                    vel += self.w_sv[k] * er
+                p += self.w_disp[k]
+        return p, vel, spin
+
+    @ti.func
+    def _forces(self, kn, kt, cdamp, mu, hdt, step):
+        g = self.gravity[None]
+        for i in range(self.N):
+            self.f[i] = ti.Vector([0.0, 0.0], dt=self.real)
+            if ti.static(self.effects.gravity):
+                if self.kind[i] == 0:
+                    self.f[i] = g / self.inv_m[i]
+            self.tq[i] = 0.0
+        for w in range(self.W):
+            self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
+            self.w_torque[w] = 0.0
+            self.w_fn[w] = 0.0
+        for p in range(self.np[None]):
+            i = self.pi[p]
+            j = self.pj[p]
+            d = self._min_image(self.x[j] - self.x[i])
+            rsum = self.rad[i] + self.rad[j]
+            r2 = d.dot(d)
+            if r2 < rsum * rsum:
+                r = ti.sqrt(r2)
+                n = d / r
+                overlap = rsum - r
+                if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
+                    self._fail(ERR_OVERLAP, i, step)
+                meff = 1.0 / (self.inv_m[i] + self.inv_m[j])
+                vrel = self.vp[i] - self.vp[j]
+                wsum = self.rad[i] * self.omp[i] + self.rad[j] * self.omp[j]
+                h = ti.cast(0.0, self.real)
+                if ti.static(self.effects.friction):
+                    h = self.hist[p]
+                fi, ft, hnew = hooke_history(n, vrel, wsum, overlap, meff, kn, kt, cdamp, mu,
+                                             h, hdt, self.effects.friction)
+                if ti.static(self.effects.friction):
+                    self.hist[p] = hnew
+                self.f[i] += fi
+                self.f[j] -= fi
+                self.tq[i] += self.rad[i] * ft
+                self.tq[j] += self.rad[j] * ft
+                if ti.static(self.effects.n_walls > 0):
+                    if self.kind[j] > 0:
+                        self._on_wall(j, -fi, self.rad[j] * ft)
+                    if self.kind[i] > 0:
+                        self._on_wall(i, fi, self.rad[i] * ft)
+            else:
+                if ti.static(self.effects.friction):
+                    self.hist[p] = 0.0
+        if ti.static(self.effects.n_walls > 0):
+            for w in range(self.effects.n_walls):
+                self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
+                self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
+                self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
+
+    @ti.func
+    def _on_wall(self, i, force, torque):
+        w = self.kind[i] - 1
+        self.w_force[w] += force
+        rel = self._min_image(self.x[i] - self.w_centre[w])
+        self.w_torque[w] += rel[0] * force[1] - rel[1] * force[0] + torque
+        for k in ti.static(range(self.effects.n_walls)):
+            if w == k:
+                if ti.static(self._servo[k] == 1):
+                    self.w_fn[k] += force.dot(self.w_dir[k])
+                if ti.static(self._servo[k] == 2):
+                    self.w_fn[k] += force.dot(radial_unit(self.x0[i], self.w_centre[k]))
+
+    @ti.func
+    def _fail(self, code, grain, step):
+        if self.err[None] == 0:
+            self.err[None] = code
+            self.err_grain[None] = grain
+            self.err_step[None] = step
+
+    @ti.kernel
+    def _advance(self, nmax: ti.i32, step0: ti.i64, kn: ti.f64, kt: ti.f64, cdamp: ti.f64,
+                 mu: ti.f64) -> ti.i32:
+        for _ in range(1):  # one serial worker: fixed summation order, bitwise reproducible
+            dt = self.dt[None]
+            lim = (0.5 * self.skin_value) ** 2
+            s = 0
+            while s < nmax:
+                m1 = self._kick_drift(dt)
+                m2 = self._move_walls(dt)
+                self._forces(kn, kt, cdamp, mu, dt, step0 + s)
+                self._kick(dt)
+                s += 1
+                self.maxd2[None] = ti.max(m1, m2)
+                if self.maxd2[None] > lim or self.err[None] != 0:
+                    break
+            self.steps_done[None] = s
+        return self.steps_done[None]
+
+    @ti.kernel
+    def _forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
+        for _ in range(1):
+            self._forces(kn, kt, cdamp, mu, 0.0, -1)
+
+    @ti.kernel
+    def _count_contacts(self) -> ti.i32:
+        c = 0
+        for p in range(self.np[None]):
+            i = self.pi[p]
+            j = self.pj[p]
+            d = self._min_image(self.x[j] - self.x[i])
+            rs = self.rad[i] + self.rad[j]
+            if d.dot(d) < rs * rs:
+                c += 1
+        return c
+
+    @ti.kernel
+    def _build(self, step: ti.i64):
+        for _ in range(1):
+            n_old = self.np[None]
+            for p in range(n_old):
+                self.opi[p] = self.pi[p]
+                self.opj[p] = self.pj[p]
+                if ti.static(self.effects.friction):
+                    self.ohist[p] = self.hist[p]
+            for i in range(self.N + 1):
+                self.orow[i] = self.row[i]
+            # cell grid over the bounds (periodic axes: exactly the box)
+            cs = ti.cast(self.cell_size, self.real)
+            lo = self.lo[None]
+            hi = self.hi[None]
+            nc = ti.Vector([0, 0])
+            for a in ti.static(range(2)):
+                if ti.static(self.effects.periodic[a]):
+                    nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32)
+                else:
+                    nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32) + 1
+            csz = (hi - lo) / ti.cast(nc, self.real)
+            for a in ti.static(range(2)):
+                if ti.static(not self.effects.periodic[a]):
+                    csz[a] = cs
+            self.ncell[None] = nc
+            ncells = nc[0] * nc[1]
+            ok = 1
+            if ncells > self.max_cells:
+                self._fail(ERR_CELLS, 0, step)
+                ok = 0
+            for c in range(ncells + 1):
+                if c < ncells:
+                    self.cell_count[c] = 0
+            for i in range(self.N):
+                p = self.x[i]
+                if not (ti.math.isinf(p[0]) or ti.math.isnan(p[0]) or ti.math.isinf(p[1])
+                        or ti.math.isnan(p[1])):
+                    if p[0] < lo[0] or p[0] > hi[0] or p[1] < lo[1] or p[1] > hi[1]:
+                        self._fail(ERR_LOST, i, step)
+                        ok = 0
+                else:
+                    self._fail(ERR_NONFINITE, i, step)
+                    ok = 0
+                vv = self.v[i]
+                if ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) or ti.math.isinf(vv[0]) \
+                        or ti.math.isinf(vv[1]):
+                    self._fail(ERR_NONFINITE, i, step)
+                    ok = 0
+            if ok == 1:
+                for i in range(self.N):
+                    q = (self.x[i] - lo) / csz
+                    cx = ti.min(ti.max(ti.cast(ti.floor(q[0]), ti.i32), 0), nc[0] - 1)
+                    cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), nc[1] - 1)
+                    c = cy * nc[0] + cx
+                    self.grain_cell[i] = c
+                    self.cell_count[c] += 1
+                acc = 0
+                for c in range(ncells):
+                    self.cell_start[c] = acc
+                    acc += self.cell_count[c]
+                    self.cell_count[c] = 0
+                self.cell_start[ncells] = acc
+                for i in range(self.N):
+                    c = self.grain_cell[i]
+                    self.cell_grains[self.cell_start[c] + self.cell_count[c]] = i
+                    self.cell_count[c] += 1
+                skin = ti.cast(self.skin_value, self.real)
+                npairs = 0
+                for i in range(self.N):
+                    self.row[i] = npairs
+                    c = self.grain_cell[i]
+                    cx = c % nc[0]
+                    cy = c // nc[0]
+                    for dy in ti.static(range(-1, 2)):
+                        for dx in ti.static(range(-1, 2)):
+                            ux = cx + dx
+                            uy = cy + dy
+                            valid = 1
+                            if ti.static(self.effects.periodic[0]):
+                                ux = (ux + nc[0]) % nc[0]
+                            else:
+                                if ux < 0 or ux >= nc[0]:
+                                    valid = 0
+                            if ti.static(self.effects.periodic[1]):
+                                uy = (uy + nc[1]) % nc[1]
+                            else:
+                                if uy < 0 or uy >= nc[1]:
+                                    valid = 0
+                            if valid == 1:
+                                u = uy * nc[0] + ux
+                                for k in range(self.cell_start[u], self.cell_start[u + 1]):
+                                    j = self.cell_grains[k]
+                                    if j > i and not (self.kind[i] > 0 and self.kind[j] > 0):
+                                        d = self._min_image(self.x[j] - self.x[i])
+                                        rc = self.rad[i] + self.rad[j] + skin
+                                        if d.dot(d) < rc * rc:
+                                            if npairs < self.cap:
+                                                self.pi[npairs] = i
+                                                self.pj[npairs] = j
+                                                if ti.static(self.effects.friction):
+                                                    h = ti.cast(0.0, self.real)
+                                                    if i < self.N:
+                                                        for q in range(self.orow[i],
+                                                                       self.orow[i + 1]):
+                                                            if self.opj[q] == j:
+                                                                h = self.ohist[q]
+                                                    self.hist[npairs] = h
+                                            npairs += 1
+                self.row[self.N] = ti.min(npairs, self.cap)
+                if npairs > self.cap:
+                    self._fail(ERR_OVERFLOW, 0, step)
+                    npairs = self.cap
+                self.np[None] = npairs
+                for i in range(self.N):
+                    self.dsp[i] = ti.Vector([0.0, 0.0], dt=self.real)
+            self.maxd2[None] = 0.0
