@@ -397,6 +397,12 @@ def test_chute_condition_finite_everywhere_reasonable():
     for W in (1e-3, 1.0, 1e3, 1e6, 1e10, 1e14):
         mu = MU_S * (1 + np.geomspace(1e-12, 10.0, 200))
         assert np.all(np.isfinite(th.chute_condition(mu, W)))
+    # the asymptotic Ai'(-x), Bi'(-x) used below b = -1e4 agree with scipy where both work
+    x = np.geomspace(1e4, 1e5, 9)
+    _, aip, _, bip = airy(-x)
+    aip2, bip2 = th._airy_prime_negative(x)
+    amp = np.hypot(aip, bip)
+    assert np.max(np.abs(aip2 - aip) / amp) < 1e-8 and np.max(np.abs(bip2 - bip) / amp) < 1e-8
 
 
 COND_SIZES = {"planar_gravity": [0.5, 11.75, 93.5, 400.0],

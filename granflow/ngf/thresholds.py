@@ -21,7 +21,8 @@ Robustness ("the right root"):
   special-function condition is solved with mpmath inside that bracket.  Where mpmath's
   series stop converging or turn slow (ell/d, R/d above ``MPMATH_LIMIT``) the shooting root
   itself is returned: it is the root of the same ODE (11) / (15) to ~1e-12.
-* Chute: scipy's float64 Airy functions are enough everywhere; the first sign change of the
+* Chute: float64 Airy functions are enough everywhere (scaled at a, asymptotic forms for
+  b < -1e4 where scipy's airy turns NaN); the first sign change of the
   entire condition above mu_s is found by a geometric scan in mu_wall - mu_s (mode thresholds
   differ by factors > 3, the scan step is 1.15) and refined by Brent's method.
 
@@ -97,7 +98,7 @@ def annular_condition(mu_wall, R, mu_s=MU_S, A=A_NL, dps: int = MPMATH_DPS):
 
 #: beyond this a, Ai'(a)/Bi'(a) < exp(-2 (2/3) 1000^1.5) underflows to 0 in float64
 _AIRY_RATIO_MAX = 1.0e3
-#: below b = -this, Ai'(b), Bi'(b) from their asymptotic expansions (DLMF 9.7.9, 9.7.11)
+#: below b = -this, Ai'(b), Bi'(b) from their asymptotic expansions (DLMF section 9.7(ii))
 _AIRY_ASYM_MIN = 1.0e4
 
 
@@ -118,7 +119,11 @@ def _airy_prime_negative(x):
 
 
 def chute_condition(mu_wall, W, mu_s=MU_S, A=A_NL):
-    """Eq. (19) divided by Bi'(a) > 0, in float64 (vectorised over mu_wall and W)."""
+    """Eq. (19) divided by Bi'(a) > 0, in float64 (vectorised over mu_wall and W).
+
+    Finite for every mu_wall > 0 and W/d > 0: scaled Airy functions at a, asymptotic Ai', Bi'
+    where b < -1e4 (checked against scipy in tests/test_ngf_thresholds.py).
+    """
     mu_wall = np.asarray(mu_wall, dtype=float)
     W = np.asarray(W, dtype=float)
     s = (2.0 * A * mu_wall / W) ** (2.0 / 3.0)
