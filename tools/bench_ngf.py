@@ -85,7 +85,9 @@ def machine_line():
                 break
     except OSError:
         pass
+    load = "/".join(f"{x:.2f}" for x in os.getloadavg())
     return (f"{_dt.date.today().isoformat()}, nproc = {os.cpu_count()}, {cpu}, "
+            f"load average at start {load} (1/5/15 min), "
             f"Python {platform.python_version()}, numpy {np.__version__}, "
             f"scipy {scipy.__version__}, mpmath {mp.__version__}")
 
@@ -205,7 +207,8 @@ def main(argv=None) -> int:
               f"* a 30-point flow curve in a few seconds (<= {GOAL_CURVE_S:g} s): slowest "
               f"{worst_curve[0]:.3f} s ({worst_curve[1]}) -> "
               f"{verdict(worst_curve[0], GOAL_CURVE_S)}", "",
-              f"Total run time of this script: {time.perf_counter() - t_start:.1f} s.", ""]
+              f"Total run time of this script: {time.perf_counter() - t_start:.1f} s; load average "
+              f"at the end {'/'.join(f'{x:.2f}' for x in os.getloadavg())}.", ""]
     text = "\n".join(parts)
     print(text)
     if args.out:

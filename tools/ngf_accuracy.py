@@ -125,7 +125,9 @@ def machine_line():
                 break
     except OSError:
         pass
+    load = "/".join(f"{x:.2f}" for x in os.getloadavg())
     return (f"{_dt.date.today().isoformat()}, nproc = {os.cpu_count()}, {cpu}, "
+            f"load average at start {load} (1/5/15 min), "
             f"Python {platform.python_version()}, numpy {np.__version__}, "
             f"mpmath {mp.__version__}")
 
@@ -382,7 +384,7 @@ def recommendations(th_h, th_decay, dps_rows, fl_h, fl_tol):
             else "none in table",
             tol_txt,
         ])
-    out.append(md_table(["tier", "target |err mu_c|", "target rel err v_tilde",
+    out.append(md_table(["tier", "target abs err mu_c", "target rel err v_tilde",
                          "numerical threshold h", "decay", "mpmath dps",
                          "steady grid_spacing", "steady tol"], rows))
     return "\n".join(out)
@@ -417,7 +419,7 @@ def plots(directory, th_h, fl_h):
                      label=f"{config}{' +R' if rich else ''}")
     ax[0].set_xlabel("time per root [s]")
     ax[0].set_ylabel("|mu_c(numerical) - mu_c(analytic)|")
-    ax[0].set_title("numerical threshold (labels: h decreasing to the right)")
+    ax[0].set_title("numerical threshold, h = 0.2 ... 0.01 (+R: Richardson)")
     ax[0].legend(fontsize=7)
     for (config, mw) in sorted({(r["config"], r["mu_wall"]) for r in fl_h}):
         rs = [r for r in fl_h if r["config"] == config and r["mu_wall"] == mw and r["rel_err"]]
@@ -547,7 +549,8 @@ def main(argv=None) -> int:
               "measured meets the tier's target (time = the slowest configuration at that "
               "setting).", "",
               recommendations(th_h, th_decay, dps_rows, fl_h + fl_rich, fl_tol), "",
-              f"Total run time of this script: {time.perf_counter() - t_start:.1f} s.", ""]
+              f"Total run time of this script: {time.perf_counter() - t_start:.1f} s; load average "
+              f"at the end {'/'.join(f'{x:.2f}' for x in os.getloadavg())}.", ""]
     text = "\n".join(parts)
     print(text)
     if args.out:

@@ -118,14 +118,14 @@ def initial_delta(config: str, sizes, mu_s: float, A: float) -> np.ndarray:
 
 
 def shooting_threshold(config: str, sizes, *, mu_s: float = 0.272, A: float = 0.90,
-                       rtol: float = 1e-12, brackets: bool = False):
+                       rtol: float = 1e-12, brackets: bool = False, ode_rtol: float = 1e-11):
     """Ground-state flow threshold mu_wall for each size, by the phase condition.
 
     Returns an array of mu_wall (and, with ``brackets``, the final (lo, hi) arrays).  The
     unknown is delta = mu_wall - mu_s, so relative accuracy holds as the root nears mu_s.
     """
     sizes = np.atleast_1d(np.asarray(sizes, dtype=float))
-    tol_ode = 1e-11
+    tol_ode = ode_rtol
 
     def f(delta, ends=None):
         return phase_mismatch(config, sizes, mu_s + delta, mu_s=mu_s, A=A, rtol=tol_ode,

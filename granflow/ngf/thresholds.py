@@ -153,7 +153,7 @@ def chute_condition(mu_wall, W, mu_s=MU_S, A=A_NL):
 def _polish(cond, root: float, mu_s: float) -> float:
     """Root of ``cond`` near the shooting root, in delta = mu_wall - mu_s; sign change checked."""
     delta = root - mu_s
-    for eps in (1e-9, 1e-7, 1e-5, 1e-3):
+    for eps in (1e-7, 1e-5, 1e-3):
         lo, hi = delta * (1 - eps), delta * (1 + eps)
         f_lo, f_hi = cond(mu_s + lo), cond(mu_s + hi)
         if f_lo * f_hi < 0:
@@ -205,7 +205,15 @@ def threshold_locus(config: str, sizes, *, mu_s: float = MU_S, A: float = A_NL,
     if config == "chute":
         roots = _chute_roots(arr, mu_s, A)
         return [Threshold(config, s, float(r), method, "scipy") for s, r in zip(sizes, roots)]
-    roots = shooting_threshold(config, arr, mu_s=mu_s, A=A)
+    # sizes the special functions will polish need only a bracket-grade shooting root
+    # (relative 1e-9 in mu_wall - mu_s: the polish window is 1e-7); the others are final
+    polish = arr <= MPMATH_LIMIT[config]
+    roots = np.empty_like(arr)
+    if polish.any():
+        roots[polish] = shooting_threshold(config, arr[polish], mu_s=mu_s, A=A, rtol=1e-10,
+                                           ode_rtol=1e-9)
+    if (~polish).any():
+        roots[~polish] = shooting_threshold(config, arr[~polish], mu_s=mu_s, A=A)
     cond = planar_gravity_condition if config == "planar_gravity" else annular_condition
     out = []
     for s, r in zip(sizes, roots):
