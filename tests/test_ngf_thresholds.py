@@ -83,6 +83,8 @@ def test_analytic_matches_numerical_at_paper_sizes(config, size):
     ana = th.threshold_locus(config, [size])[0]
     num = th.threshold_locus(config, [size], method="numerical")[0]
     expected_route = {"inclined": "closed-form", "chute": "scipy"}.get(config, "mpmath")
+    if config == "planar_gravity" and size <= th.SCIPY_WHITTAKER_LIMIT:
+        expected_route = "scipy"                # float64 U(1 - alpha, 2, z), checked below
     assert ana.route == expected_route          # the special-function path is what is tested
     assert num.route == "finite-difference"
     assert (ana.config, ana.size, ana.method) == (config, size, "analytic")
@@ -463,3 +465,15 @@ def test_large_sizes_analytic_vs_numerical(config, size):
     num = numerical_threshold(threshold_problem(config, size), h=0.05)
     assert abs(num - t.mu_wall) / t.mu_wall < 1e-6
     assert delta_rel(num, t.mu_wall) < 1e-6
+
+
+@pytest.mark.parametrize("ell", [1.0, 5.0, 11.75, 20.0])
+def test_float64_whittaker_route_agrees_with_mpmath(ell):
+    """The scipy hyperu form of eq. (12) used for small ell/d gives the mpmath root."""
+    r64 = th.threshold("planar_gravity", ell)
+    delta = r64 - MU_S
+    f = lambda mw: th.planar_gravity_condition(mw, ell)
+    lo, hi = MU_S + delta * (1 - 1e-9), MU_S + delta * (1 + 1e-9)
+    assert mp.sign(f(lo)) * mp.sign(f(hi)) < 0     # the mpmath condition changes sign there
+    g = th.planar_gravity_condition_f64(np.array([lo, hi]), ell)
+    assert np.all(np.isfinite(g)) and g[0] * g[1] < 0

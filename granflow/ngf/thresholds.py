@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import mpmath as mp
 import numpy as np
 from scipy.optimize import brentq
-from scipy.special import airy, airye
+from scipy.special import airy, airye, hyperu
 
 from granflow.ngf.fields import CONFIGS, check_config, check_size, threshold_problem
 from granflow.ngf.shooting import shooting_threshold
@@ -85,6 +85,24 @@ def planar_gravity_condition(mu_wall, ell, mu_s=MU_S, A=A_NL, dps: int = MPMATH_
         z0 = 2 * mp.sqrt(mu_s) * ell / A
         alpha = mu_wall * ell / (2 * mp.sqrt(mu_s) * A)
         return (z0 / 2 - alpha) * mp.whitw(alpha, 0.5, z0) - mp.whitw(alpha + 1, 0.5, z0)
+
+
+#: below this ell/d scipy's float64 confluent U is accurate (~1e-13) near the threshold and
+#: ~20x faster than mpmath; above it hyperu loses accuracy and returns NaN from ell/d ~ 40
+SCIPY_WHITTAKER_LIMIT = 20.0
+
+
+def planar_gravity_condition_f64(mu_wall, ell, mu_s=MU_S, A=A_NL):
+    """Eq. (12) in float64 through W_{k,1/2}(z) = e^{-z/2} z U(1 - k, 2, z) (scipy ``hyperu``).
+
+    Valid for small ell/d only (see SCIPY_WHITTAKER_LIMIT); returns NaN where scipy fails.
+    """
+    z0 = 2.0 * math.sqrt(mu_s) * ell / A
+    alpha = np.asarray(mu_wall, dtype=float) * ell / (2.0 * math.sqrt(mu_s) * A)
+    pref = math.exp(-0.5 * z0) * z0
+    w0 = pref * hyperu(1.0 - alpha, 2.0, z0)
+    w1 = pref * hyperu(-alpha, 2.0, z0)
+    return (0.5 * z0 - alpha) * w0 - w1
 
 
 def annular_condition(mu_wall, R, mu_s=MU_S, A=A_NL, dps: int = MPMATH_DPS):
@@ -217,6 +235,15 @@ def threshold_locus(config: str, sizes, *, mu_s: float = MU_S, A: float = A_NL,
     cond = planar_gravity_condition if config == "planar_gravity" else annular_condition
     out = []
     for s, r in zip(sizes, roots):
+        if config == "planar_gravity" and s <= SCIPY_WHITTAKER_LIMIT:
+            try:
+                m = _polish(lambda mw, s=s: planar_gravity_condition_f64(mw, s, mu_s, A),
+                            float(r), mu_s)
+                if math.isfinite(m):
+                    out.append(Threshold(config, s, m, method, "scipy"))
+                    continue
+            except RuntimeError:
+                pass  # no clean float64 sign change: use mpmath below
         if s <= MPMATH_LIMIT[config]:
             try:
                 m = _polish(lambda mw, s=s: cond(mw, s, mu_s, A), float(r), mu_s)
