@@ -5,6 +5,7 @@
     granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
     granflow ngf flowcurve CONFIG --size S --mu-wall M [M ...] [--json]
     granflow ngf plot --out DIR
+    granflow bench --grains N --steps K [--arch A] [--precision f64|f32] [--threads T] [--json]
 """
 
 from __future__ import annotations
@@ -174,6 +175,26 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    from granflow.bench import format_bench, run_bench
+
+    if args.grains < 10:
+        raise UsageError(f"--grains must be >= 10 (got {args.grains})")
+    if args.steps < 1 or args.repeats < 1:
+        raise UsageError("--steps and --repeats must be >= 1")
+    if args.threads < 1:
+        raise UsageError(f"--threads must be >= 1 (got {args.threads})")
+    if not (0.0 < args.dt <= 0.2):
+        raise UsageError(f"--dt (in tau_c) must be in (0, 0.2] (got {args.dt})")
+    res = run_bench(args.grains, args.steps, arch=args.arch, precision=args.precision,
+                    threads=args.threads, repeats=args.repeats, warmup=args.warmup,
+                    inertial=args.inertial, dt_over_tauc=args.dt, seed=args.seed,
+                    tile=args.tile, friction=not args.no_friction,
+                    progress=None if args.json else _progress)
+    print(json.dumps(res) if args.json else format_bench(res))
+    return 0
+
+
 def _add_params(p, b=False):
     p.add_argument("--mu-s", dest="mu_s", type=float, default=0.272, help="mu_s (default 0.272)")
     p.add_argument("--A", type=float, default=0.90, help="nonlocal amplitude A (default 0.90)")
@@ -227,6 +248,26 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--points", type=int, default=100)
     _add_params(pl)
     pl.set_defaults(func=_cmd_plot)
+
+    bn = sub.add_parser("bench", help="DEM engine throughput on a sheared dense packing")
+    bn.add_argument("--grains", type=int, default=4000, help="free grains N (default 4000)")
+    bn.add_argument("--steps", type=int, default=2000, help="steps per timed run")
+    bn.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
+    bn.add_argument("--precision", choices=("f64", "f32"), default="f64")
+    bn.add_argument("--threads", type=int, default=1, help="CPU threads (default 1)")
+    bn.add_argument("--repeats", type=int, default=3, help="timed runs; the median is reported")
+    bn.add_argument("--warmup", type=int, default=None,
+                    help="warm-up steps after compilation (default max(200, steps/2))")
+    bn.add_argument("--inertial", type=float, default=0.02,
+                    help="nominal inertial number of the shear (default 0.02)")
+    bn.add_argument("--dt", type=float, default=0.05, help="time step in tau_c (default 0.05)")
+    bn.add_argument("--seed", type=int, default=0, help="packing seed")
+    bn.add_argument("--tile", type=int, default=1,
+                    help="prepare N/TILE grains and lay TILE copies side by side along x")
+    bn.add_argument("--no-friction", action="store_true",
+                    help="frictionless scene (no tangential history compiled or allocated)")
+    bn.add_argument("--json", action="store_true", help="print one JSON object")
+    bn.set_defaults(func=_cmd_bench)
     return p
 
 

@@ -1,0 +1,446 @@
+"""Dense polydisperse packings between two rough walls (section 2.2, Fig. 1a).
+
+:func:`planar_packing` builds, reproducibly from a seed, ``n_grains`` free disks (diameters
+uniform in ``1 +- polydispersity``) in a channel periodic along x, between two rough walls of
+touching glued grains of diameter 1 (bottom wall centres on y = 0, top wall centres on
+y = ``y_top``), with L ~ H (``aspect`` = L/H).  As in the paper, the grains sediment under
+gravity onto the bottom wall; then gravity is switched off, the top wall is laid on the pile
+and pressure-controlled to ``P_wall`` (the servo of section 2.2), and the packing relaxes.
+
+Preparation (all in units d = rho_s = P_wall = 1):
+
+1. **Lattice start.** A staggered lattice with spacing just above the largest diameter (so
+   nothing overlaps), radii shuffled over the sites, small random velocities.
+2. **Sedimentation** under gravity ``G`` chosen so that the weight per unit length is
+   ``sediment_pressure`` (a few P_wall: it only speeds up the fall), until the mean kinetic
+   energy per grain is below ``ke_sediment`` (P d^2).
+3. **Top wall.** The top wall is placed at the lowest height where it touches no grain (it
+   touches the highest one) and its servo pushes it down towards ``P_wall`` while gravity is
+   ramped linearly to zero over ``ramp_time`` (switching it off at once releases the pile's
+   elastic energy and throws it off the floor).  The servo first uses a damping ``g_p``
+   lighter than the paper's (with the paper's value the wall creeps at P L / g_p ~ 0.01 d per
+   time unit), kept above the explicit-update stability bound ``2 dt k_n L``, until the mean
+   kinetic energy per grain is below ``10 ke_relax`` and the wall pressure within ``p_tol``;
+   then the paper's ``g_p = 100 sqrt(m k_n)``, until the kinetic energy is below
+   ``ke_relax`` and the pressure within ``p_tol`` of ``P_wall``.
+
+The time step of the preparation is ``dt_over_tauc`` tau_c (default 0.1, the paper's largest;
+the packing is a starting state, not a measurement).  The preparation uses the friction
+``mu_prep`` (default 0.2, which gives phi ~ 0.82; with the runs' mu_surf = 0.4 it would be
+~0.81); :meth:`Packing.material` returns the runs' material (``mu_surf``, default 0.4).  The
+preparation always runs on the CPU in float64, serially, so it is deterministic; set
+``GRANFLOW_PACKING_DEBUG=1`` to see its progress chunk by chunk.  Prepared packings are
+cached as ``.npz`` under ``$GRANFLOW_CACHE`` (default ``~/.cache/granflow``)/``packings``,
+keyed by a hash of every parameter and of :data:`PACKING_VERSION` (not of the engine's
+version: a cached packing made by an older engine is still a valid starting state).
+
+The result is a :class:`Packing`: free grains first, then the bottom wall (kind 1), then the top
+wall (kind 2) -- the order :meth:`granflow.dem.Engine.set_state` wants -- with the bounds, the
+wall definitions and :meth:`Packing.shear_engine`, which returns an engine set up as the
+paper's planar shear cell (bottom wall fixed, top wall moving at ``v_wall`` along x under the
+servo).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from granflow import units
+
+#: bump when the preparation changes, so that cached packings are not reused
+PACKING_VERSION = 1
+
+
+@dataclass(frozen=True)
+class PackingParams:
+    """Everything that determines a prepared packing (the cache key)."""
+
+    n_grains: int
+    seed: int = 0
+    polydispersity: float = 0.2
+    aspect: float = 1.0            # L / H
+    phi_guess: float = 0.82        # sets the box size only; the packing finds its own phi
+    kn: float = 1e4                # k_n / P_wall
+    kt_over_kn: float = 0.5
+    e: float = 0.1
+    mu_surf: float = 0.4            # the packing's material for later runs
+    mu_prep: float = 0.2            # friction while preparing (sets phi: ~0.82 at 0.2)
+    p_wall: float = 1.0
+    dt_over_tauc: float = 0.1
+    sediment_pressure: float = 4.0  # weight per unit length during sedimentation, in P_wall
+    ke_sediment: float = 1e-4       # mean KE per grain (P d^2) ending sedimentation
+    ke_relax: float = 1e-6          # ... ending the relaxation under the servo
+    p_tol: float = 0.02             # |wall pressure / P_wall - 1| ending the relaxation
+    g_p_factor: float = 100.0       # paper's g_p = 100 sqrt(m k_n)
+    ramp_time: float = 20.0         # gravity switched off linearly over this time
+    max_time: float = 400.0         # cap on each phase, in sqrt(m / P) (error if reached)
+
+    def __post_init__(self):
+        if self.n_grains < 10:
+            raise ValueError(f"n_grains must be >= 10, got {self.n_grains}")
+        if not 0.0 <= self.polydispersity < 0.5:
+            raise ValueError("polydispersity must be in [0, 0.5)")
+        if not (0.1 <= self.aspect <= 10.0):
+            raise ValueError("aspect (L/H) must be in [0.1, 10]")
+
+    def key(self) -> str:
+        blob = json.dumps({"version": PACKING_VERSION, **asdict(self)}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@dataclass
+class Packing:
+    """A prepared packing: arrays in the engine's order (free grains, bottom wall, top wall)."""
+
+    x: np.ndarray          # (n, 2) positions, x wrapped into [0, L)
+    radius: np.ndarray     # (n,)
+    kind: np.ndarray       # (n,) 0 free, 1 bottom wall, 2 top wall
+    v: np.ndarray          # (n, 2) velocities at the end of the relaxation (tiny)
+    omega: np.ndarray      # (n,)
+    L: float               # periodic length along x (an integer: touching wall grains)
+    y_top: float           # height of the top wall's grain centres (bottom wall: y = 0)
+    params: PackingParams
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n_free(self) -> int:
+        return int(np.sum(self.kind == 0))
+
+    @property
+    def n_total(self) -> int:
+        return int(self.kind.size)
+
+    @property
+    def H(self) -> float:
+        """Gap between the walls' grain centre lines (the paper's H up to the wall roughness)."""
+        return float(self.y_top)
+
+    @property
+    def phi(self) -> float:
+        """Packing fraction of the bulk (the central part, 3 d away from each wall's grains)."""
+        return bulk_packing_fraction(self)
+
+    def bounds(self, margin: float | None = None):
+        """Engine bounds: x = [0, L) periodic, y with room above the top wall to dilate."""
+        if margin is None:
+            margin = max(4.0, 0.25 * self.H)
+        return ((0.0, float(self.L)), (-1.0, float(self.y_top + margin)))
+
+    @staticmethod
+    def walls():
+        """The planar shear cell's walls: bottom fixed; top translating with a y-servo."""
+        from granflow.dem import Wall, WallMode
+
+        return (Wall("bottom", mode=WallMode.FIXED),
+                Wall("top", mode=WallMode.TRANSLATE, servo="translate", servo_dir=(0.0, 1.0)))
+
+    def effects(self, friction: bool = True, gravity: bool = False):
+        from granflow.dem import Effects
+
+        return Effects(friction=friction, gravity=gravity, periodic=(True, False),
+                       walls=self.walls())
+
+    def material(self, mu_surf: float | None = None):
+        from granflow.dem import Material
+
+        p = self.params
+        return Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e,
+                        mu_surf=p.mu_surf if mu_surf is None else mu_surf)
+
+    def shear_velocity(self, inertial: float) -> float:
+        """v_wall giving a nominal inertial number I = (v_wall / H) sqrt(m / P_wall)."""
+        return inertial * self.H / math.sqrt(units.GRAIN_MASS / self.params.p_wall)
+
+    def shear_engine(self, v_wall: float = 0.0, *, dt_over_tauc: float = 0.05, material=None,
+                     p_wall: float | None = None, g_p: float | None = None,
+                     linear_profile: bool = True, gravity: bool = False, friction: bool = True,
+                     margin=None, **engine_kw):
+        """An :class:`~granflow.dem.Engine` set up as the planar shear cell, state loaded.
+
+        Bottom wall fixed, top wall moving at ``v_wall`` along x and servo-controlled to
+        ``p_wall`` (default: the packing's) with damping ``g_p`` (default: the paper's
+        100 sqrt(m k_n)).  With ``linear_profile`` the free grains start with the velocity
+        profile v_x = v_wall y / H, which shortens the start-up transient.  ``engine_kw`` go
+        to the engine (precision, arch, threads, skin, max_pairs_per_grain...).
+        """
+        from granflow.dem import Engine
+
+        mat = material or self.material()
+        tc = mat.tau_c()
+        eff = self.effects(friction=friction, gravity=gravity)
+        engine_kw.setdefault("max_radius", max(0.5, float(self.radius.max())))
+        eng = Engine(eff, mat, self.n_total, dt=dt_over_tauc * tc, bounds=self.bounds(margin),
+                     **engine_kw)
+        v = np.array(self.v, dtype=float)
+        if linear_profile and v_wall:
+            free = self.kind == 0
+            v[free, 0] += v_wall * np.clip(self.x[free, 1] / self.H, 0.0, 1.0)
+        v[self.kind > 0] = 0.0
+        om = np.where(self.kind == 0, self.omega, 0.0)
+        eng.set_state(self.x, self.radius, self.kind, v=v, omega=om)
+        P = self.params.p_wall if p_wall is None else p_wall
+        eng.set_servo(1, P, self.L, units.g_p(mat.kn) if g_p is None else g_p)
+        eng.set_wall_velocity(1, (v_wall, 0.0))
+        return eng
+
+    def tiled_x(self, copies: int) -> "Packing":
+        """``copies`` side-by-side periodic images along x (L -> copies L): a wider cell
+        with the same H, exact because the packing and its walls are periodic along x."""
+        copies = int(copies)
+        if copies < 1:
+            raise ValueError("copies must be >= 1")
+        if copies == 1:
+            return self
+        parts = {k: [] for k in ("x", "radius", "kind", "v", "omega")}
+        for kind in (0, 1, 2):  # free grains first, then each wall
+            sel = self.kind == kind
+            for c in range(copies):
+                xs = self.x[sel].copy()
+                xs[:, 0] += c * self.L
+                parts["x"].append(xs)
+                parts["radius"].append(self.radius[sel])
+                parts["kind"].append(self.kind[sel])
+                parts["v"].append(self.v[sel])
+                parts["omega"].append(self.omega[sel])
+        out = {k: np.concatenate(v) for k, v in parts.items()}
+        return Packing(L=self.L * copies, y_top=self.y_top, params=self.params,
+                       info={**self.info, "tiled_x": copies}, **out)
+
+    # ----------------------------------------------------------------- persistence
+    def save(self, path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, x=self.x, radius=self.radius, kind=self.kind, v=self.v,
+                     omega=self.omega, L=self.L, y_top=self.y_top,
+                     params=json.dumps(asdict(self.params)), info=json.dumps(self.info),
+                     version=PACKING_VERSION)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path) -> "Packing":
+        with np.load(path) as z:
+            params = PackingParams(**json.loads(str(z["params"])))
+            return cls(x=z["x"], radius=z["radius"], kind=z["kind"], v=z["v"],
+                       omega=z["omega"], L=float(z["L"]), y_top=float(z["y_top"]),
+                       params=params, info=json.loads(str(z["info"])))
+
+
+def cache_dir() -> Path:
+    """``$GRANFLOW_CACHE`` or ``~/.cache/granflow``."""
+    root = os.environ.get("GRANFLOW_CACHE") or os.path.join(Path.home(), ".cache", "granflow")
+    return Path(root)
+
+
+def bulk_packing_fraction(p: Packing, clearance: float = 3.0) -> float:
+    """Area fraction of the free grains in the strip [0.5 + c, y_top - 0.5 - c] (exact
+    disk-strip intersection areas)."""
+    lo = 0.5 + clearance
+    hi = p.y_top - 0.5 - clearance
+    if hi <= lo:
+        lo, hi = 0.5, p.y_top - 0.5
+    free = p.kind == 0
+    y = p.x[free, 1]
+    r = p.radius[free]
+    area = _cap_below(hi - y, r) - _cap_below(lo - y, r)
+    return float(area.sum() / (p.L * (hi - lo)))
+
+
+def _cap_below(h, r):
+    """Area of a disk of radius r (centre at 0) below the line at height h."""
+    h = np.clip(h, -r, r)
+    return r * r * (np.arccos(-h / r)) + h * np.sqrt(np.maximum(r * r - h * h, 0.0))
+
+
+def planar_packing(n_grains: int, seed: int = 0, *, cache: bool = True, progress=None,
+                   **params) -> Packing:
+    """The prepared packing for these parameters (see :class:`PackingParams`), from the cache
+    when there is one.  ``progress``: a callable taking a message string (or None)."""
+    p = PackingParams(n_grains=int(n_grains), seed=int(seed), **params)
+    path = cache_dir() / "packings" / f"planar-N{p.n_grains}-s{p.seed}-{p.key()}.npz"
+    if cache and path.exists():
+        try:
+            pk = Packing.load(path)
+            if pk.params == p:
+                return pk
+        except Exception:  # a damaged cache file: rebuild it
+            pass
+    pk = prepare_planar_packing(p, progress=progress)
+    if cache:
+        pk.save(path)
+    return pk
+
+
+def _box(p: PackingParams, radius: np.ndarray):
+    area = float(np.sum(np.pi * radius**2))
+    L = max(6, int(round(math.sqrt(p.aspect * area / p.phi_guess))))
+    return L, area / (p.phi_guess * L)
+
+
+def _lattice(p: PackingParams, rng):
+    d = rng.uniform(1.0 - p.polydispersity, 1.0 + p.polydispersity, p.n_grains)
+    radius = 0.5 * d
+    L, H_est = _box(p, radius)
+    a = (1.0 + p.polydispersity) * 1.02
+    nx = max(1, int(math.floor(L / a)))
+    ax = L / nx
+    ay = ax * math.sqrt(3.0) / 2.0
+    k = np.arange(p.n_grains)
+    row, col = k // nx, k % nx
+    y0 = 0.5 + 0.5 * a + 0.02
+    x = np.stack([(col + 0.5 * (row % 2) + 0.25) * ax, y0 + row * ay], axis=1)
+    x[:, 0] %= L
+    radius = radius[rng.permutation(p.n_grains)]
+    return x, radius, L, H_est
+
+
+def _wall_rows(L: int, y_top: float):
+    xs = np.arange(L) + 0.5
+    bottom = np.stack([xs, np.zeros(L)], axis=1)
+    top = np.stack([xs, np.full(L, y_top)], axis=1)
+    return bottom, top
+
+
+def _touching_height(x, radius, L):
+    """Lowest height of the top wall's centre line at which no wall grain overlaps a grain."""
+    xs = np.arange(L) + 0.5
+    top = x[:, 1] + radius > (x[:, 1] + radius).max() - 2.0
+    x, radius = x[top], radius[top]
+    dx = x[None, :, 0] - xs[:, None]
+    dx -= L * np.round(dx / L)
+    reach = radius[None, :] + 0.5
+    ok = np.abs(dx) < reach
+    h = np.where(ok, x[None, :, 1] + np.sqrt(np.maximum(reach**2 - dx**2, 0.0)), -np.inf)
+    return float(h.max())
+
+
+def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
+    """Run the preparation (no cache).  Deterministic for given parameters."""
+    from granflow.dem import Effects, Engine, Material, Wall, WallMode
+    from granflow.dem import backend
+
+    say = progress or (lambda msg: None)
+    t_start = time.perf_counter()
+    rng = np.random.default_rng(p.seed)
+    x, radius, L, H_est = _lattice(p, rng)
+    N = p.n_grains
+    y_start = x[:, 1].max() + radius.max() + 1.0
+    bottom, top = _wall_rows(L, y_start)
+    X = np.concatenate([x, bottom, top])
+    R = np.concatenate([radius, np.full(2 * L, 0.5)])
+    K = np.concatenate([np.zeros(N, np.int32), np.ones(L, np.int32), np.full(L, 2, np.int32)])
+
+    mat = Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e, mu_surf=p.mu_prep)
+    tc = mat.tau_c()
+    dt = p.dt_over_tauc * tc
+    eff = Effects(friction=True, gravity=True, periodic=(True, False),
+                  walls=(Wall("bottom", mode=WallMode.FIXED),
+                         Wall("top", mode=WallMode.TRANSLATE, servo="translate",
+                              servo_dir=(0.0, 1.0))))
+    # Deterministic regardless of the caller's settings: CPU, float64; the thread count does
+    # not change the trajectory, so keep the current one if Taichi is already on CPU/float64.
+    cur = backend.current()
+    threads = cur[2] if cur is not None and cur[:2] == ("cpu", "float64") else 1
+    eng = Engine(eff, mat, X.shape[0], dt=dt, bounds=((0.0, float(L)), (-1.0, y_start + 2.0)),
+                 precision="float64", arch="cpu", threads=threads,
+                 max_radius=max(0.5, float(radius.max())))
+    v0 = np.zeros_like(X)
+    G = p.sediment_pressure * p.p_wall / (p.phi_guess * H_est)
+    v0[:N] = rng.normal(0.0, 0.1 * math.sqrt(G * H_est), (N, 2))
+    eng.set_state(X, R, K, v=v0)
+    eng.set_gravity((0.0, -G))
+    eng.set_servo(1, 0.0, float(L), 1e300)  # parked: no force on it, it does not move
+    steps_per_unit = max(1, int(round(1.0 / dt)))
+    chunk = 2 * steps_per_unit
+    max_steps = int(p.max_time * steps_per_unit)
+
+    # 2. sedimentation
+    done = 0
+    while True:
+        eng.run(chunk)
+        done += chunk
+        ke = float(eng.kinetic_energy().mean())
+        if os.environ.get("GRANFLOW_PACKING_DEBUG"):
+            say(f"  sediment t={done * dt:.1f} KE/grain={ke:.3g} rebuilds={eng.n_rebuilds}")
+        if ke < p.ke_sediment and done >= 10 * steps_per_unit:
+            break
+        if done >= max_steps:
+            raise RuntimeError(f"packing N={N}: sedimentation did not settle in {p.max_time} "
+                               f"time units (mean KE per grain {ke:.3g})")
+    t_sed = done * dt
+    say(f"packing N={N}: sedimented in {t_sed:.1f} time units (KE/grain {ke:.2g})")
+
+    # 3. top wall on the pile, gravity off, servo to P_wall
+    st = eng.state()
+    xf = st["x"][:N]
+    y_top = _touching_height(xf, radius, L)
+    bottom, top = _wall_rows(L, y_top)
+    X = np.concatenate([xf, bottom, top])
+    V = np.concatenate([st["v"][:N], np.zeros((2 * L, 2))])
+    OM = np.concatenate([st["om"][:N], np.zeros(2 * L)])
+    eng.set_state(X, R, K, v=V, omega=OM)
+    gp_paper = units.g_p(p.kn, factor=p.g_p_factor)
+    gp_fast = min(gp_paper, max(gp_paper / 8.0, 2.0 * dt * p.kn * L))
+    debug = bool(os.environ.get("GRANFLOW_PACKING_DEBUG"))
+    done_relax = 0
+    # "ramp": gravity switched off linearly while the light servo pushes to P_wall (a sudden
+    # switch releases the pile's elastic energy and throws it off the floor); "fast": no
+    # gravity, light servo, until nearly static at P_wall; "paper": the paper's g_p, until
+    # static at P_wall within p_tol.
+    n_ramp = int(round(p.ramp_time * steps_per_unit))
+    sub = max(1, n_ramp // 40)
+    stages = (("ramp", gp_fast, n_ramp, n_ramp, None),
+              ("fast", gp_fast, 3 * chunk, max_steps, 10.0 * p.ke_relax),
+              ("paper", gp_paper, 3 * chunk, max_steps, p.ke_relax))
+    for stage, gp, n_min, n_max, ke_stop in stages:
+        eng.set_servo(1, p.p_wall, float(L), gp)
+        done = 0
+        while True:
+            if stage == "ramp":
+                eng.set_gravity((0.0, -G * max(0.0, 1.0 - done / n_ramp)))
+                n = min(sub, n_ramp - done)
+            else:
+                eng.set_gravity((0.0, 0.0))
+                n = chunk
+            eng.wall_sums(reset=True)
+            eng.run(n)
+            done += n
+            sums = eng.wall_sums(reset=True)
+            wall_p = float(sums["normal"][1]) / sums["steps"] / L
+            ke = float(eng.kinetic_energy().mean())
+            if debug:
+                say(f"  {stage} t={done * dt:.1f} KE/grain={ke:.3g} P={wall_p:.4f} "
+                    f"rebuilds={eng.n_rebuilds}")
+            if done >= n_min and ke_stop is not None and ke < ke_stop \
+                    and abs(wall_p / p.p_wall - 1.0) < p.p_tol:
+                break
+            if done >= n_max:
+                if ke_stop is None:
+                    break
+                raise RuntimeError(f"packing N={N}: relaxation under the servo did not settle "
+                                   f"in {p.max_time} time units (KE/grain {ke:.3g}, wall "
+                                   f"pressure {wall_p:.4g})")
+        done_relax += done
+    st = eng.state()
+    xw = st["x"]
+    y_top_now = float(np.mean(xw[K == 2, 1]))
+    pk = Packing(x=np.ascontiguousarray(xw), radius=R, kind=K, v=st["v"], omega=st["om"],
+                 L=float(L), y_top=y_top_now, params=p)
+    pk.info = {"sediment_time": t_sed, "relax_time": done_relax * dt,
+               "gravity_sediment": G, "g_p_fast": gp_fast, "g_p": gp_paper,
+               "wall_pressure": wall_p, "ke_per_grain": ke, "phi_bulk": pk.phi,
+               "seconds": time.perf_counter() - t_start, "steps": int(eng.step),
+               "python": sys.version.split()[0]}
+    say(f"packing N={N}: relaxed in {done_relax * dt:.1f} time units, phi = {pk.phi:.4f}, "
+        f"wall pressure {wall_p:.4f}, {pk.info['seconds']:.1f} s")
+    return pk
