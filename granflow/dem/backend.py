@@ -37,12 +37,47 @@ def ensure(arch: str = "cpu", precision: str = "float64", threads: int = 0) -> i
               log_level=ti.WARN)
     if arch == "cpu":
         kw["cpu_max_num_threads"] = threads
+    env = _save_fp_env()
     ti.init(**kw)
+    # Fix: ti.init switches the calling thread to flush-to-zero / denormals-are-zero, so after
+    # any DEM run the rest of the process (numpy, scipy, even float("2e-311")) silently
+    # flushed subnormals to 0 (it broke tests/test_spec.py's float round trip in the same
+    # pytest run).  Restore the caller's floating-point environment; Taichi's kernels keep
+    # their own.
+    _restore_fp_env(env)
     if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
         raise RuntimeError(f"Taichi backend {arch!r} is not available on this machine")
     _current = key
     _generation += 1
     return _generation
+
+
+def _libm():
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("m")
+    return ctypes.CDLL(name) if name else None
+
+
+def _save_fp_env():
+    """The C floating-point environment (x86: MXCSR, x87 control) via fegetenv, or None."""
+    try:
+        import ctypes
+
+        libm = _libm()
+        env = ctypes.create_string_buffer(512)  # >= sizeof(fenv_t) on every libc
+        if libm is None or libm.fegetenv(env) != 0:
+            return None
+        return libm, env
+    except (OSError, AttributeError):
+        return None
+
+
+def _restore_fp_env(saved) -> None:
+    if saved is not None:
+        libm, env = saved
+        libm.fesetenv(env)
 
 
 def current() -> tuple | None:

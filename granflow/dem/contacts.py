@@ -17,6 +17,12 @@ shared/notes/paper-notes.md):
 * In 2D the tangent is t = rot90(n); the history is a scalar along t, so "rotating it into the
   current contact frame" (LAMMPS's projection that keeps its magnitude) is the identity.
 * Rotational relative velocity uses the full radii (as LAMMPS does), torques r_i F_t.
+* Velocities: the dashpot uses the predicted v(t + dt) (``vrel``); the tangential increment
+  uses the half-step velocities (``vrel_t``, ``wsum``), i.e. exactly the relative displacement
+  of the contact points over the step's drift.  (Fix: the increment used to take the predicted
+  velocities too, which adds a spurious tangential damping, g_t != 0 in effect: a rolling /
+  rocking disk with e = 1 lost half its energy in 50 tau_c even at dt = 0.01 tau_c, and the
+  loss grew with dt.  tests/test_dem_engine.py checks energy conservation with friction.)
 """
 
 
@@ -34,11 +40,12 @@ def damping_ratio(e: float) -> float:
 
 
 @ti.func
-def hooke_history(n, vrel, wsum, overlap, meff, kn, kt, cdamp, mu, hist, dt,
+def hooke_history(n, vrel, vrel_t, wsum, overlap, meff, kn, kt, cdamp, mu, hist, dt,
                   friction: ti.template()):
     """Force on grain i from grain j and the updated tangential history.
 
-    n: unit vector from i to j; vrel = v_i - v_j; wsum = r_i omega_i + r_j omega_j;
+    n: unit vector from i to j; vrel = v_i - v_j (predicted, for the dashpot); vrel_t and
+    wsum = r_i omega_i + r_j omega_j (half-step, for the tangential increment);
     overlap = r_i + r_j - |x_j - x_i| > 0.  Returns (f_i, F_t, hist_new): the force on i
     (j gets -f_i), the signed tangential force along t (torque on both grains is r F_t), and
     the new history.
@@ -50,7 +57,7 @@ def hooke_history(n, vrel, wsum, overlap, meff, kn, kt, cdamp, mu, hist, dt,
     hnew = hist
     if ti.static(friction):
         t = ti.Vector([-n[1], n[0]])
-        vt = vrel.dot(t) + wsum
+        vt = vrel_t.dot(t) + wsum
         hnew = hist + vt * dt
         ft = -kt * hnew
         cap = mu * ti.abs(fn)

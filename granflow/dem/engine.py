@@ -14,8 +14,10 @@ Design (see shared/notes/prior-art.md for the measurements behind it):
 * Effects (friction, gravity, periodic axes, each wall's motion and servo) are compile-time
   constants: an absent effect is not in the kernel, and a frictionless scene allocates no
   history.
-* Integration: velocity Verlet (kick-drift-kick); the dashpot and the tangential increment
-  use the half-step velocities, as LAMMPS's ``fix nve/sphere`` + ``gran/hooke/history`` do.
+* Integration: velocity Verlet (kick-drift-kick).  The dashpot uses the predicted velocity
+  v(t + dt) = v(t) + dt F(t)/m (more accurate restitution than LAMMPS's half-step velocity);
+  the tangential increment uses the half-step velocities, i.e. the drift's own displacement,
+  as LAMMPS's ``fix nve/sphere`` + ``gran/hooke/history`` do (so g_t = 0 is really zero).
 * Errors (neighbour-list overflow, non-finite values, lost grains, absurd overlaps) are
   raised through a flag checked after every launch, naming the grain and the step.
 
@@ -36,8 +38,9 @@ from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grai
 
 ERR_NONE, ERR_OVERFLOW, ERR_NONFINITE, ERR_LOST, ERR_OVERLAP, ERR_CELLS = range(6)
 ERR_TEXT = {
-    ERR_OVERFLOW: "neighbour list overflow (more than {cap} pairs); raise max_pairs_per_grain",
-    ERR_NONFINITE: "non-finite position or velocity of grain {grain}",
+    ERR_OVERFLOW: "neighbour list overflow at grain {grain} (more than {cap} pairs); "
+                  "raise max_pairs_per_grain",
+    ERR_NONFINITE: "non-finite position, velocity or spin of grain {grain}",
     ERR_LOST: "grain {grain} left the domain bounds",
     ERR_OVERLAP: "overlap of grain {grain} exceeds half its radius (bad packing or dt too large)",
     ERR_CELLS: "cell grid too large for the domain bounds (grain {grain} far outside)",
@@ -102,7 +105,6 @@ class Engine:
         self.v = ti.Vector.field(2, R, N)
         self.om = ti.field(R, N)
         self.vp = ti.Vector.field(2, R, N)    # predicted v(t + dt) for the dashpot
-        self.omp = ti.field(R, N)
         self.f = ti.Vector.field(2, R, N)
         self.tq = ti.field(R, N)
         self.rad = ti.field(R, N)
@@ -141,6 +143,7 @@ class Engine:
         self.n_free = ti.field(ti.i32, ())
         self.steps_done = ti.field(ti.i32, ())
         self.maxd2 = ti.field(R, ())
+        self.pending = ti.field(ti.i32, ())   # a step drifted, waiting for a rebuild
         # contacts
         self.np = ti.field(ti.i32, ())
         self.pi = ti.field(ti.i32, self.cap)
@@ -210,8 +213,13 @@ class Engine:
         self.v.from_numpy(np.zeros((N, 2)) if v is None else np.asarray(v, dtype=float))
         self.om.from_numpy(np.zeros(N) if omega is None else np.asarray(omega, dtype=float))
         self.vp.copy_from(self.v)
-        self.omp.copy_from(self.om)
+        # Fix: a new state starts its walls afresh.  Their displacement, angle, radius change,
+        # servo speed and forces used to carry over from an earlier run of the same engine,
+        # so a reused engine moved its wall grains by the old displacement at the first step.
+        self._reset_walls()
+        self.sum_steps = 0
         self.n_free[None] = n_free
+        self.pending[None] = 0
         self.np[None] = 0
         self.row.fill(0)
         if self.hist is not None:
@@ -230,7 +238,18 @@ class Engine:
     def set_gravity(self, g):
         if not self.effects.gravity:
             raise ValueError("this scene was built without gravity (Effects.gravity = False)")
-        self.gravity[None] = list(map(float, g))
+        g = np.array(list(map(float, g)))
+        if self._have_state:
+            # Fix: the stored forces F(t) feed the next step's first half-kick; they used to
+            # keep the old gravity, so a set_gravity after set_state lost half a step of the
+            # new gravity (x off by g dt t / 2).  Add the change to the free grains' forces.
+            dg = g - self.gravity.to_numpy()
+            if np.any(dg != 0):
+                nf = int(self.n_free[None])
+                f = self.f.to_numpy()
+                f[:nf] += (np.pi * self.rad.to_numpy()[:nf] ** 2)[:, None] * dg
+                self.f.from_numpy(f)
+        self.gravity[None] = list(g)
 
     def set_wall_velocity(self, w: int, vel):
         self._wall(w, (WallMode.TRANSLATE,))
@@ -275,7 +294,8 @@ class Engine:
             if self.maxd2[None] > (0.5 * self.skin_value) ** 2:
                 self._rebuild()
                 self._check()
-            if callback is not None and every and self.step % every == 0:
+            # (k == 0: a step stopped for a rebuild right at a multiple already called back)
+            if callback is not None and every and k > 0 and self.step % every == 0:
                 callback(self)
 
     def _rebuild_and_forces(self):
@@ -296,7 +316,9 @@ class Engine:
         step = int(self.err_step[None])
         self.err[None] = 0
         msg = ERR_TEXT[code].format(grain=grain, cap=self.cap)
-        raise EngineError(f"step {step}: {msg}")
+        # step -1 is the force evaluation of set_state (before the next step)
+        where = f"step {step}" if step >= 0 else f"step {self.step} (initial state)"
+        raise EngineError(f"{where}: {msg}")
 
     # ------------------------------------------------------------------ readout
     def state(self) -> dict:
@@ -314,6 +336,13 @@ class Engine:
 
     def restore(self, st: dict):
         """Continue from :meth:`state` output of an engine of the same scene."""
+        # (fix: a non-finite checkpoint used to run on silently)
+        for k in ("x", "v", "om"):
+            a = np.asarray(st[k], dtype=float).reshape(self.N, -1)
+            bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
+            if bad.size:
+                raise EngineError(f"step {int(st['step'])}: checkpoint has a non-finite "
+                                  f"{k} for grain {bad[0]}")
         for k in ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
                   "w_force", "w_torque"):
             getattr(self, k).from_numpy(np.asarray(st[k]))
@@ -327,6 +356,7 @@ class Engine:
         self.pi.from_numpy(pi)
         self.pj.from_numpy(pj)
         self.np[None] = n
+        self.pending[None] = 0
         self.row.from_numpy(np.asarray(st["row"], dtype=np.int32))
         if self.hist is not None:
             h = np.zeros(self.cap)
@@ -398,15 +428,21 @@ class Engine:
     @ti.func
     def _kick_drift(self, dt):
         m2 = 0.0 * dt
+        tot = 0.0 * dt
         for i in range(self.n_free[None]):
             self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
             self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
             self.vp[i] = self.v[i] + 0.5 * dt * self.inv_m[i] * self.f[i]
-            self.omp[i] = self.om[i] + 0.5 * dt * self.inv_I[i] * self.tq[i]
             step = self.v[i] * dt
             self.x[i] = self._wrap_pos(self.x[i] + step)
             self.dsp[i] += step
             m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
+            tot += self.dsp[i].dot(self.dsp[i])
+        # Fix: ti.max drops NaN, so a grain that went non-finite mid-run never triggered the
+        # rebuild whose checks report it (the run went on silently with NaNs).  The plain sum
+        # propagates NaN / inf; force the rebuild then (it names the grain).
+        if ti.math.isnan(tot) or ti.math.isinf(tot):
+            m2 = ti.cast(1e30, self.real)
         return m2
 
     @ti.func
@@ -439,7 +475,6 @@ class Engine:
                     self.v[i] = vel
                     self.om[i] = spin
                     self.vp[i] = vel
-                    self.omp[i] = spin
                     d = self._min_image(self.x[i] - old)
                     self.dsp[i] += d
                     m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
@@ -471,17 +506,17 @@ class Engine:
 
     @ti.func
     def _forces(self, kn, kt, cdamp, mu, hdt, step):
-        g = self.gravity[None]
         for i in range(self.N):
             self.f[i] = ti.Vector([0.0, 0.0], dt=self.real)
-            if ti.static(self.effects.gravity):
+            if ti.static(self.effects.gravity):  # (the field is not even read without gravity)
                 if self.kind[i] == 0:
-                    self.f[i] = g / self.inv_m[i]
+                    self.f[i] = self.gravity[None] / self.inv_m[i]
             self.tq[i] = 0.0
-        for w in range(self.W):
-            self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
-            self.w_torque[w] = 0.0
-            self.w_fn[w] = 0.0
+        if ti.static(self.effects.n_walls > 0):  # (fix: was compiled in without walls too)
+            for w in range(self.W):
+                self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
+                self.w_torque[w] = 0.0
+                self.w_fn[w] = 0.0
         for p in range(self.np[None]):
             i = self.pi[p]
             j = self.pj[p]
@@ -496,12 +531,14 @@ class Engine:
                     self._fail(ERR_OVERLAP, i, step)
                 meff = 1.0 / (self.inv_m[i] + self.inv_m[j])
                 vrel = self.vp[i] - self.vp[j]
-                wsum = self.rad[i] * self.omp[i] + self.rad[j] * self.omp[j]
+                # half-step velocities for the tangential increment (see contacts.py)
+                vrel_t = self.v[i] - self.v[j]
+                wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
                 h = ti.cast(0.0, self.real)
                 if ti.static(self.effects.friction):
                     h = self.hist[p]
-                fi, ft, hnew = hooke_history(n, vrel, wsum, overlap, meff, kn, kt, cdamp, mu,
-                                             h, hdt, self.effects.friction)
+                fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, meff, kn, kt,
+                                             cdamp, mu, h, hdt, self.effects.friction)
                 if ti.static(self.effects.friction):
                     self.hist[p] = hnew
                 self.f[i] += fi
@@ -517,10 +554,13 @@ class Engine:
                 if ti.static(self.effects.friction):
                     self.hist[p] = 0.0
         if ti.static(self.effects.n_walls > 0):
-            for w in range(self.effects.n_walls):
-                self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
-                self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
-                self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
+            # (fix: step -1 is set_state's force evaluation, not a step: it used to add one
+            # term more to the sums than wall_sums()["steps"] counts)
+            if step >= 0:
+                for w in range(self.effects.n_walls):
+                    self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
+                    self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
+                    self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
 
     @ti.func
     def _on_wall(self, i, force, torque):
@@ -550,16 +590,42 @@ class Engine:
             lim = (0.5 * self.skin_value) ** 2
             s = 0
             while s < nmax:
-                m1 = self._kick_drift(dt)
-                m2 = self._move_walls(dt)
+                # Fix: the list must be rebuilt *before* the forces of a step whose drift took
+                # a grain past skin/2 (it used to be rebuilt after them, so a pair that closed
+                # the skin in that step was missed: a contact force silently absent for one
+                # step).  Such a step stops after its drift with ``pending`` set; the host
+                # rebuilds and the next launch finishes it (forces, kick).
+                if self.pending[None] == 0:
+                    m1 = self._kick_drift(dt)
+                    m2 = self._move_walls(dt)
+                    self.maxd2[None] = ti.max(m1, m2)
+                    if self.maxd2[None] > lim:
+                        self.pending[None] = 1
+                        break
+                self.pending[None] = 0
                 self._forces(kn, kt, cdamp, mu, dt, step0 + s)
                 self._kick(dt)
                 s += 1
-                self.maxd2[None] = ti.max(m1, m2)
-                if self.maxd2[None] > lim or self.err[None] != 0:
+                if self.err[None] != 0:
                     break
             self.steps_done[None] = s
         return self.steps_done[None]
+
+    @ti.kernel
+    def _reset_walls(self):
+        for _ in range(1):
+            for w in range(self.W):
+                z = ti.Vector([0.0, 0.0], dt=self.real)
+                self.w_disp[w] = z
+                self.w_force[w] = z
+                self.w_phi[w] = 0.0
+                self.w_dR[w] = 0.0
+                self.w_sv[w] = 0.0
+                self.w_fn[w] = 0.0
+                self.w_torque[w] = 0.0
+                self.w_fsum[w] = ti.Vector([0.0, 0.0], dt=ti.f64)
+                self.w_tsum[w] = 0.0
+                self.w_fnsum[w] = 0.0
 
     @ti.kernel
     def _forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
@@ -623,8 +689,9 @@ class Engine:
                     self._fail(ERR_NONFINITE, i, step)
                     ok = 0
                 vv = self.v[i]
+                w = self.om[i]   # (fix: the spin was not checked)
                 if ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) or ti.math.isinf(vv[0]) \
-                        or ti.math.isinf(vv[1]):
+                        or ti.math.isinf(vv[1]) or ti.math.isnan(w) or ti.math.isinf(w):
                     self._fail(ERR_NONFINITE, i, step)
                     ok = 0
             if ok == 1:
@@ -647,6 +714,7 @@ class Engine:
                     self.cell_count[c] += 1
                 skin = ti.cast(self.skin_value, self.real)
                 npairs = 0
+                ovf = self.N   # first grain whose row did not fit
                 for i in range(self.N):
                     self.row[i] = npairs
                     c = self.grain_cell[i]
@@ -675,6 +743,8 @@ class Engine:
                                         d = self._min_image(self.x[j] - self.x[i])
                                         rc = self.rad[i] + self.rad[j] + skin
                                         if d.dot(d) < rc * rc:
+                                            if npairs == self.cap:
+                                                ovf = ti.min(ovf, i)  # fix: name the grain
                                             if npairs < self.cap:
                                                 self.pi[npairs] = i
                                                 self.pj[npairs] = j
@@ -689,7 +759,7 @@ class Engine:
                                             npairs += 1
                 self.row[self.N] = ti.min(npairs, self.cap)
                 if npairs > self.cap:
-                    self._fail(ERR_OVERFLOW, 0, step)
+                    self._fail(ERR_OVERFLOW, ovf, step)
                     npairs = self.cap
                 self.np[None] = npairs
                 for i in range(self.N):
