@@ -451,3 +451,32 @@ def test_taichi_init_leaves_the_process_floats_alone():
     four_grains().set_state(X4, R4, K4)
     tiny = float("2.225073858507e-311")
     assert tiny > 0 and tiny * 1.0 == tiny and np.float64(5e-324) / 1.0 > 0
+
+
+def test_acquire_reuses_the_compiled_engine_and_stays_bitwise_exact():
+    """Engine.acquire pools compiled engines by shape; a reused engine (after a different
+    material, dt and state) reproduces a fresh engine's trajectory bit for bit."""
+    from granflow.dem import Effects, Engine, Material
+
+    from dem_helpers import random_gas, state_hash
+
+    L = 9.0
+    eff = Effects(friction=True, periodic=(True, True))
+    rng = np.random.default_rng(11)
+    x, r = random_gas(30, L, rng)
+    v = rng.normal(size=(len(x), 2))
+    mat = Material(kn=1e4, e=0.5, mu_surf=0.3)
+    dt = 0.05 * mat.tau_c()
+    kw = dict(dt=dt, bounds=((0, L), (0, L)), max_radius=0.6)
+    a = Engine.acquire(eff, Material(kn=3e4, e=0.9), len(x), **{**kw, "dt": 2 * dt})
+    a.set_state(*random_gas(30, L, np.random.default_rng(5)), np.zeros(len(x), int))
+    a.run(300)
+    b = Engine.acquire(eff, mat, len(x), **kw)
+    assert b is a and b.step == 0
+    b.set_state(x, r, np.zeros(len(x), int), v=v)
+    b.run(500)
+    fresh = Engine(eff, mat, len(x), **kw)
+    fresh.set_state(x, r, np.zeros(len(x), int), v=v)
+    fresh.run(500)
+    assert state_hash(b) == state_hash(fresh)
+    assert Engine.acquire(eff, mat, len(x) + 1, **kw) is not a     # another shape compiles

@@ -5,7 +5,10 @@ Design (see shared/notes/prior-art.md for the measurements behind it):
 * One kernel launch advances many steps: every step until the Verlet list must be rebuilt
   (largest displacement since the build > skin/2) or the requested count is reached.  Per-step
   launches cost 70-100 us each on this CPU backend, more than the work of a small system.
-* The time loop runs serially (one worker thread).  Forces are accumulated in a fixed pair
+* The time loop runs serially (one worker thread): the kernel's top level is a ``while`` over
+  steps and every loop inside is ``ti.loop_config(serialize=True)``.  (Wrapping the loop in
+  ``for _ in range(1):`` instead made every nested loop 10-20x slower in Taichi 1.7.4 on the
+  CPU: 59 ns per grain-step for integration alone; see docs/performance.md.)  Forces are accumulated in a fixed pair
   order, so a trajectory is bitwise identical whatever the thread count, no floating-point
   atomics feed back into the dynamics, and a restart from a checkpoint continues exactly.
   Sweeps use the cores by running one engine per sweep point.
@@ -45,6 +48,10 @@ ERR_TEXT = {
     ERR_OVERLAP: "overlap of grain {grain} exceeds half its radius (bad packing or dt too large)",
     ERR_CELLS: "cell grid too large for the domain bounds (grain {grain} far outside)",
 }
+
+
+#: compiled engines by shape, for :meth:`Engine.acquire`
+_POOL: dict = {}
 
 
 class EngineError(RuntimeError):
@@ -184,6 +191,62 @@ class Engine:
         self._mode = tuple(MODE_CODE[w.mode] for w in effects.walls)
         self._servo = tuple(SERVO_CODE[w.servo] for w in effects.walls)
         self._walls_move = effects.any_servo or any(m != 0 for m in self._mode)
+
+    # ------------------------------------------------------------------ reuse
+    @classmethod
+    def acquire(cls, effects: Effects, material: Material, n_grains: int, *, dt: float, bounds,
+                skin: float = 0.2, max_pairs_per_grain: int = 12, precision: str = "float64",
+                arch: str = "cpu", threads: int = 1, max_radius: float = 0.6) -> "Engine":
+        """An engine for this scene, reusing an already compiled one of the same shape.
+
+        Taichi compiles a data-oriented kernel per instance (2-5 s here), so a sweep that
+        builds a new Engine per point would recompile every time.  Engines are pooled by
+        everything that is baked into their kernels or allocations (effects, grain count,
+        pair capacity, skin, maximum radius, precision, backend); material, dt and domain
+        bounds are runtime values, reset here.  The caller then calls ``set_state``; the
+        reused engine's trajectory is bitwise that of a fresh one (tests/test_dem_engine.py).
+        """
+        gen = backend.ensure(arch, precision, threads)
+        key = (effects, int(n_grains), int(max_pairs_per_grain), float(skin), float(max_radius),
+               precision, arch, int(threads))
+        eng = _POOL.get(key)
+        if eng is not None and eng.gen == gen and eng._cells_for(bounds) <= eng.max_cells:
+            eng.reconfigure(material, dt=dt, bounds=bounds)
+            return eng
+        eng = cls(effects, material, n_grains, dt=dt, bounds=bounds, skin=skin,
+                  max_pairs_per_grain=max_pairs_per_grain, precision=precision, arch=arch,
+                  threads=threads, max_radius=max_radius)
+        _POOL[key] = eng
+        return eng
+
+    def _cells_for(self, bounds) -> int:
+        (xlo, xhi), (ylo, yhi) = bounds
+        cs = self.cell_size
+        return (int(math.floor((xhi - xlo) / cs)) + 2) * (int(math.floor((yhi - ylo) / cs)) + 2)
+
+    def reconfigure(self, material: Material, *, dt: float, bounds):
+        """New material, time step and bounds for a pooled engine (before ``set_state``)."""
+        (xlo, xhi), (ylo, yhi) = bounds
+        b = ((float(xlo), float(xhi)), (float(ylo), float(yhi)))
+        for axis, (lo, hi) in enumerate(b):
+            if self.effects.periodic[axis] and math.floor((hi - lo) / self.cell_size) < 3:
+                raise ValueError(f"periodic length {hi - lo} along axis {axis} is shorter than "
+                                 f"3 cells of {self.cell_size} (2 max radius + skin)")
+        if self._cells_for(b) > self.max_cells:
+            raise ValueError("bounds need more cells than this engine allocated")
+        self.material = material
+        self._kn, self._kt = material.kn, material.kt
+        self._cdamp = damping_ratio(material.e)
+        self._mu = material.mu_surf
+        self.set_dt(dt)
+        self.bounds = b
+        self.box[None] = [b[0][1] - b[0][0], b[1][1] - b[1][0]]
+        self.lo[None] = [b[0][0], b[1][0]]
+        self.hi[None] = [b[0][1], b[1][1]]
+        self.step = 0
+        self.n_rebuilds = 0
+        self.sum_steps = 0
+        self._have_state = False
 
     # ------------------------------------------------------------------ host API
     def set_state(self, x, radius, kind, v=None, omega=None):
@@ -429,6 +492,7 @@ class Engine:
     def _kick_drift(self, dt):
         m2 = 0.0 * dt
         tot = 0.0 * dt
+        ti.loop_config(serialize=True)
         for i in range(self.n_free[None]):
             self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
             self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
@@ -447,6 +511,7 @@ class Engine:
 
     @ti.func
     def _kick(self, dt):
+        ti.loop_config(serialize=True)
         for i in range(self.n_free[None]):
             self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
             self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
@@ -467,6 +532,7 @@ class Engine:
                 if ti.static(self._mode[w] == 2):
                     self.w_phi[w] += self.w_omega[w] * dt
             if ti.static(self._walls_move):
+                ti.loop_config(serialize=True)
                 for i in range(self.n_free[None], self.N):
                     w = self.kind[i] - 1
                     old = self.x[i]
@@ -506,6 +572,7 @@ class Engine:
 
     @ti.func
     def _forces(self, kn, kt, cdamp, mu, hdt, step):
+        ti.loop_config(serialize=True)
         for i in range(self.N):
             self.f[i] = ti.Vector([0.0, 0.0], dt=self.real)
             if ti.static(self.effects.gravity):  # (the field is not even read without gravity)
@@ -513,10 +580,12 @@ class Engine:
                     self.f[i] = self.gravity[None] / self.inv_m[i]
             self.tq[i] = 0.0
         if ti.static(self.effects.n_walls > 0):  # (fix: was compiled in without walls too)
+            ti.loop_config(serialize=True)
             for w in range(self.W):
                 self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
                 self.w_torque[w] = 0.0
                 self.w_fn[w] = 0.0
+        ti.loop_config(serialize=True)
         for p in range(self.np[None]):
             i = self.pi[p]
             j = self.pj[p]
@@ -557,6 +626,7 @@ class Engine:
             # (fix: step -1 is set_state's force evaluation, not a step: it used to add one
             # term more to the sums than wall_sums()["steps"] counts)
             if step >= 0:
+                ti.loop_config(serialize=True)
                 for w in range(self.effects.n_walls):
                     self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
                     self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
@@ -585,30 +655,29 @@ class Engine:
     @ti.kernel
     def _advance(self, nmax: ti.i32, step0: ti.i64, kn: ti.f64, kt: ti.f64, cdamp: ti.f64,
                  mu: ti.f64) -> ti.i32:
-        for _ in range(1):  # one serial worker: fixed summation order, bitwise reproducible
-            dt = self.dt[None]
-            lim = (0.5 * self.skin_value) ** 2
-            s = 0
-            while s < nmax:
-                # Fix: the list must be rebuilt *before* the forces of a step whose drift took
-                # a grain past skin/2 (it used to be rebuilt after them, so a pair that closed
-                # the skin in that step was missed: a contact force silently absent for one
-                # step).  Such a step stops after its drift with ``pending`` set; the host
-                # rebuilds and the next launch finishes it (forces, kick).
-                if self.pending[None] == 0:
-                    m1 = self._kick_drift(dt)
-                    m2 = self._move_walls(dt)
-                    self.maxd2[None] = ti.max(m1, m2)
-                    if self.maxd2[None] > lim:
-                        self.pending[None] = 1
-                        break
-                self.pending[None] = 0
-                self._forces(kn, kt, cdamp, mu, dt, step0 + s)
-                self._kick(dt)
-                s += 1
-                if self.err[None] != 0:
+        dt = self.dt[None]
+        lim = (0.5 * self.skin_value) ** 2
+        s = 0
+        while s < nmax:
+            # Fix: the list must be rebuilt *before* the forces of a step whose drift took
+            # a grain past skin/2 (it used to be rebuilt after them, so a pair that closed
+            # the skin in that step was missed: a contact force silently absent for one
+            # step).  Such a step stops after its drift with ``pending`` set; the host
+            # rebuilds and the next launch finishes it (forces, kick).
+            if self.pending[None] == 0:
+                m1 = self._kick_drift(dt)
+                m2 = self._move_walls(dt)
+                self.maxd2[None] = ti.max(m1, m2)
+                if self.maxd2[None] > lim:
+                    self.pending[None] = 1
                     break
-            self.steps_done[None] = s
+            self.pending[None] = 0
+            self._forces(kn, kt, cdamp, mu, dt, step0 + s)
+            self._kick(dt)
+            s += 1
+            if self.err[None] != 0:
+                break
+        self.steps_done[None] = s
         return self.steps_done[None]
 
     @ti.kernel
