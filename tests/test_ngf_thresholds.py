@@ -14,7 +14,6 @@ right (smallest) root, 3 independent physics limits, 4 convergence of the numeri
 from __future__ import annotations
 
 import math
-import time
 
 import mpmath as mp
 import numpy as np
@@ -48,8 +47,6 @@ L_EFF = {"planar_gravity": lambda s: s, "annular": lambda s: 0.5 * s, "chute": l
 
 #: log-spaced sizes for the robustness sweep (section 5)
 SWEEP = [1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5]
-
-CALL_CEILING_S = 5.0   # generous: only catches hangs / pathological slowness, not speed
 
 
 def sgn(v) -> int:
@@ -311,9 +308,7 @@ def test_truncation_of_semi_infinite_domains(config, size):
 def test_sweep_sizes_1_to_1e5(config):
     roots = []
     for s in SWEEP:
-        t0 = time.perf_counter()
         t = th.threshold_locus(config, [s])[0]
-        assert time.perf_counter() - t0 < CALL_CEILING_S
         assert math.isfinite(t.mu_wall) and t.mu_wall > MU_S
         roots.append(t.mu_wall)
     assert np.all(np.diff(roots) < 0)

@@ -18,6 +18,12 @@ EQ = {"inclined": "(8)", "planar_gravity": "(12)", "annular": "(16)", "chute": "
 X_LABEL = {"planar_gravity": r"$z/d$", "annular": r"$(r-R)/d$", "chute": r"$x/d$"}
 
 
+def _save(fig, path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def plot_locus(ngf: dict, path) -> None:
     """Flow-threshold locus: size against mu_wall, flowing to the right (Figs. 2c, 3c, 4b)."""
     c = ngf["config"]
@@ -35,9 +41,7 @@ def plot_locus(ngf: dict, path) -> None:
     ax.text(0.97, 0.5, "flow", transform=ax.transAxes, ha="right", color="0.4")
     ax.text(0.03, 0.03, "no flow", transform=ax.transAxes, ha="left", va="bottom", color="0.4")
     ax.legend(loc="upper right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_flowcurves(ngf: dict, path) -> None:
@@ -56,9 +60,7 @@ def plot_flowcurves(ngf: dict, path) -> None:
     ax.set_title(f"NGF flow curves (2)+(3), {c}\n(dashed: analytic threshold {EQ[c]})",
                  fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_profiles(ngf: dict, path) -> None:
@@ -79,9 +81,7 @@ def plot_profiles(ngf: dict, path) -> None:
     ax.set_title(rf"NGF steady profiles at $\tilde v_{{\rm wall}}$ = {ngf['profile_v_tilde']:g}, {c}",
                  fontsize=9)
     ax.legend(fontsize=8, loc="lower left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_mu_I(ngf: dict, path) -> None:
@@ -95,9 +95,7 @@ def plot_mu_I(ngf: dict, path) -> None:
     ax.set_xlabel(r"$I$")
     ax.set_ylabel(r"$\mu$")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def plot_fig5(loci: dict, path) -> None:
@@ -112,9 +110,7 @@ def plot_fig5(loci: dict, path) -> None:
     ax.set_ylim(0, 100)
     ax.set_title("NGF flow thresholds (Fig. 5)", fontsize=10)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def ngf_figures(ngf: dict) -> list:
