@@ -57,7 +57,7 @@ def test_energy_conserved_over_many_collisions_at_second_order():
             rms.append(np.sqrt(np.mean(dE**2)))
         rms_all.append(rms)
     slope = np.polyfit(np.log(cs), np.mean(np.log(rms_all), axis=0), 1)[0]
-    assert 1.6 < slope < 2.6, (slope, rms_all)
+    assert slope > 1.6 and slope < 2.6, (slope, rms_all)
 
 
 def groove_engine(dt_frac):

@@ -97,7 +97,7 @@ def test_grid_convergence_second_order(config, size, mu_wall):
     pb = cell_problem(config, size)
     v = [st.solve_steady(pb, mu_wall, grid_spacing=h).v_tilde for h in (0.04, 0.02, 0.01)]
     order = math.log2((v[0] - v[1]) / (v[1] - v[2]))
-    assert 1.8 < order < 2.2, (v, order)
+    assert order > 1.8 and order < 2.2, (v, order)
     assert abs(v[2] - v[1]) < 1e-5 * v[2]
 
 

@@ -277,8 +277,9 @@ def test_numerical_convergence_order(config, size):
     hs = (0.2, 0.1, 0.05)
     plain = [growth_rate(p, r, h=h, richardson=False) for h in hs]
     order = math.log2((plain[0] - plain[1]) / (plain[1] - plain[2]))
-    assert 1.9 < order < 2.1
-    assert 1.9 < math.log2(plain[1] / plain[2]) < 2.1
+    assert order > 1.9 and order < 2.1
+    ratio_order = math.log2(plain[1] / plain[2])
+    assert ratio_order > 1.9 and ratio_order < 2.1
     rich = [growth_rate(p, r, h=h) for h in hs[:2]]
     for h_, pl, ri in zip(hs, plain, rich):
         assert abs(ri) < 1e-2 * abs(pl)                # Richardson removes the h^2 term

@@ -170,8 +170,6 @@ class Engine:
         self.cell_start = ti.field(ti.i32, self.max_cells + 1)
         self.cell_grains = ti.field(ti.i32, N)
         self.grain_cell = ti.field(ti.i32, N)
-        self.ncell = ti.Vector.field(2, ti.i32, ())
-        self.corigin = ti.Vector.field(2, R, ())
         # host-side bookkeeping
         self.step = 0
         self.n_rebuilds = 0
@@ -738,7 +736,6 @@ class Engine:
             for a in ti.static(range(2)):
                 if ti.static(not self.effects.periodic[a]):
                     csz[a] = cs
-            self.ncell[None] = nc
             ncells = nc[0] * nc[1]
             ok = 1
             if ncells > self.max_cells:

@@ -6,7 +6,6 @@ drawn from those results by :mod:`granflow.plots.ngf`.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -136,6 +135,3 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
     out["seconds"] = time.perf_counter() - t0
     return out, tables
 
-
-def finite(x) -> bool:
-    return x is not None and math.isfinite(x)
