@@ -1,7 +1,9 @@
 """The ``granflow`` command: parse, call, print (nothing physical lives here).
 
     granflow check SPEC [--profile NAME]
-    granflow run SPEC [--profile NAME] [--out DIR]
+    granflow run SPEC [--profile NAME] [--out DIR] [--resume] [--workers N] [--scheduler ADDR]
+    granflow info STORE
+    granflow render STORE [--point P] [--frame N] [--movie] [--out PATH]
     granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
     granflow ngf flowcurve CONFIG --size S --mu-wall M [M ...] [--json]
     granflow ngf plot --out DIR
@@ -45,22 +47,94 @@ def _cmd_check(args) -> int:
 def _cmd_run(args) -> int:
     from granflow.plots.ngf import ngf_figures
     from granflow.runner import default_run_dir, run_ngf, write_run
+    from granflow.runner.dem_job import attach_ngf, figures, report, run_dem
     from granflow.spec import format_spec
 
     spec = _load(args)
     out = Path(args.out) if args.out else default_run_dir(spec)
+    t0 = time.perf_counter()
     _progress(f"run {spec.experiment.name} ({spec.experiment.config}"
               f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
-    _progress("DEM: not part of this release (engine lands with the DEM issues); NGF only")
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
     ngf, tables = run_ngf(spec, progress=_progress)
     results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
                "profile": spec.profile, "spec": spec.to_dict(), "ngf": ngf,
                "software": _versions()}
     figs = ngf_figures(ngf) if spec.output.figures else []
+    if not args.ngf_only:
+        ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile}
+        dem, _ = run_dem(spec, ref, out, resume=args.resume, workers=args.workers,
+                         scheduler=args.scheduler, say=_progress)
+        attach_ngf(dem, ngf)
+        results.update(dem)
+        tables["points"] = [{k: v for k, v in p.items() if not isinstance(v, (list, dict))}
+                            for p in dem["points"]]
+        if "mu_I" in dem:
+            tables["mu_I"] = dem["mu_I"]
+        if "thresholds" in dem:
+            tables["thresholds"] = [{k: v for k, v in t.items() if not isinstance(v, list)}
+                                    for t in dem["thresholds"]]
+        if spec.output.figures:
+            figs += figures(spec, dem, ngf if spec.experiment.config != "planar_shear" else None)
     write_run(out, results, tables, figs)
+    if not args.ngf_only:
+        (out / "report.md").write_text(report(spec, results, time.perf_counter() - t0))
     (out / "spec.resolved.toml").write_text(format_spec(spec))
     _summary(ngf)
-    _progress(f"done in {ngf['seconds']:.1f} s: {out}/results.json")
+    _progress(f"done in {time.perf_counter() - t0:.1f} s: {out}/results.json")
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from granflow.store.info import describe
+
+    if not Path(args.store).exists():
+        raise UsageError(f"no such run store: {args.store}")
+    print(describe(args.store))
+    return 0
+
+
+def _cmd_render(args) -> int:
+    import numpy as np
+
+    from granflow.plots.snapshot import render_movie, render_snapshot
+    from granflow.store import RunStore
+
+    if not Path(args.store).exists():
+        raise UsageError(f"no such run store: {args.store}")
+    st = RunStore.open(args.store)
+    points = st.points()
+    if not points:
+        raise UsageError(f"{args.store} has no points yet")
+    pid = args.point or points[0]
+    if pid not in points:
+        raise UsageError(f"no point {pid!r} in {args.store}; it has: {', '.join(points)}")
+    pt = st.point(pid)
+    n = pt.n_snapshots
+    if n == 0:
+        raise UsageError(f"point {pid!r} has no snapshots yet")
+    box = tuple(map(tuple, pt.read_field("box")))
+    periodic = tuple(bool(p) for p in pt.read_field("periodic"))
+    first = pt.read_snapshot(0)
+    kw = dict(radius=first["radius"], kind=first["kind"], box=box, periodic=periodic)
+    stem = Path(args.store).resolve().parent / f"{pid}"
+    if args.movie:
+        out = Path(args.out) if args.out else stem.with_name(stem.name + ".gif")
+        frames = ({"x": f["x"], "v": f["v"], "t": float(f["time"]) if "time" in f
+                   else float(f.get("t", 0.0))}
+                  for f in (pt.read_snapshot(k) for k in range(n)))
+        render_movie(frames, out, fps=args.fps, title=f"{pid}", **kw)
+    else:
+        k = args.frame if args.frame is not None else n - 1
+        if not -n <= k < n:
+            raise UsageError(f"--frame {k} out of range: point {pid!r} has {n} snapshots")
+        f = pt.read_snapshot(k)
+        t = float(np.asarray(f.get("t", f.get("time", 0.0))))
+        out = Path(args.out) if args.out else stem.with_name(f"{stem.name}-frame{k % n}.png")
+        render_snapshot(f["x"], f["radius"], f["kind"], f["v"], title=f"{pid}, t = {t:.1f}",
+                        path=out, **{k2: kw[k2] for k2 in ("box", "periodic")})
+    print(out)
     return 0
 
 
@@ -212,11 +286,31 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--profile", default=None, help="apply [profiles.NAME] overrides")
     c.set_defaults(func=_cmd_check)
 
-    r = sub.add_parser("run", help="run an experiment spec (NGF part until the DEM lands)")
+    r = sub.add_parser("run", help="run an experiment spec: DEM sweep, thresholds, NGF, figures")
     r.add_argument("spec")
     r.add_argument("--profile", default=None, help="apply [profiles.NAME] overrides")
     r.add_argument("--out", default=None, help="run folder (default: runs/<name>[-<profile>])")
+    r.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from its store's checkpoints")
+    r.add_argument("--workers", type=int, default=1,
+                   help="local worker processes running points in parallel (default 1)")
+    r.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address tcp://HOST:PORT (docs/cluster.md)")
+    r.add_argument("--ngf-only", action="store_true", help="skip the DEM sweep")
     r.set_defaults(func=_cmd_run)
+
+    i = sub.add_parser("info", help="what a run store holds, and its compression ratio")
+    i.add_argument("store")
+    i.set_defaults(func=_cmd_info)
+
+    rd = sub.add_parser("render", help="draw a stored snapshot as the paper's panels (a) do")
+    rd.add_argument("store")
+    rd.add_argument("--point", default=None, help="point id (default: the first)")
+    rd.add_argument("--frame", type=int, default=None, help="snapshot index (default: last)")
+    rd.add_argument("--movie", action="store_true", help="an animation of all snapshots")
+    rd.add_argument("--fps", type=float, default=10.0)
+    rd.add_argument("--out", default=None, help="PNG, or GIF/MP4 with --movie")
+    rd.set_defaults(func=_cmd_render)
 
     n = sub.add_parser("ngf", help="nonlocal granular fluidity model (sections 3-4)")
     nsub = n.add_subparsers(dest="ngf_command", required=True)

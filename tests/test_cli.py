@@ -89,7 +89,8 @@ def test_plot_writes_fig5_png(tmp_path):
 
 def test_run_annular_quick_writes_results(tmp_path):
     out = tmp_path / "run"
-    r = gf("run", ROOT / "experiments/annular.toml", "--profile", "quick", "--out", out)
+    r = gf("run", ROOT / "experiments/annular.toml", "--profile", "quick", "--out", out,
+           "--ngf-only")
     assert r.returncode == 0, r.stderr
     res = json.loads((out / "results.json").read_text())
     ngf = res["ngf"]
@@ -118,7 +119,7 @@ def test_run_annular_quick_writes_results(tmp_path):
 
 def test_run_planar_shear_is_local_rheology(tmp_path):
     r = gf("run", ROOT / "experiments/planar_shear.toml", "--profile", "quick", "--out",
-           tmp_path / "ps")
+           tmp_path / "ps", "--ngf-only")
     assert r.returncode == 0, r.stderr
     ngf = json.loads((tmp_path / "ps/results.json").read_text())["ngf"]
     assert all(t["mu_wall"] == ngf["mu_s"] for t in ngf["thresholds"])

@@ -434,7 +434,9 @@ def test_cli_check_prints_resolved_toml():
     assert data["geometry"]["outer_radius_over_R"] == [4.0, 2.0, 2.0, 2.0]
     assert data["ngf"]["A"] == 0.9 and "profiles" not in data
     r = _cli("experiments/annular.toml", "--profile", "quick")
-    assert r.returncode == 0 and tomllib.loads(r.stdout)["geometry"]["sizes"] == [11.0, 26.0]
+    quick = tomllib.loads(r.stdout)
+    assert r.returncode == 0 and quick["geometry"]["sizes"] == [6.0, 11.0]
+    assert quick["run"]["dt_over_tau_c"] == 0.1
 
 
 @pytest.mark.parametrize(

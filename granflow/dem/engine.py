@@ -463,6 +463,45 @@ class Engine:
             out["hist"] = self.hist.to_numpy()[:n]
         return out
 
+    def pair_forces(self) -> dict:
+        """The contact forces of the last force evaluation, pair by pair (numpy readout).
+
+        Returns ``pairs`` (n, 2) and ``force`` (n, 2) = f_ij, the force on i from j, for the
+        pairs in contact -- what the per-grain stress of Appendix A
+        (:func:`granflow.measure.grain_stress`) needs.  The force is recomputed from the
+        state the last step used (positions, the predicted velocities of the dashpot, the
+        capped tangential history), so it equals the
+        force of :func:`~granflow.dem.contacts.hooke_history` to round-off
+        (tests/test_measure_scene.py compares the sums per grain with the engine's forces).
+        """
+        n = int(self.np[None])
+        pi = self.pi.to_numpy()[:n]
+        pj = self.pj.to_numpy()[:n]
+        x = self.x.to_numpy().astype(float)
+        vp = self.vp.to_numpy().astype(float)
+        rad = self.rad.to_numpy().astype(float)
+        inv_m = self.inv_m.to_numpy().astype(float)
+        d = x[pj] - x[pi]
+        for a in range(2):
+            if self.effects.periodic[a]:
+                L = self.bounds[a][1] - self.bounds[a][0]
+                d[:, a] -= L * np.round(d[:, a] / L)
+        r = np.sqrt(np.sum(d * d, axis=1))
+        rsum = rad[pi] + rad[pj]
+        touch = r < rsum
+        pi, pj, d, r, rsum = pi[touch], pj[touch], d[touch], r[touch], rsum[touch]
+        nrm = d / r[:, None]
+        overlap = rsum - r
+        meff = 1.0 / (inv_m[pi] + inv_m[pj])
+        vn = np.sum((vp[pi] - vp[pj]) * nrm, axis=1)
+        fn = self._kn * overlap + self._cdamp * np.sqrt(meff * self._kn) * vn
+        f = -fn[:, None] * nrm
+        if self.hist is not None:
+            h = self.hist.to_numpy()[:n][touch].astype(float)
+            t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
+            f += (-self._kt * h)[:, None] * t
+        return {"pairs": np.stack([pi, pj], axis=1), "force": f}
+
     # ------------------------------------------------------------------ kernels
     @ti.func
     def _min_image(self, d):

@@ -120,3 +120,52 @@ def polar_components(x, vectors=None, tensors=None, centre=(0.0, 0.0)):
         stt = np.einsum("ia,iab,ib->i", et, s, et)
         out.append(np.stack([srr, srt, stt], axis=1))
     return out[0] if len(out) == 1 else tuple(out)
+
+
+def profile_sums(z0: float, dz: float, n_lines: int, coord, r, values, *,
+                 circles: bool = False):
+    """Sparse Appendix A sums on evenly spaced lines z_k = z0 + k dz (or circles rho_k).
+
+    The dense weights of :func:`line_weights` / :func:`circle_weights` are (lines x grains),
+    too big for 1e5 grains on hundreds of circles; a grain of radius r only meets the lines
+    within r of its centre, so the sums are accumulated over those (grain, line) pairs.
+    ``coord`` is each grain's height z_i (lines) or its distance D_i from the centre
+    (circles).  Returns (sum_i L_ki, sum_i L_ki q_i)
+    with q = ``values`` (grain axis first, any trailing shape); divide the second by the first
+    for velocity-like fields and by the line length for stresses and the packing fraction.
+    """
+    c = np.asarray(coord, dtype=float)
+    r = np.asarray(r, dtype=float)
+    q = np.asarray(values, dtype=float)
+    trail = q.shape[1:]
+    qf = q.reshape(q.shape[0], -1)
+    wsum = np.zeros(n_lines)
+    qsum = np.zeros((n_lines, qf.shape[1]))
+    k_lo = np.ceil((c - r - z0) / dz).astype(np.int64)
+    span = int(np.ceil(2.0 * r.max() / dz)) + 1 if r.size else 0
+    for off in range(span + 1):
+        k = k_lo + off
+        ok = (k >= 0) & (k < n_lines)
+        if not ok.any():
+            continue
+        kk = k[ok]
+        zl = z0 + kk * dz
+        if circles:
+            w = circle_weights_at(zl, c[ok], r[ok])
+        else:
+            dzl = zl - c[ok]
+            w = 2.0 * np.sqrt(np.maximum(r[ok] ** 2 - dzl * dzl, 0.0))
+        np.add.at(wsum, kk, w)
+        np.add.at(qsum, kk, w[:, None] * qf[ok])
+    return wsum, qsum.reshape((n_lines,) + trail)
+
+
+def circle_weights_at(rho, D, r):
+    """Arc length of the circle of radius rho (one per grain) inside the grain at distance D."""
+    rho = np.asarray(rho, float)
+    inside = D + rho <= r
+    cut = np.abs(D - rho) < r
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cc = (rho * rho + D * D - r * r) / (2.0 * rho * D)
+        arc = 2.0 * rho * np.arccos(np.clip(cc, -1.0, 1.0))
+    return np.where(inside, 2.0 * np.pi * rho, np.where(cut & ~inside, arc, 0.0))

@@ -1,11 +1,18 @@
-"""Experiment runner: a spec in, a run folder out (results.json, CSV, figures).
+"""Experiment runner: a spec in, a run folder out (run store, results.json, CSV, figures).
 
-Until the DEM engine lands, a run is the NGF part of the experiment (sections 3-4): the
-analytic threshold locus, the thresholds at the spec's sizes and the steady flow curves and
-profiles on the paper's DEM cells.  See :mod:`granflow.runner.ngf_job`.
+* :mod:`~granflow.runner.dem_job`   -- ``granflow run``: the DEM sweep, reduce, figures, report
+* :mod:`~granflow.runner.sweep`     -- plan (points and their costs), one task, reduce
+* :mod:`~granflow.runner.dem_point` -- one point: steady phase, averaging phase, checkpoints
+* :mod:`~granflow.runner.thresholds` -- plateau (boundary-driven) and chute bounds
+* :mod:`~granflow.runner.executors` -- in-process, local worker processes, a Dask cluster
+* :mod:`~granflow.runner.progress`  -- progress line with ETA, summary table
+* :mod:`~granflow.runner.ngf_job`   -- the NGF overlays of a spec (sections 3-4)
 """
 
+from granflow.runner.executors import SchedulerUnreachable, TaskError, run_tasks
 from granflow.runner.ngf_job import NGF_CONFIG, run_ngf
 from granflow.runner.output import default_run_dir, write_run
+from granflow.runner.progress import Progress, format_table, report
 
-__all__ = ["NGF_CONFIG", "run_ngf", "default_run_dir", "write_run"]
+__all__ = ["NGF_CONFIG", "run_ngf", "default_run_dir", "write_run", "run_tasks", "TaskError",
+           "SchedulerUnreachable", "Progress", "format_table", "report"]

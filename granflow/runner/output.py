@@ -1,7 +1,10 @@
-"""Writing a run folder atomically: everything goes to a temporary sibling, then one rename.
+"""Writing a run folder's results atomically.
 
-An interrupted run therefore leaves either the previous complete folder or nothing new,
-never a half-written one.
+Everything is first written into a temporary sibling folder; only when all of it (tables,
+figures, results.json) is written are the files moved into the run folder, each by one
+rename, results.json last.  An interrupted or failing write therefore leaves the previous
+results (or none), never a half-written file.  Other contents of the run folder -- the run
+store ``store.zarr`` -- are left alone.
 """
 
 from __future__ import annotations
@@ -63,16 +66,10 @@ def write_run(out_dir: Path, results: dict, tables: dict[str, list[dict]], figur
         with open(tmp / "results.json", "w") as fh:
             json.dump(_jsonable(results), fh, indent=1)
             fh.write("\n")
-        if out_dir.exists():
-            old = out_dir.with_name(f".{out_dir.name}.old")
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(out_dir, old)
-            os.replace(tmp, out_dir)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out_dir)
-    except BaseException:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        names = sorted(p.name for p in tmp.iterdir() if p.name != "results.json")
+        for name in names + ["results.json"]:
+            os.replace(tmp / name, out_dir / name)
+    finally:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out_dir

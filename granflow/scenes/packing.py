@@ -83,6 +83,7 @@ class PackingParams:
     g_p_factor: float = 100.0       # paper's g_p = 100 sqrt(m k_n)
     ramp_time: float = 20.0         # gravity switched off linearly over this time
     max_time: float = 400.0         # cap on each phase, in sqrt(m / P) (error if reached)
+    length: int | None = None       # periodic length L/d (an integer); None: L ~ aspect H
 
     def __post_init__(self):
         if self.n_grains < 10:
@@ -91,9 +92,13 @@ class PackingParams:
             raise ValueError("polydispersity must be in [0, 0.5)")
         if not (0.1 <= self.aspect <= 10.0):
             raise ValueError("aspect (L/H) must be in [0.1, 10]")
+        if self.length is not None and int(self.length) < 6:
+            raise ValueError(f"length (L/d) must be an integer >= 6, got {self.length}")
 
     def key(self) -> str:
-        blob = json.dumps({"version": PACKING_VERSION, **asdict(self)}, sort_keys=True)
+        fields = {k: v for k, v in asdict(self).items() if not (k == "length" and v is None)}
+        # (length None is left out so that packings cached before it existed stay valid)
+        blob = json.dumps({"version": PACKING_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -283,6 +288,9 @@ def planar_packing(n_grains: int, seed: int = 0, *, cache: bool = True, progress
 
 def _box(p: PackingParams, radius: np.ndarray):
     area = float(np.sum(np.pi * radius**2))
+    if p.length is not None:
+        L = int(p.length)
+        return L, area / (p.phi_guess * L)
     L = max(6, int(round(math.sqrt(p.aspect * area / p.phi_guess))))
     return L, area / (p.phi_guess * L)
 

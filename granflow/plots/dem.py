@@ -1,0 +1,138 @@
+"""DEM figures in the style of the paper, drawn from results.json dicts only (never re-runs).
+
+* Fig. 1b  -- mu against I from planar shear, with the paper's fit mu = mu_s + b I
+* Figs. 2b, 3b -- mu_wall against v_tilde per size, NGF flow curves overlaid
+* Figs. 2c, 3c, 4b -- flow-threshold locus (DEM points with error bars, NGF analytic curve)
+* Figs. 2d, 3d -- normalised velocity profiles, measured mu/mu_wall in the inset, against
+  the NGF profile and the anticipated mu-field
+* the chute's kinetic energy per grain against mu_wall with the two criteria
+"""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from granflow.plots.ngf import EQ, MU_LABEL, SIZE_LABEL, _save  # noqa: E402
+
+
+def plot_fig1b(mu_I: list, path, mu_s: float = 0.272, b: float = 1.168) -> None:
+    """Fig. 1b: measured mu(I) with error bars, the paper's fit and its +-0.02 band."""
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    I = np.linspace(0.0, max(0.25, max((p["I"] for p in mu_I), default=0.2) * 1.1), 50)
+    ax.plot(I, mu_s + b * I, "k-", label=rf"fit (1): $\mu_s$={mu_s}, $b$={b}")
+    ax.fill_between(I, mu_s + b * I - 0.02, mu_s + b * I + 0.02, color="0.85",
+                    label=r"$\pm 0.02$")
+    ax.errorbar([p["I"] for p in mu_I], [p["mu"] for p in mu_I],
+                xerr=[p.get("I_err", 0.0) for p in mu_I],
+                yerr=[p["mu_err"] for p in mu_I], fmt="o", mfc="w", mec="C3", ecolor="C3",
+                capsize=2, label="granflow DEM")
+    ax.set_xlabel(r"$I = \dot\gamma\sqrt{m/P}$")
+    ax.set_ylabel(r"$\mu = \tau/P$")
+    ax.set_xlim(0, I[-1])
+    ax.set_title("planar shear, steady state (Fig. 1b)", fontsize=10)
+    ax.legend(fontsize=8, loc="upper left")
+    _save(fig, path)
+
+
+def plot_dem_flowcurves(config: str, curves: list, ngf: dict | None, path) -> None:
+    """mu_wall(v_tilde) per size: DEM symbols with error bars, NGF lines (Figs. 2b, 3b)."""
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ngf_by_size = {c["size"]: c for c in (ngf or {}).get("flow_curves", [])}
+    for k, cur in enumerate(curves):
+        col = f"C{k}"
+        ax.errorbar(cur["v_tilde"], cur["mu_wall"], yerr=cur["mu_wall_err"], fmt="o",
+                    color=col, mfc="w", capsize=2,
+                    label=f"{SIZE_LABEL.get(config, 'size')} = {cur['size']:g}")
+        n = ngf_by_size.get(cur["size"])
+        if n:
+            pts = [p for p in n["points"] if p.get("v_tilde")]
+            ax.plot([p["v_tilde"] for p in pts], [p["mu_wall"] for p in pts], "-", color=col)
+    ax.set_xscale("log")
+    ax.set_xlabel(r"$\tilde v_{\rm wall}$")
+    ax.set_ylabel(r"$\mu_{\rm wall}$")
+    ax.set_title(f"{config}: DEM (symbols), NGF (2)+(3) (lines)", fontsize=9)
+    ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_dem_locus(config: str, thresholds: list, ngf: dict | None, path) -> None:
+    """Flow-threshold locus: DEM thresholds (or the chute's bounds), NGF analytic curve."""
+    fig, ax = plt.subplots(figsize=(4.5, 4))
+    if ngf and ngf.get("locus"):
+        loc = ngf["locus"]
+        ax.plot([p["mu_wall"] for p in loc], [p["size"] for p in loc], "k-",
+                label=f"NGF analytic {EQ.get(config, '')}")
+    sizes = [t["size"] for t in thresholds]
+    if config == "chute":
+        for t in thresholds:
+            lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
+            if lo is not None and hi is not None:
+                ax.plot([lo, hi], [t["size"]] * 2, "k:", lw=1)
+            for m in (lo, hi):
+                if m is not None:
+                    ax.plot(m, t["size"], "x", color="C3")
+    else:
+        ax.errorbar([t["mu_wall"] for t in thresholds], sizes,
+                    xerr=[t["mu_wall_err"] for t in thresholds], fmt="o", mfc="w", mec="C3",
+                    ecolor="C3", capsize=2, label="DEM plateau")
+    if ngf:
+        ax.axvline(ngf["mu_s"], color="0.6", ls=":", label=r"$\mu_s$")
+    ax.set_xlabel(MU_LABEL.get(config, r"$\mu_{\rm wall}$"))
+    ax.set_ylabel(SIZE_LABEL.get(config, "size"))
+    if sizes:
+        ax.set_ylim(0, max(max(sizes) * 1.3, 10))
+    ax.set_title(f"flow threshold locus, {config}", fontsize=10)
+    ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def plot_dem_profiles(config: str, profiles: list, path) -> None:
+    """Normalised steady velocity (and mu/mu_wall inset) per size, DEM against NGF."""
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ins = ax.inset_axes([0.55, 0.45, 0.4, 0.45])
+    for k, pr in enumerate(profiles):
+        col = f"C{k}"
+        x = np.asarray(pr["x"], float)
+        ax.plot(x, pr["v"], "o", ms=3, mfc="w", color=col,
+                label=f"{SIZE_LABEL.get(config, 'size')} = {pr['size']:g}")
+        if pr.get("ngf_x") is not None:
+            ax.plot(pr["ngf_x"], pr["ngf_v"], "-", color=col)
+        ins.plot(x, pr["mu_ratio"], ".", ms=2, color=col)
+        if pr.get("mu_anticipated") is not None:
+            ins.plot(x, pr["mu_anticipated"], "-", color=col, lw=0.8)
+    ax.set_xlabel(pr_label(config))
+    ax.set_ylabel(r"$v/v_{\rm wall}$" if config != "chute" else r"$v/v_{\max}$")
+    ins.set_ylabel(r"$\mu/\mu_{\rm wall}$", fontsize=7)
+    ins.tick_params(labelsize=7)
+    ax.set_title(f"{config}: steady profiles, DEM (symbols), NGF (lines)", fontsize=9)
+    ax.legend(fontsize=8, loc="lower left")
+    _save(fig, path)
+
+
+def pr_label(config: str) -> str:
+    return {"planar_gravity": r"$z/d$ (from the moving wall)", "annular": r"$(r-R)/d$",
+            "chute": r"$x/d$ (from the centreline)", "planar_shear": r"$z/d$"}.get(config, "")
+
+
+def plot_chute_energy(points: list, path, ekin_flow: float, ekin_arrest: float) -> None:
+    """Chute: <E_kin> and the median-filtered <E_kin> per grain against mu_wall, per width."""
+    fig, ax = plt.subplots(figsize=(5, 4))
+    widths = sorted({p["size"] for p in points})
+    for k, W in enumerate(widths):
+        pts = sorted((p for p in points if p["size"] == W), key=lambda p: p["mu_wall_target"])
+        mw = [p["mu_wall_target"] for p in pts]
+        ax.semilogy(mw, [max(p["ekin"], 1e-16) for p in pts], "o-", color=f"C{k}", mfc="w",
+                    label=f"W/d = {W:g}")
+        ax.semilogy(mw, [max(p.get("ekin_filtered", p["ekin"]), 1e-16) for p in pts], "x:",
+                    color=f"C{k}")
+    ax.axhline(ekin_flow, color="0.4", ls="--", lw=0.8, label="flow (upper bound)")
+    ax.axhline(ekin_arrest, color="0.4", ls=":", lw=0.8, label="arrest (lower bound)")
+    ax.set_xlabel(r"$\mu_{\rm wall}$")
+    ax.set_ylabel(r"$\langle E_{\rm kin}\rangle / (P_{\rm wall} d^2)$ per grain")
+    ax.set_title("vertical chute: kinetic energy (o: raw, x: median-filtered)", fontsize=9)
+    ax.legend(fontsize=7)
+    _save(fig, path)

@@ -1,0 +1,172 @@
+"""``granflow run``: a spec in, a run folder out (the DEM sweep, the NGF overlays, figures).
+
+Layout of a run folder (``runs/<name>[-<profile>]``)::
+
+    store.zarr/          the run store: one group per point (series, profiles, snapshots,
+                         checkpoints, result) -- survives interruption, ``--resume`` continues
+    results.json         every number below, for scripts ("mu_I", "flow_curves",
+                         "thresholds", "points", "ngf")
+    report.md            a short human summary with the figures
+    *.csv, *.png         tables and the paper's figures (from results only)
+
+The DEM points run through :func:`granflow.runner.executors.run_tasks` (this process, local
+worker processes, or a Dask cluster); each point checkpoints itself into the store, so a run
+interrupted by Ctrl-C, SIGTERM or a dead worker continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+from granflow.runner.sweep import (CHUTE_START_MU, cost_summary, plan, point_id, reduce_results,
+                                   run_task)
+
+
+def _versions() -> dict:
+    import platform
+    import subprocess
+
+    import numpy
+    import scipy
+
+    out = {"python": platform.python_version(), "numpy": numpy.__version__,
+           "scipy": scipy.__version__}
+    for mod in ("taichi", "zarr"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except Exception:  # pragma: no cover - optional in odd installs
+            out[mod] = None
+    try:
+        out["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                    text=True, timeout=5,
+                                    cwd=Path(__file__).parent).stdout.strip() or None
+    except Exception:
+        out["git"] = None
+    return out
+
+
+def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, workers: int = 1,
+            scheduler: str | None = None, say=print, checkpoint_seconds: float | None = None):
+    """Run every DEM point of ``spec`` into ``out_dir/store.zarr``; returns (reduced, results)."""
+    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
+    from granflow.runner.executors import run_tasks
+    from granflow.runner.progress import Progress
+    from granflow.runner.thresholds import refine_targets
+    from granflow.store import RunStore
+
+    out_dir = Path(out_dir)
+    store_path = out_dir.resolve() / "store.zarr"   # absolute: Dask workers run elsewhere
+    if store_path.exists() and not resume:
+        shutil.rmtree(store_path)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if store_path.exists():
+        RunStore.open(str(store_path), mode="a")
+    else:
+        RunStore.create(str(store_path), spec.to_dict(), _versions())
+    tasks = plan(spec, spec_ref, str(store_path))
+    if checkpoint_seconds is not None:
+        for t in tasks:
+            t["checkpoint_seconds"] = checkpoint_seconds
+    say("cost: " + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
+    prog = Progress(tasks)
+    results = run_tasks(run_task, tasks, scheduler=scheduler, workers=workers, progress=prog)
+    if spec.experiment.config == "chute" and spec.sweep.refine_bounds:
+        results = _refine_chute(spec, spec_ref, str(store_path), tasks, results, run_tasks,
+                                scheduler, workers, say, refine_targets, checkpoint_seconds)
+    reduced = reduce_results(spec, results)
+    say(prog.table([_row(spec, r) for r in results],
+                   ["point", "size", "value", "mu_wall", "+-", "steps", "s"]))
+    return reduced, results
+
+
+def _row(spec, r):
+    return [r["id"], f"{r['size']:g}", f"{r['value']:.4g}", f"{r['mu_wall']:.4f}",
+            f"{r['mu_wall_err']:.4f}", f"{r['steps']:.3g}", f"{r['seconds']:.0f}"]
+
+
+def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, scheduler, workers,
+                  say, refine_targets, checkpoint_seconds, rounds: int = 3):
+    from granflow.runner.progress import Progress
+    from granflow.runner.thresholds import chute_bounds
+
+    for _ in range(rounds):
+        bounds = chute_bounds(spec, results)
+        new = []
+        for i, b in enumerate(bounds):
+            for mu in refine_targets(b, spec.run.ekin_flow, spec.run.ekin_arrest):
+                pid = point_id(i, mu)
+                if any(t["id"] == pid for t in tasks) or mu >= CHUTE_START_MU:
+                    continue
+                base = next(t for t in tasks if t["index"] == i)
+                t = dict(base, id=pid, value=mu)
+                if checkpoint_seconds is not None:
+                    t["checkpoint_seconds"] = checkpoint_seconds
+                new.append(t)
+        if not new:
+            break
+        say(f"chute: refining the bounds with {len(new)} more points")
+        tasks = tasks + new
+        results = results + run_tasks(run_task, new, scheduler=scheduler, workers=workers,
+                                      progress=Progress(new))
+    return results
+
+
+def figures(spec, dem: dict, ngf: dict | None) -> list:
+    """(filename, draw(path)) pairs for the DEM results."""
+    from granflow.plots import dem as P
+
+    cfg = spec.experiment.config
+    figs = []
+    if cfg == "planar_shear":
+        figs.append(("fig1b_mu_I.png",
+                     lambda p: P.plot_fig1b(dem["mu_I"], p, spec.ngf.mu_s, spec.ngf.b)))
+    if cfg in ("planar_gravity", "annular"):
+        figs.append(("dem_flowcurves.png",
+                     lambda p: P.plot_dem_flowcurves(cfg, dem["flow_curves"], ngf, p)))
+    if cfg in ("planar_gravity", "annular", "chute"):
+        figs.append(("dem_locus.png",
+                     lambda p: P.plot_dem_locus(cfg, dem["thresholds"], ngf, p)))
+    if cfg == "chute":
+        figs.append(("chute_ekin.png",
+                     lambda p: P.plot_chute_energy(dem["points"], p, spec.run.ekin_flow,
+                                                   spec.run.ekin_arrest)))
+    return figs
+
+
+def report(spec, dem: dict, seconds: float) -> str:
+    """report.md: what ran, the headline numbers, the figures."""
+    cfg = spec.experiment.config
+    lines = [f"# {spec.experiment.name} ({cfg}{', profile ' + spec.profile if spec.profile else ''})",
+             "", spec.experiment.description, "",
+             f"{len(dem['points'])} DEM points in {seconds:.0f} s.", ""]
+    if "mu_I" in dem:
+        lines += ["| I | mu | +- | fit 0.272 + 1.168 I |", "|---|---|---|---|"]
+        for p in dem["mu_I"]:
+            lines.append(f"| {p['I']:.4f} | {p['mu']:.4f} | {p['mu_err']:.4f} | "
+                         f"{spec.ngf.mu_s + spec.ngf.b * p['I']:.4f} |")
+        lines += ["", "![Fig. 1b](fig1b_mu_I.png)", ""]
+    if "thresholds" in dem:
+        lines += ["| size | DEM mu_wall | +- | NGF |", "|---|---|---|---|"]
+        for t in dem["thresholds"]:
+            mw = "n/a" if t.get("mu_wall") is None else f"{t['mu_wall']:.4f}"
+            er = "n/a" if t.get("mu_wall_err") is None else f"{t['mu_wall_err']:.4f}"
+            ng = t.get("ngf_mu_wall")
+            lines.append(f"| {t['size']:g} | {mw} | {er} | "
+                         f"{'n/a' if ng is None else f'{ng:.4f}'} |")
+        lines += ["", "![locus](dem_locus.png)", ""]
+    return "\n".join(lines) + "\n"
+
+
+def attach_ngf(dem: dict, ngf: dict | None) -> None:
+    """Add the NGF analytic threshold of each size to the DEM thresholds."""
+    if not ngf or "thresholds" not in dem:
+        return
+    by_size = {float(t["size"]): t["mu_wall"] for t in ngf.get("thresholds", [])}
+    for t in dem["thresholds"]:
+        t["ngf_mu_wall"] = by_size.get(float(t["size"]))
+
+
+def elapsed(t0: float) -> float:
+    return time.perf_counter() - t0

@@ -1,0 +1,281 @@
+"""One DEM sweep point: run to steady state, then average (sections 2.2, 4.1-4.3, Appendix A).
+
+A point is a scene (one size of one configuration) at one sweep value (v_tilde, or the chute's
+mu_wall).  :class:`PointRun` advances the engine in chunks of one sampling interval:
+
+* **steady phase** -- ``n_steady`` steps (the wall displacement or time of the spec), with the
+  wall observables sampled at the same interval as the averaging phase, so that the steady
+  state can be checked (MSER truncation, :func:`granflow.measure.steady_start`);
+* **averaging phase** -- ``n_average`` steps with ``snapshots`` evenly spaced snapshots, each
+  giving a profile (:class:`granflow.measure.ProfileSampler`) and a row of the series.
+
+Series rows hold the interval means of the wall tractions (every step of the interval counts,
+so tau_wall is not a snapshot estimate), the mean kinetic energy per free grain at the sample,
+and the wall gap.  Every time average comes with a block-averaged error bar.
+
+The whole point state (engine state with contact history, series, profiles, counters) is
+returned by :meth:`PointRun.state` and restored by :meth:`PointRun.restore`, between any two
+chunks, so that an interrupted point resumes bitwise (:mod:`granflow.runner.sweep` stores it).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from granflow import units
+from granflow.measure import ProfileSampler, block_error, steady_start
+
+SERIES = ("t", "step", "mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap")
+
+#: engine cost used for the up-front estimate (float64, 1 thread, this machine's bench:
+#: 41-65 ns per grain-step, docs/performance.md)
+SECONDS_PER_GRAIN_STEP = 55e-9
+
+
+def plan_steps(scene, value: float, run) -> dict:
+    """Step counts of a point from the spec's [run] table (displacements or times)."""
+    dt = scene.dt
+    n_snap = max(2, int(run.snapshots))
+    if scene.config == "chute":
+        t_steady, t_avg = float(run.steady_time), float(run.average_time)
+    else:
+        v = abs(scene.wall_speed(value))
+        if v <= 0:
+            raise ValueError(f"sweep value {value}: the wall speed must be > 0")
+        t_steady = float(run.steady_displacement_over_d) / v
+        t_avg = float(run.average_displacement_over_d) / v
+    every = max(1, int(round(t_avg / dt / n_snap)))
+    n_avg = every * n_snap
+    n_steady = every * max(1, int(math.ceil(t_steady / dt / every)))
+    n_total = int(scene.packing.n_total)
+    cost = (n_steady + n_avg) * n_total
+    return {"n_steady": n_steady, "n_average": n_avg, "every": every, "snapshots": n_snap,
+            "grain_steps": float(cost), "seconds_estimate": cost * SECONDS_PER_GRAIN_STEP}
+
+
+class PointRun:
+    """Run one point of a scene; ``plan`` from :func:`plan_steps`."""
+
+    def __init__(self, scene, value: float, plan: dict, *, line_spacing: float = 0.5,
+                 on_snapshot=None):
+        self.scene = scene
+        self.value = float(value)
+        self.plan = dict(plan)
+        self.on_snapshot = on_snapshot
+        self.n_prelude = int(self.plan.get("n_prelude", 0))
+        self.eng = scene.engine(self.plan.get("prelude_value", self.value)
+                                if self.n_prelude else self.value)
+        self.eng.wall_sums(reset=True)
+        z0, dz, n = scene.lines(line_spacing)
+        if getattr(scene, "circles", False):
+            self.sampler = ProfileSampler(z0, dz, n, circles=True, centre=scene.centre)
+        else:
+            self.sampler = ProfileSampler(z0, dz, n, length=scene.L, periodic_x=scene.L)
+        self.rows: list[list[float]] = []
+        self.done_steps = 0
+        self.wall_seconds = 0.0
+
+    # ----------------------------------------------------------------- running
+    @property
+    def total_steps(self) -> int:
+        return self.n_prelude + self.plan["n_steady"] + self.plan["n_average"]
+
+    @property
+    def finished(self) -> bool:
+        return self.done_steps >= self.total_steps
+
+    @property
+    def fraction(self) -> float:
+        return self.done_steps / self.total_steps
+
+    def advance(self, max_chunks: int | None = None, deadline: float | None = None) -> None:
+        """Run sampling intervals until done, ``max_chunks`` intervals, or ``deadline``
+        (time.monotonic() value) is passed."""
+        every = self.plan["every"]
+        k = 0
+        while not self.finished:
+            t0 = time.perf_counter()
+            if self.done_steps < self.n_prelude:
+                # the chute's start (section 4.3): flowing at a higher mu_wall, then lowered
+                n = min(every, self.n_prelude - self.done_steps)
+                self.eng.run(n)
+                self.done_steps += n
+                if self.done_steps == self.n_prelude:
+                    self.scene.set_value(self.eng, self.value)
+                    self.eng.wall_sums(reset=True)
+            else:
+                self.eng.run(every)
+                self.done_steps += every
+                self._sample(averaging=self.done_steps - self.n_prelude > self.plan["n_steady"])
+            self.wall_seconds += time.perf_counter() - t0
+            k += 1
+            if max_chunks is not None and k >= max_chunks:
+                return
+            if deadline is not None and time.monotonic() >= deadline:
+                return
+
+    def _sample(self, averaging: bool) -> None:
+        eng = self.eng
+        obs = self.scene.wall_observables(eng.wall_sums(reset=True))
+        ke = eng.kinetic_energy()
+        t = eng.step * eng.dt_value
+        row = [t, float(eng.step), obs["mu_wall"], obs["tau_wall"], obs["P_meas"],
+               obs["P_bottom"], float(ke.mean()) if ke.size else 0.0, self.scene.gap(eng)]
+        self.rows.append(row)
+        if averaging:
+            snap = self.sampler.sample(eng, t)
+            if self.on_snapshot is not None:
+                self.on_snapshot(self, snap)
+
+    # ----------------------------------------------------------------- checkpoints
+    def state(self) -> dict:
+        st = {"engine": self.eng.state(), "rows": np.asarray(self.rows, dtype=float),
+              "done_steps": np.int64(self.done_steps), "wall_seconds": self.wall_seconds}
+        st.update({"sampler_" + k: v for k, v in self.sampler.state().items()})
+        return st
+
+    def restore(self, st: dict) -> None:
+        self.eng.restore(st["engine"])
+        rows = np.asarray(st["rows"], dtype=float)
+        self.rows = [list(r) for r in rows.reshape(-1, len(SERIES))]
+        self.done_steps = int(st["done_steps"])
+        if self.n_prelude and self.done_steps >= self.n_prelude:
+            self.scene.set_value(self.eng, self.value)  # (the drive is not engine state)
+        self.wall_seconds = float(st.get("wall_seconds", 0.0))
+        self.sampler.restore({"frames": st["sampler_frames"], "times": st["sampler_times"]})
+
+    # ----------------------------------------------------------------- results
+    def series(self) -> dict:
+        a = np.asarray(self.rows, dtype=float).reshape(-1, len(SERIES))
+        return {name: a[:, i] for i, name in enumerate(SERIES)}
+
+    def result(self) -> dict:
+        """Time averages with error bars, the steady-state check and config-specific numbers."""
+        s = self.series()
+        n_avg_rows = self.plan["snapshots"]
+        avg = slice(len(s["t"]) - n_avg_rows, None)
+        scene = self.scene
+        drv = scene.drive(self.value)
+        out = {"config": scene.config, "size": scene.size, "value": self.value,
+               "v_wall": float(drv["v_wall"]), "gravity": list(map(float, drv["gravity"])),
+               "n_grains": int(scene.n_free), "n_total": int(scene.packing.n_total),
+               "phi_packing": float(scene.phi), "steps": int(self.done_steps),
+               "dt": float(scene.dt), "seconds": round(self.wall_seconds, 3)}
+        if scene.config != "chute":
+            out["v_tilde"] = float(scene.v_tilde(drv["v_wall"]))
+        for name in ("mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap"):
+            x = s[name][avg]
+            out[name] = float(np.mean(x))
+            out[name + "_err"] = float(block_error(x))
+        ek = s["ekin"][avg]
+        out["ekin_fluct"] = float(np.std(ek))
+        out["ekin_filtered"] = float(np.mean(median_filter(ek, self.plan.get("median_filter", 1))))
+        # steady state: where the stationary part of mu_wall starts (MSER) in the whole run
+        start = steady_start(s["mu_wall"])
+        out["steady_start_t"] = float(s["t"][start]) if len(s["t"]) else 0.0
+        out["steady"] = bool(start <= len(s["t"]) - n_avg_rows)
+        prof = self.sampler.averages()
+        out["profiles"] = {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
+                           for k, v in prof.items()}
+        summary = SUMMARIES.get(scene.config)
+        if summary is not None:
+            out.update(summary(scene, prof, out, self.sampler.arrays()))
+        return out
+
+
+def inertial_fit(z, vx, lo: float, hi: float) -> float:
+    """Shear rate: slope of a straight line through v_x(z) for lo <= z <= hi."""
+    m = (z >= lo) & (z <= hi) & np.isfinite(vx)
+    if m.sum() < 3:
+        return math.nan
+    return float(np.polyfit(z[m], vx[m], 1)[0])
+
+
+def planar_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
+    """mu(I) of planar shear (Fig. 1b): I from the central half of the velocity profile and the
+    measured wall pressure; mu from the wall traction (the total stress, kinetic part
+    included) and, for comparison, the bulk contact-stress ratio in the same central half."""
+    z = prof["coord"]
+    H = scene.H
+    lo, hi = 0.25 * H, 0.75 * H
+    gd = inertial_fit(z, prof["v_x"], lo, hi)
+    per_frame = np.array([inertial_fit(z, f[:, 1], lo, hi) for f in frames])
+    gd_err = block_error(per_frame) if per_frame.size > 1 else math.inf
+    P = out["P_meas"]
+    I = units.inertial_number(gd, P)
+    scale = math.sqrt(units.GRAIN_MASS / P)
+    mid = (z >= lo) & (z <= hi)
+    tau_b = -np.nanmean(prof["s_xy"][mid])
+    P_b = -np.nanmean(prof["s_yy"][mid])
+    return {"gamma_dot": gd, "I": I, "I_err": gd_err * scale, "mu": out["mu_wall"],
+            "mu_err": out["mu_wall_err"], "mu_bulk": float(abs(tau_b) / P_b),
+            "P_bulk": float(P_b), "s_xx_over_s_yy": float(np.nanmean(prof["s_xx"][mid])
+                                                         / np.nanmean(prof["s_yy"][mid]))}
+
+
+def coarse(z, y, width: float = 2.0):
+    """Bin averages of a profile over windows of ``width`` d (removes the grain-scale
+    layering of line averages, which is large in a slowly sheared, nearly static packing)."""
+    z = np.asarray(z, float)
+    y = np.asarray(y, float)
+    edges = np.arange(z.min(), z.max() + width, width)
+    k = np.digitize(z, edges)
+    keys = np.unique(k)
+    return (np.array([z[k == i].mean() for i in keys]),
+            np.array([np.nanmean(y[k == i]) for i in keys]))
+
+
+def gravity_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
+    """Planar shear with gravity (section 4.1): P(z) against P_wall + phi rho_s G z, with z
+    measured down from the moving top wall (its mean position); the shear stress should be
+    uniform and mu(z) follow the anticipated field (9).  Compared on 2 d bins."""
+    z = np.asarray(prof["coord"])
+    top = out["gap"] - 0.5                      # lowest points of the top wall's grains
+    keep = (z > 1.0) & (z < top - 1.0)
+    zc, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
+    _, tau = coarse(z[keep], np.abs(np.asarray(prof["s_xy"]))[keep])
+    G = -out["gravity"][1]
+    depth = top - zc
+    P_expected = out["P_meas"] + scene.phi * G * depth
+    rel = np.abs(P / P_expected - 1.0)
+    mu_ant = out["mu_wall"] / (1.0 + depth / scene.size)
+    return {"ell": scene.size, "G": G, "P_profile_max_rel_dev": float(np.nanmax(rel)),
+            "P_profile_mean_rel_dev": float(np.nanmean(rel)),
+            "tau_profile_rel_std": float(np.nanstd(tau) / np.nanmean(tau)),
+            "mu_field_mean_abs_dev": float(np.nanmean(np.abs(tau / P - mu_ant)))}
+
+
+def annular_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
+    """Annulus (section 4.2): measured mu(r) against the anticipated field (13),
+    mu_wall (R/r)^2, and sigma_tt / sigma_rr (the paper assumes ~1)."""
+    r = np.asarray(prof["coord"])
+    P = -np.asarray(prof["s_rr"])
+    mu = np.abs(np.asarray(prof["s_rt"])) / P
+    mu_ant = out["mu_wall"] * (scene.R / r) ** 2
+    inner = (r > scene.R + 1.5) & (r < scene.R_o - 1.5)
+    return {"R": scene.R, "R_o": scene.R_o,
+            "mu_field_mean_abs_dev": float(np.nanmean(np.abs(mu - mu_ant)[inner])),
+            "s_tt_over_s_rr": float(np.nanmean(np.asarray(prof["s_tt"])[inner] /
+                                               np.asarray(prof["s_rr"])[inner]))}
+
+
+def chute_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
+    """Vertical chute (section 4.3): the target mu_wall, the measured one (total weight over
+    both walls); the kinetic-energy criteria are applied by the sweep."""
+    return {"mu_wall_target": out["value"], "W": scene.size}
+
+
+def median_filter(x, width: int) -> np.ndarray:
+    """Running median of odd ``width`` (edges: the window shrinks), section 4.3's filter."""
+    from scipy.ndimage import median_filter as mf
+
+    x = np.asarray(x, dtype=float)
+    w = max(1, int(width) | 1)
+    return mf(x, size=w, mode="nearest") if x.size else x
+
+
+SUMMARIES = {"planar_shear": planar_summary, "planar_gravity": gravity_summary,
+             "annular": annular_summary, "chute": chute_summary}

@@ -1,0 +1,270 @@
+"""The DEM side of ``granflow run``: plan the sweep, run its points, reduce them to results.
+
+Plan: every size of ``geometry.sizes`` times every sweep value (``sweep.v_tilde`` for the
+boundary-driven configurations, ``sweep.mu_wall`` for the chute) is one task, with its cost
+(grain-steps) estimated before anything runs.  A task is a small dict -- the spec's file,
+profile and overrides, the size index and the value, the store path -- so it can run in this
+process, in a worker process or on a Dask worker (:mod:`granflow.runner.executors`).
+
+Each task (:func:`run_task`) builds its scene (the packing comes from the cache), restores the
+point's last checkpoint from the run store if there is one, advances the point with a
+checkpoint every ``checkpoint_seconds`` of wall time, and finally writes its series,
+time-averaged profiles and result into its group of the store and marks it done.  A task
+whose point is already done returns the stored result (nothing is recomputed).
+
+Reduce (:func:`reduce_results`): mu(I) points (planar shear, Fig. 1b), flow curves per size
+(Figs. 2b, 3b), thresholds (:mod:`granflow.runner.thresholds`) and profiles.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+
+from granflow import units
+
+#: wall-time interval between checkpoints of a running point (seconds); the environment
+#: variable GRANFLOW_CHECKPOINT_SECONDS overrides it
+CHECKPOINT_SECONDS = 60.0
+
+#: the chute's start (section 4.3): a flowing state at this mu_wall, then G is lowered
+CHUTE_START_MU = 0.7
+CHUTE_START_TIME = 200.0
+
+
+def sweep_values(spec) -> list[float]:
+    if spec.experiment.config == "chute":
+        return [float(v) for v in spec.sweep.mu_wall]
+    return [float(v) for v in spec.sweep.v_tilde]
+
+
+def point_id(index: int, value: float) -> str:
+    return f"s{index}-{value:.6g}"
+
+
+def estimate_grains(spec, index: int) -> int:
+    """Total grains (free + wall) of a size, from the geometry alone (for the cost estimate)."""
+    from granflow.scenes.channel import channel_grains
+
+    cfg = spec.experiment.config
+    size = float(spec.geometry.sizes[index])
+    if cfg == "annular":
+        ratio = spec.geometry.outer_radius_ratios()[index]
+        Ro = ratio * size
+        free = 0.80 * math.pi * (Ro * Ro - size * size) / (math.pi / 4 * 1.0133)
+        return int(free + math.pi * (size + Ro + 2))
+    L = float(spec.geometry.length_over_d)
+    gap = float(spec.geometry.height_over_d or 60.0) if cfg == "planar_gravity" else size
+    return channel_grains(L, gap) + 2 * int(round(L))
+
+
+def estimate_steps(spec, index: int, value: float) -> int:
+    """Steps of a point from the spec alone (same rules as plan_steps, nominal geometry)."""
+    from granflow.scenes.build import material_from_spec
+
+    mat = material_from_spec(spec)
+    dt = float(spec.run.dt_over_tau_c) * mat.tau_c()
+    cfg = spec.experiment.config
+    if cfg == "chute":
+        return int((CHUTE_START_TIME + spec.run.steady_time + spec.run.average_time) / dt)
+    size = float(spec.geometry.sizes[index])
+    v = value * size * math.sqrt(float(spec.loading.P_wall) / units.GRAIN_MASS)
+    disp = spec.run.steady_displacement_over_d + spec.run.average_displacement_over_d
+    return int(disp / v / dt)
+
+
+def plan(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
+    """The tasks of a spec (sizes x values), each with its cost estimate."""
+    tasks = []
+    for i, _size in enumerate(spec.geometry.sizes):
+        n = estimate_grains(spec, i)
+        for v in sweep_values(spec):
+            steps = estimate_steps(spec, i, v)
+            tasks.append({"id": point_id(i, v), "index": i, "value": v, "spec_ref": spec_ref,
+                          "store": store_path, "grains": n, "steps": steps,
+                          "cost": float(n) * steps})
+    return tasks
+
+
+def cost_summary(tasks: list[dict], seconds_per_grain_step: float) -> str:
+    gs = sum(t["cost"] for t in tasks)
+    sec = gs * seconds_per_grain_step
+    return (f"{len(tasks)} points, {gs:.3g} grain-steps, about {_duration(sec)} on one core "
+            f"of this machine at {1.0 / seconds_per_grain_step:.3g} grain-steps/s")
+
+
+def _duration(sec: float) -> str:
+    if sec < 120:
+        return f"{sec:.0f} s"
+    if sec < 7200:
+        return f"{sec / 60:.0f} min"
+    if sec < 2 * 86400:
+        return f"{sec / 3600:.1f} h"
+    return f"{sec / 86400:.1f} days"
+
+
+# ---------------------------------------------------------------------- one task
+def load_task_spec(ref: dict):
+    from granflow.spec import load_spec
+
+    return load_spec(ref["path"], profile=ref.get("profile"), overrides=ref.get("overrides"))
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}--"))
+        else:
+            out[prefix + k] = np.asarray(v)
+    return out
+
+
+def _unflatten(flat: dict) -> dict:
+    out: dict = {}
+    for k, v in flat.items():
+        parts = k.split("--")
+        d = out
+        for p in parts[:-1]:
+            d = d.setdefault(p, {})
+        d[parts[-1]] = v
+    return out
+
+
+class _Stop(Exception):
+    """SIGTERM: checkpoint and leave (the point resumes later)."""
+
+
+def run_task(task: dict) -> dict:
+    """Run (or resume, or just read back) one point; returns its result dict."""
+    from granflow.runner.dem_point import PointRun, plan_steps
+    from granflow.runner.progress import report
+    from granflow.scenes.build import build_scene
+
+    spec = load_task_spec(task["spec_ref"])
+    store = None
+    point = None
+    if task.get("store"):
+        from granflow.store import RunStore
+
+        store = RunStore.open(task["store"], mode="a")
+        point = store.point(task["id"], attrs={"index": task["index"], "value": task["value"]})
+        if point.is_done:
+            return point.result
+    scene = build_scene(spec, task["index"])
+    pl = plan_steps(scene, task["value"], spec.run)
+    if scene.config == "chute":
+        pl["prelude_value"] = max(CHUTE_START_MU, task["value"])
+        pl["n_prelude"] = int(round(CHUTE_START_TIME / scene.dt))
+        pl["median_filter"] = int(spec.run.median_filter_width)
+    counters = {"snapshots": 0}
+
+    def on_snapshot(pr, snap):
+        if point is not None:
+            # every grain, wall grains included (they move: servo, rotation), for rendering
+            point.append_snapshot({"x": pr.eng.x.to_numpy().astype(float),
+                                   "v": pr.eng.v.to_numpy().astype(float),
+                                   "t": np.float64(pr.eng.step * pr.eng.dt_value)})
+        counters["snapshots"] += 1
+
+    pr = PointRun(scene, task["value"], pl, on_snapshot=on_snapshot)
+    if point is not None:
+        ck = point.read_checkpoint()
+        if ck is not None:
+            state, extra = ck
+            pr.restore(_unflatten(state))
+            counters["snapshots"] = int(extra["snapshots"])
+            point.truncate(n_snapshots=counters["snapshots"])
+        elif point.n_snapshots:
+            point.truncate(n_snapshots=0)
+        pk = scene.packing
+        point.write_grains(pk.radius, pk.kind)
+        b = np.asarray(pr.eng.bounds, dtype=float)
+        point.write_field("box", b, dims=("axis", "bound"))
+        point.write_field("periodic", np.asarray(pr.eng.effects.periodic, dtype=np.int8),
+                          dims=("axis",))
+
+    def checkpoint():
+        if point is not None:
+            point.write_checkpoint(_flatten(pr.state()),
+                                   {"snapshots": counters["snapshots"],
+                                    "step": int(pr.eng.step)})
+
+    old = None
+    if hasattr(signal, "SIGTERM"):
+        try:
+            def _term(signum, frame):
+                raise _Stop()
+            old = signal.signal(signal.SIGTERM, _term)
+        except ValueError:  # not the main thread (a Dask worker thread): no handler
+            old = None
+    interval = float(task.get("checkpoint_seconds")
+                     or os.environ.get("GRANFLOW_CHECKPOINT_SECONDS") or CHECKPOINT_SECONDS)
+    slice_s = min(interval, float(task.get("slice_seconds", 2.0)))
+    try:
+        last = time.monotonic()
+        while not pr.finished:
+            # short slices for the progress display, a checkpoint every ``interval`` seconds
+            pr.advance(deadline=time.monotonic() + slice_s)
+            report(pr.fraction, f"step {pr.eng.step}")
+            if not pr.finished and time.monotonic() - last >= interval:
+                checkpoint()
+                last = time.monotonic()
+    except (KeyboardInterrupt, _Stop):
+        checkpoint()
+        raise KeyboardInterrupt(f"point {task['id']} interrupted at step {pr.eng.step}; "
+                                f"checkpoint written, rerun with --resume")
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+    res = pr.result()
+    res["id"] = task["id"]
+    res["index"] = task["index"]
+    if point is not None:
+        series = pr.series()
+        point.write_series("series", series)
+        prof = pr.sampler.averages()
+        coord = prof.pop("coord")
+        frames = prof.pop("frames")
+        for name, arr in prof.items():
+            point.write_field(name, np.asarray(arr), dims=("line",), coords={"line": coord})
+        res["profile_frames"] = frames
+        point.mark_done(_jsonable(res))
+    return res
+
+
+def _jsonable(obj):
+    from granflow.runner.output import _jsonable as j
+
+    return j(obj)
+
+
+# ---------------------------------------------------------------------- reduce
+def reduce_results(spec, results: list[dict]) -> dict:
+    """mu(I), flow curves, thresholds and profiles from the points' results."""
+    from granflow.runner.thresholds import boundary_thresholds, chute_bounds
+
+    cfg = spec.experiment.config
+    out: dict = {"points": [{k: v for k, v in r.items() if k != "profiles"} for r in results]}
+    if cfg == "planar_shear":
+        out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
+                        "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],
+                        "mu_bulk": r["mu_bulk"], "P": r["P_meas"]} for r in results]
+    if cfg != "chute":
+        curves = []
+        for i, size in enumerate(spec.geometry.sizes):
+            pts = sorted((r for r in results if r["index"] == i), key=lambda r: r["v_tilde"])
+            curves.append({"size": float(size), "v_tilde": [r["v_tilde"] for r in pts],
+                           "mu_wall": [r["mu_wall"] for r in pts],
+                           "mu_wall_err": [r["mu_wall_err"] for r in pts]})
+        out["flow_curves"] = curves
+        if cfg != "planar_shear":
+            out["thresholds"] = boundary_thresholds(curves)
+    else:
+        out["thresholds"] = chute_bounds(spec, results)
+    return out

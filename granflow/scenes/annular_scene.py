@@ -1,0 +1,110 @@
+"""The annular shear scene (section 4.2) with the runner's scene interface.
+
+The packing and engine set-up are in :mod:`granflow.scenes.annulus`; this adapter gives them
+the methods the runner uses for every scene (``drive``, ``engine``, ``set_value``, ``lines``,
+``gap``, ``wall_observables``; see :class:`granflow.scenes.channel.ChannelScene`):
+
+* v_wall = v_tilde R sqrt(P_wall / m), the speed of the inner ring's outermost points;
+* tau_wall = |T| / (2 pi R^2) from the torque of the grains on the inner ring, P_meas from the
+  outer ring's servo normal force over 2 pi R_o, mu_wall = tau_wall / P_meas;
+* the profiles are circle averages (Appendix A, Koval et al. Appendix B) on circles from R to
+  R_o about the centre, components (phi, v_r, v_theta, s_rr, s_rtheta, s_thetatheta).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from granflow import units
+from granflow.scenes.annulus import AnnularPacking, annular_engine, annular_packing
+
+
+@dataclass
+class AnnularScene:
+    config: str
+    size: float                        # R/d
+    packing: AnnularPacking
+    material: object
+    dt: float
+    p_wall: float = 1.0
+    g_p: float = 0.0
+    engine_kw: dict = field(default_factory=dict)
+    circles: bool = True
+    centre: tuple = (0.0, 0.0)
+
+    def __post_init__(self):
+        if not self.g_p:
+            self.g_p = units.g_p(self.material.kn)
+
+    @property
+    def R(self) -> float:
+        return float(self.packing.R)
+
+    @property
+    def R_o(self) -> float:
+        return float(self.packing.R_o)
+
+    @property
+    def n_free(self) -> int:
+        return self.packing.n_free
+
+    @property
+    def phi(self) -> float:
+        return float(self.packing.phi)
+
+    def drive(self, value: float) -> dict:
+        return {"v_wall": value * self.R * math.sqrt(self.p_wall / units.GRAIN_MASS),
+                "gravity": (0.0, 0.0)}
+
+    def wall_speed(self, value: float) -> float:
+        return self.drive(value)["v_wall"]
+
+    def v_tilde(self, v_wall: float) -> float:
+        return units.v_tilde_annular(v_wall, self.R, self.p_wall)
+
+    def engine(self, value: float):
+        return annular_engine(self.packing, self.wall_speed(value),
+                              dt_over_tauc=self.dt / self.material.tau_c(),
+                              material=self.material, p_wall=self.p_wall, g_p=self.g_p,
+                              **self.engine_kw)
+
+    def set_value(self, eng, value: float) -> None:
+        eng.set_wall_omega(0, self.wall_speed(value) / self.R)
+
+    def lines(self, spacing: float = 0.5) -> tuple[float, float, int]:
+        """Circles from the inner ring's outer edge R to the outer ring's inner edge R_o."""
+        lo, hi = self.R, self.R_o
+        n = max(1, int(math.floor((hi - lo) / spacing)))
+        dz = (hi - lo) / n
+        return lo + 0.5 * dz, dz, n
+
+    def gap(self, eng) -> float:
+        """Current R_o (the outer ring follows its servo)."""
+        return float(self.R_o + eng.w_dR.to_numpy()[1])
+
+    def wall_observables(self, sums: dict) -> dict:
+        n = max(1, int(sums["steps"]))
+        T = float(np.asarray(sums["torque"], float)[0]) / n
+        tau = abs(T) / (2.0 * math.pi * self.R**2)
+        P = float(np.asarray(sums["normal"], float)[1]) / n / (2.0 * math.pi * self.R_o)
+        return {"tau_wall": tau, "P_meas": P, "mu_wall": tau / P if P > 0 else math.nan,
+                "P_bottom": P}
+
+
+def annular_scene(R: float, outer_ratio: float, *, seed: int = 0, material=None,
+                  dt_over_tauc: float = 0.01, p_wall: float = 1.0, g_p_factor: float = 100.0,
+                  polydispersity: float = 0.2, wall_grain_diameter: float = 2.0, progress=None,
+                  cache: bool = True, engine_kw: dict | None = None) -> AnnularScene:
+    """Build (or load from the cache) the annulus of inner radius R and R_o = ratio R."""
+    from granflow.dem import Material
+
+    mat = material or Material()
+    pk = annular_packing(R, outer_ratio, seed, cache=cache, progress=progress,
+                         polydispersity=polydispersity, wall_grain_diameter=wall_grain_diameter,
+                         kn=mat.kn, kt_over_kn=mat.kt_over_kn, e=mat.e, mu_surf=mat.mu_surf,
+                         p_wall=p_wall, g_p_factor=g_p_factor)
+    return AnnularScene("annular", float(R), pk, mat, dt_over_tauc * mat.tau_c(), p_wall,
+                        units.g_p(mat.kn, factor=g_p_factor), dict(engine_kw or {}))

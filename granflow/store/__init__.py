@@ -1,0 +1,13 @@
+"""The experiment runner's run store (zarr v3): see granflow.store.runstore for the layout.
+
+Importing this package registers the ``granflow.rle`` zarr codec (granflow.store.rle).
+The store knows nothing physical: it stores named arrays, series, fields, snapshots and
+checkpoints that the runner hands it.
+"""
+
+from granflow.store.info import describe
+from granflow.store.rle import RLECodec, rle_decode, rle_encode
+from granflow.store.runstore import PointStore, RunStore, StoreMismatchError, software_meta
+
+__all__ = ["PointStore", "RLECodec", "RunStore", "StoreMismatchError", "describe", "rle_decode", "rle_encode",
+           "software_meta"]

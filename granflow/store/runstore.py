@@ -1,0 +1,650 @@
+"""The run store: one zarr v3 directory store per experiment run, one group per sweep point.
+
+Layout (``[attrs]``; arrays listed with their dimension names)::
+
+    <run>.zarr/                        [granflow_store={"format": 1}, spec, meta, created,
+                                        + keys the driver adds with update_attrs, e.g. results]
+      points/                          (plain group, written once by create())
+        <point_id>/                    [params, status="running"|"done", result]
+          series/<name>/               [dim, columns, n]    <col> (dim,)        one time series
+          fields/                      <field> (*dims)  and  <dim> (dim,) coordinates
+          snapshots/                   [n, chunk]
+                                       <key> (frame,)            per-frame scalars (time, step)
+                                       <key> (frame, grain, i, j) per-grain per-frame arrays
+                                       <key> (grain,)            per-grain constants (radius, kind)
+          checkpoints/                 [latest]
+            c00000007/                 [complete, entries, extra, lengths, step]  <key> arrays
+
+Each ``series/<name>``, ``fields`` and ``snapshots`` group is one xarray Dataset::
+
+    xarray.open_zarr(path, group="points/<id>/series/<name>", consolidated=False)
+
+Floats (and non-categorical ints) are stored with blosc-zstd + byte shuffle; integer
+and bool per-grain arrays with the RLE codec (``granflow.rle``).
+
+Crash safety. zarr's LocalStore writes every file to a temporary name and renames it
+into place, so each file is always either its old or its new version. On top of that:
+
+* appends write the new rows first and then bump a row counter (``n``) in the group
+  attributes: a kill mid-append leaves arrays longer than ``n``, and the next append
+  or truncate() cuts them back. Readers use ``n``.
+* a checkpoint is written into a fresh ``checkpoints/c<seq>`` group; only after all of
+  its arrays and its ``complete`` flag are written is the ``latest`` pointer (one
+  attribute file, replaced atomically) switched to it, and only then are older
+  checkpoints deleted. A kill at any moment leaves the old or the new one readable.
+* a checkpoint records the committed lengths of all series and of the snapshots, and
+  ``resume()`` truncates back to them, so rows written after the checkpoint are not
+  duplicated when the run is repeated from it.
+
+Concurrency. Several processes (Dask workers) may write *different* points of one store
+at once: a worker only ever writes files under ``points/<its id>/`` (creating a point
+creates the root/``points`` metadata only if missing, with an exclusive create, never
+rewriting it), and the store-level attributes are written only by the driver process
+(RunStore.create / update_attrs). No consolidated metadata is kept, since that would be
+one shared file rewritten by everybody. One point must have one writer at a time.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zarr
+from zarr.codecs import BloscCodec
+
+from granflow.store.rle import RLECodec
+
+__all__ = ["PointStore", "RunStore", "StoreMismatchError", "software_meta"]
+
+FORMAT_KEY = "granflow_store"
+FORMAT_VERSION = 1
+SNAPSHOT_CHUNK = 16  # frames per chunk of the snapshot arrays
+SERIES_CHUNK = 4096  # samples per chunk of a series column
+_GRAIN_DIMS = ("i", "j", "k", "l")  # names of trailing per-grain component dims
+
+# Test hook: called with a stage name at the steps of write_checkpoint, so a test can
+# raise inside it to simulate a crash between two steps.
+_crash_hook: Callable[[str], None] | None = None
+
+
+def _stage(name: str) -> None:
+    if _crash_hook is not None:
+        _crash_hook(name)
+
+
+class StoreMismatchError(ValueError):
+    """An existing store or point was created with different spec/attrs."""
+
+
+# ----------------------------------------------------------------------------- helpers
+def _jsonable(obj: Any) -> Any:
+    """Normalise to plain JSON types (numpy scalars/arrays, tuples -> Python/lists)."""
+
+    def default(o: Any) -> Any:
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        if isinstance(o, Path):
+            return str(o)
+        raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+    return json.loads(json.dumps(obj, default=default))
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted keys where two JSON-like values differ."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for k in sorted(set(a) | set(b)):
+            p = f"{prefix}.{k}" if prefix else str(k)
+            if k not in a or k not in b:
+                out.append(p)
+            else:
+                out += _diff(a[k], b[k], p)
+        return out
+    return [] if a == b else [prefix or "<root>"]
+
+
+_BAD_NAME = re.compile(r"[/\\\x00-\x1f]")
+
+
+def _check_name(name: str, what: str) -> str:
+    if not isinstance(name, str) or not name or _BAD_NAME.search(name) or name.startswith((".", "__")):
+        raise ValueError(f"invalid {what} {name!r}: must be non-empty, without '/', '\\' or control "
+                         "characters, and not start with '.' or '__'")
+    return name
+
+
+def _float_codec() -> BloscCodec:
+    return BloscCodec(cname="zstd", clevel=5, shuffle="shuffle")
+
+
+def _codecs_for(dtype: np.dtype, categorical: bool) -> dict[str, Any]:
+    """create_array keyword arguments choosing the codec chain for a dtype."""
+    if categorical and dtype.kind in "biu":
+        return {"serializer": RLECodec(), "compressors": None, "filters": None}
+    return {"compressors": [_float_codec()], "filters": None}
+
+
+def _fill(dtype: np.dtype) -> Any:
+    # NaN marks never-written float rows; ints/bools have no such value.
+    return np.nan if dtype.kind in "fc" else 0
+
+
+def _as_array(value: Any, what: str) -> np.ndarray:
+    a = np.asarray(value)
+    if a.dtype.kind not in "biufc":
+        raise TypeError(f"{what}: unsupported dtype {a.dtype} (numbers and bools only)")
+    return a
+
+
+def _git_revision(path: Path) -> str | None:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=path, capture_output=True, text=True, timeout=10)
+        if rev.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=path,
+                               capture_output=True, text=True, timeout=10)
+        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def software_meta(**extra: Any) -> dict[str, Any]:
+    """Software versions and the git revision of the granflow checkout, for ``meta``."""
+    import numcodecs
+
+    import granflow
+
+    versions = {"python": sys.version.split()[0], "numpy": np.__version__, "zarr": zarr.__version__,
+                "numcodecs": numcodecs.__version__, "granflow": granflow.__version__}
+    for mod in ("scipy", "taichi", "xarray", "dask"):
+        m = sys.modules.get(mod)
+        if m is not None and hasattr(m, "__version__"):
+            versions[mod] = m.__version__
+    meta = {"versions": versions, "git_revision": _git_revision(Path(granflow.__file__).resolve().parent),
+            "host": os.uname().nodename if hasattr(os, "uname") else None}
+    meta.update(extra)
+    return _jsonable(meta)
+
+
+# --------------------------------------------------------------------------- RunStore
+class RunStore:
+    """One run: a zarr v3 directory store (layout in the module docstring)."""
+
+    def __init__(self, path: str | os.PathLike, mode: str = "r") -> None:
+        if mode not in ("r", "a"):
+            raise ValueError("mode must be 'r' (read-only) or 'a' (read/write)")
+        self.path = Path(path)
+        self.mode = mode
+        if not (self.path / "zarr.json").is_file():
+            raise FileNotFoundError(f"no run store at {self.path}")
+        self._store = zarr.storage.LocalStore(self.path, read_only=(mode == "r"))
+        attrs = self._root().attrs.asdict()
+        fmt = attrs.get(FORMAT_KEY)
+        if not isinstance(fmt, dict) or fmt.get("format") != FORMAT_VERSION:
+            raise ValueError(f"{self.path} is a zarr store but not a granflow run store (format {FORMAT_VERSION})")
+
+    # -- creation / opening
+    @classmethod
+    def create(cls, path: str | os.PathLike, spec: Mapping[str, Any], meta: Mapping[str, Any] | None = None,
+               *, exist_ok: bool = False, overwrite: bool = False) -> RunStore:
+        """Create a run store at ``path`` holding the resolved ``spec`` and ``meta``.
+
+        If ``path`` exists: ``overwrite=True`` deletes it first; ``exist_ok=True`` opens it
+        (mode 'a', to resume) when it is a run store with an equal spec, and raises
+        StoreMismatchError naming the differing keys otherwise; else FileExistsError.
+        """
+        path = Path(path)
+        spec = _jsonable(dict(spec))
+        if path.exists():
+            if overwrite:
+                shutil.rmtree(path)
+            elif exist_ok:
+                store = cls(path, "a")
+                # zarr creates any node by also "creating" its parents exclusively (a temp
+                # file linked into place, failing as they exist), so a worker killed at that
+                # moment leaves <store>/zarr.<uuid>.partial; sweep those before workers start.
+                for f in [*path.glob("*.partial"), *(path / "points").glob("*.partial")]:
+                    f.unlink(missing_ok=True)
+                diff = _diff(store.spec, spec)
+                if diff:
+                    raise StoreMismatchError(
+                        f"{path} holds a run with a different spec (differs at: {', '.join(diff[:10])})")
+                return store
+            else:
+                raise FileExistsError(f"{path} exists; pass exist_ok=True to resume it or overwrite=True to replace it")
+        attrs = {FORMAT_KEY: {"format": FORMAT_VERSION}, "spec": spec, "meta": _jsonable(dict(meta or {})),
+                 "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
+        root = zarr.open_group(zarr.storage.LocalStore(path), mode="w-", zarr_format=3, attributes=attrs)
+        root.create_group("points")
+        return cls(path, "a")
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, mode: str = "r") -> RunStore:
+        """Open an existing run store, 'r' read-only or 'a' read/write."""
+        return cls(path, mode)
+
+    def _root(self) -> zarr.Group:
+        return zarr.open_group(self._store, mode="r" if self.mode == "r" else "r+", zarr_format=3)
+
+    # -- store-level attributes (driver process only)
+    @property
+    def attrs(self) -> dict[str, Any]:
+        """All store-level attributes, freshly read."""
+        return self._root().attrs.asdict()
+
+    @property
+    def spec(self) -> dict[str, Any]:
+        return self.attrs["spec"]
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return self.attrs["meta"]
+
+    def update_attrs(self, attrs: Mapping[str, Any] | None = None, **kw: Any) -> None:
+        """Merge keys into the store-level attributes (e.g. ``results``).
+
+        Call this from the driver process only: it rewrites the root ``zarr.json``, and
+        workers writing points never touch that file.
+        """
+        new = _jsonable({**(attrs or {}), **kw})
+        if FORMAT_KEY in new:
+            raise ValueError(f"{FORMAT_KEY!r} is reserved")
+        self._root().update_attributes(new)
+
+    # -- points
+    def points(self) -> list[str]:
+        """Ids of the points in the store, sorted."""
+        return sorted(zarr.open_group(self._store, path="points", mode="r" if self.mode == "r" else "r+",
+                                      zarr_format=3).group_keys())
+
+    def has_point(self, point_id: str) -> bool:
+        return (self.path / "points" / _check_name(point_id, "point id") / "zarr.json").is_file()
+
+    def point(self, point_id: str, attrs: Mapping[str, Any] | None = None) -> PointStore:
+        """The point ``points/<point_id>``, created (status 'running') if missing in mode 'a'.
+
+        ``attrs`` (the point's parameters) are stored on creation; for an existing point
+        they must equal the stored ones (StoreMismatchError otherwise), so that a resumed
+        sweep cannot silently reuse a point id for different parameters.
+        """
+        _check_name(point_id, "point id")
+        params = _jsonable(dict(attrs)) if attrs is not None else None
+        if not self.has_point(point_id):
+            if self.mode == "r":
+                raise KeyError(f"no point {point_id!r} in {self.path}")
+            zarr.open_group(self._store, path="points", mode="r+", zarr_format=3).create_group(
+                point_id, attributes={"params": params or {}, "status": "running", "result": None})
+        pt = PointStore(self, point_id)
+        if params is not None:
+            diff = _diff(pt.attrs, params)
+            if diff:
+                raise StoreMismatchError(
+                    f"point {point_id!r} exists with different attrs (differs at: {', '.join(diff)})")
+        return pt
+
+    def __repr__(self) -> str:
+        return f"RunStore({str(self.path)!r}, mode={self.mode!r})"
+
+
+# ------------------------------------------------------------------------- PointStore
+class PointStore:
+    """One sweep point: the group ``points/<point_id>`` (see the module docstring)."""
+
+    def __init__(self, run: RunStore, point_id: str) -> None:
+        self.run = run
+        self.id = point_id
+        self.path = f"points/{point_id}"  # group path inside the store (for xarray's group=)
+        self._store = run._store
+        self._writable = run.mode != "r"
+
+    def __repr__(self) -> str:
+        return f"PointStore({str(self.run.path)!r}, {self.id!r})"
+
+    # -- low-level access
+    def _group(self, sub: str = "", create: bool = False, attributes: dict | None = None) -> zarr.Group:
+        path = f"{self.path}/{sub}" if sub else self.path
+        if create:
+            if not self._writable:
+                raise PermissionError("store opened read-only")
+            if not (self.run.path / path / "zarr.json").is_file():
+                return zarr.open_group(self._store, path=path, mode="w", zarr_format=3, attributes=attributes or {})
+        return zarr.open_group(self._store, path=path, mode="r+" if self._writable else "r", zarr_format=3)
+
+    def _has(self, sub: str) -> bool:
+        return (self.run.path / self.path / sub / "zarr.json").is_file()
+
+    # -- status
+    @property
+    def attrs(self) -> dict[str, Any]:
+        """The point's parameters, as given to RunStore.point()."""
+        return self._group().attrs.get("params", {})
+
+    @property
+    def status(self) -> str:
+        return self._group().attrs.get("status", "running")
+
+    @property
+    def is_done(self) -> bool:
+        return self.status == "done"
+
+    @property
+    def result(self) -> dict[str, Any] | None:
+        return self._group().attrs.get("result")
+
+    def mark_done(self, result: Mapping[str, Any], *, drop_checkpoints: bool = False) -> None:
+        """Record the point's result and mark it done (one atomic attribute write)."""
+        self._group().update_attributes({"status": "done", "result": _jsonable(dict(result))})
+        if drop_checkpoints and self._has("checkpoints"):
+            del self._group()["checkpoints"]
+
+    # -- time series
+    def series_names(self) -> list[str]:
+        return sorted(self._group("series").group_keys()) if self._has("series") else []
+
+    def _series_group(self, name: str) -> zarr.Group:
+        return self._group(f"series/{_check_name(name, 'series name')}")
+
+    def write_series(self, name: str, data: Mapping[str, Any], dim: str = "sample") -> None:
+        """(Re)write series ``name`` from equal-length 1-D columns along dimension ``dim``."""
+        cols = {_check_name(k, "column"): _as_array(v, f"series {name}.{k}") for k, v in data.items()}
+        lengths = {v.shape for v in cols.values()}
+        if not cols or len(lengths) != 1 or len(next(iter(lengths))) != 1:
+            raise ValueError(f"series {name!r}: columns must be 1-D arrays of one length, got {lengths}")
+        self._group("series", create=True)
+        g = zarr.open_group(self._store, path=f"{self.path}/series/{_check_name(name, 'series name')}", mode="w",
+                            zarr_format=3, attributes={"dim": dim, "columns": list(cols), "n": 0})
+        n = next(iter(lengths))[0]
+        for k, v in cols.items():
+            a = g.create_array(k, shape=(n,), dtype=v.dtype, chunks=(SERIES_CHUNK,), fill_value=_fill(v.dtype),
+                               dimension_names=(dim,), **_codecs_for(v.dtype, categorical=False))
+            a[:] = v
+        g.update_attributes({"n": n})
+
+    def append_series(self, name: str, row: Mapping[str, Any], dim: str | None = None) -> int:
+        """Append one row (scalars) or a block (equal-length 1-D arrays); returns the new length.
+
+        The first append creates the series with the row's columns and dtypes.
+        """
+        vals = {k: np.atleast_1d(_as_array(v, f"series {name}.{k}")) for k, v in row.items()}
+        m = {v.shape for v in vals.values()}
+        if not vals or len(m) != 1 or len(next(iter(m))) != 1:
+            raise ValueError(f"series {name!r}: a row is scalars or equal-length 1-D arrays, got shapes {m}")
+        m = next(iter(m))[0]
+        if not self._has(f"series/{name}"):
+            self.write_series(name, {k: v[:0] for k, v in vals.items()}, dim=dim or "sample")
+        g = self._series_group(name)
+        if dim is not None and dim != g.attrs["dim"]:
+            raise ValueError(f"series {name!r} has dim {g.attrs['dim']!r}, not {dim!r}")
+        if set(vals) != set(g.attrs["columns"]):
+            raise ValueError(f"series {name!r} has columns {g.attrs['columns']}, row has {sorted(vals)}")
+        n = int(g.attrs["n"])
+        for k in g.attrs["columns"]:
+            a = g[k]
+            a.resize((n + m,))  # also cuts rows left over by an interrupted append
+            a[n:] = vals[k]
+        g.update_attributes({"n": n + m})  # commit
+        return n + m
+
+    def n_samples(self, name: str) -> int:
+        return int(self._series_group(name).attrs["n"]) if self._has(f"series/{name}") else 0
+
+    def read_series(self, name: str) -> dict[str, np.ndarray]:
+        g = self._series_group(name)
+        n = int(g.attrs["n"])
+        return {k: g[k][:n] for k in g.attrs["columns"]}
+
+    # -- fields (time-averaged profiles)
+    def field_names(self) -> list[str]:
+        if not self._has("fields"):
+            return []
+        g = self._group("fields")
+        coords = set(g.attrs.get("coords", []))
+        return sorted(k for k in g.array_keys() if k not in coords)
+
+    def write_field(self, name: str, array: Any, dims: tuple[str, ...],
+                    coords: Mapping[str, Any] | None = None) -> None:
+        """(Re)write field ``name`` with dimension names ``dims`` and coordinates ``coords``.
+
+        All fields of a point form one Dataset, so a dim must have one length and one
+        coordinate across fields (ValueError otherwise), as xarray requires.
+        """
+        _check_name(name, "field name")
+        a = _as_array(array, f"field {name}")
+        dims = tuple(dims)
+        coords = {k: _as_array(v, f"coordinate {k}") for k, v in (coords or {}).items()}
+        if a.ndim != len(dims) or len(set(dims)) != len(dims):
+            raise ValueError(f"field {name!r}: shape {a.shape} does not match distinct dims {dims}")
+        sizes = dict(zip(dims, a.shape))
+        for k, c in coords.items():
+            if k not in sizes or c.shape != (sizes[k],):
+                raise ValueError(f"coordinate {k!r}: must be 1-D of the length of dim {k!r} of {name!r}")
+        g = self._group("fields", create=True, attributes={"coords": []})
+        known = set(g.attrs.get("coords", []))
+        if name in known:
+            raise ValueError(f"{name!r} is a coordinate of the fields group")
+        others = {}  # dim -> size in the other fields
+        for k in g.array_keys():
+            if k != name and k not in known:
+                arr = g[k]
+                others.update(zip(arr.metadata.dimension_names, arr.shape))
+        for d, s in sizes.items():
+            if d in others and others[d] != s:
+                raise ValueError(f"field {name!r}: dim {d!r} has length {s}, other fields have {others[d]}")
+        for k, c in coords.items():
+            if k in known and k in others:  # shared with other fields: must be identical
+                if not np.array_equal(g[k][:], c):
+                    raise ValueError(f"coordinate {k!r} differs from the one the other fields use")
+                continue
+            g.create_array(k, shape=c.shape, dtype=c.dtype, chunks=(max(1, c.size),), fill_value=_fill(c.dtype),
+                           dimension_names=(k,), overwrite=True, **_codecs_for(c.dtype, False))[:] = c
+        g.update_attributes({"coords": sorted(known | set(coords))})
+        chunks = tuple(max(1, s) for s in a.shape)
+        z = g.create_array(name, shape=a.shape, dtype=a.dtype, chunks=chunks, fill_value=_fill(a.dtype),
+                           dimension_names=dims, overwrite=True, **_codecs_for(a.dtype, False))
+        z[...] = a
+
+    def read_field(self, name: str) -> np.ndarray:
+        return self._group("fields")[_check_name(name, "field name")][...]
+
+    # -- snapshots
+    def _snap(self, create: bool = False) -> zarr.Group:
+        return self._group("snapshots", create=create, attributes={"n": 0, "chunk": SNAPSHOT_CHUNK})
+
+    @property
+    def n_snapshots(self) -> int:
+        return int(self._snap().attrs["n"]) if self._has("snapshots") else 0
+
+    def _n_grains(self, g: zarr.Group) -> int | None:
+        for k in g.array_keys():
+            dn = g[k].metadata.dimension_names
+            if dn and "grain" in dn:
+                return g[k].shape[dn.index("grain")]
+        return None
+
+    def write_grains(self, radius: Any, kind: Any, **categorical: Any) -> None:
+        """Per-grain constants, dims ("grain",): ``radius`` (float, compressed), ``kind``
+        and further ``categorical`` int/bool arrays (RLE-encoded)."""
+        arrays = {"radius": _as_array(radius, "radius"), "kind": _as_array(kind, "kind")}
+        arrays.update({_check_name(k, "grain array"): _as_array(v, k) for k, v in categorical.items()})
+        n = arrays["radius"].shape
+        for k, v in arrays.items():
+            if v.ndim != 1 or v.shape != n:
+                raise ValueError(f"grain array {k!r} must be 1-D of length {n[0] if n else '?'}, got {v.shape}")
+            if k != "radius" and v.dtype.kind not in "biu":
+                raise TypeError(f"grain array {k!r} is categorical and must be int/bool, got {v.dtype}")
+        g = self._snap(create=True)
+        ng = self._n_grains(g)
+        if ng is not None and ng != n[0]:
+            raise ValueError(f"{n[0]} grains given, the snapshots have {ng}")
+        for k, v in arrays.items():
+            g.create_array(k, shape=v.shape, dtype=v.dtype, chunks=(max(1, v.size),), fill_value=_fill(v.dtype),
+                           dimension_names=("grain",), overwrite=True,
+                           **_codecs_for(v.dtype, categorical=(k != "radius")))[:] = v
+
+    def append_snapshot(self, frame: Mapping[str, Any]) -> int:
+        """Append one frame; returns the new number of snapshots.
+
+        0-d values (time, step) become (frame,) arrays; array values are per grain,
+        first axis N, stored (frame, grain, i, j...) in chunks of SNAPSHOT_CHUNK frames:
+        floats blosc-compressed, ints/bools (flags) RLE-encoded. Every frame must have
+        the keys and shapes of the first.
+        """
+        vals = {_check_name(k, "snapshot key"): _as_array(v, f"snapshot {k}") for k, v in frame.items()}
+        grains = {v.shape[0] for v in vals.values() if v.ndim}
+        if len(grains) > 1:
+            raise ValueError(f"per-grain snapshot arrays disagree on the number of grains: {sorted(grains)}")
+        g = self._snap(create=True)
+        n = int(g.attrs["n"])
+        per_frame = [k for k in g.array_keys() if g[k].metadata.dimension_names[0] == "frame"]
+        if n == 0 and not per_frame:
+            ng = self._n_grains(g)
+            if grains and ng is not None and ng != next(iter(grains)):
+                raise ValueError(f"frame has {next(iter(grains))} grains, write_grains gave {ng}")
+            for k, v in vals.items():
+                dims = ("frame",) + (("grain",) + _GRAIN_DIMS[: v.ndim - 1] if v.ndim else ())
+                g.create_array(k, shape=(0,) + v.shape, dtype=v.dtype, chunks=(SNAPSHOT_CHUNK,) + v.shape,
+                               fill_value=_fill(v.dtype), dimension_names=dims,
+                               **_codecs_for(v.dtype, categorical=v.ndim > 0))  # step: not categorical
+            per_frame = list(vals)
+        if set(per_frame) != set(vals):
+            raise ValueError(f"snapshot keys {sorted(vals)} differ from the stored {sorted(per_frame)}")
+        for k, v in vals.items():
+            a = g[k]
+            if a.shape[1:] != v.shape:
+                raise ValueError(f"snapshot {k!r}: shape {v.shape}, stored frames have {a.shape[1:]}")
+            a.resize((n + 1,) + v.shape)  # also cuts a frame left over by an interrupted append
+            a[n] = v
+        g.update_attributes({"n": n + 1})  # commit
+        return n + 1
+
+    def read_snapshot(self, k: int) -> dict[str, Any]:
+        """Frame ``k`` (negative counts from the end) plus the per-grain constants."""
+        g = self._snap()
+        n = int(g.attrs["n"])
+        if not -n <= k < n:
+            raise IndexError(f"snapshot {k} out of range ({n} snapshots)")
+        k %= n
+        out = {}
+        for name in g.array_keys():
+            a = g[name]
+            out[name] = a[k] if a.metadata.dimension_names[0] == "frame" else a[...]
+        return out
+
+    # -- truncation (resume)
+    def truncate(self, n_samples: int | Mapping[str, int] | None = None, n_snapshots: int | None = None) -> None:
+        """Cut series back to ``n_samples`` rows (one int for all series, or per name;
+        series not named in a mapping are left alone) and snapshots to ``n_snapshots``.
+        None leaves that part alone. Also removes rows of interrupted appends."""
+        if n_samples is not None:
+            want = n_samples if isinstance(n_samples, Mapping) else {s: n_samples for s in self.series_names()}
+            for s, m in want.items():
+                if not self._has(f"series/{s}"):
+                    continue
+                g = self._series_group(s)
+                m = min(int(m), int(g.attrs["n"]))
+                g.update_attributes({"n": m})  # un-commit first: then a kill mid-way is harmless
+                for k in g.attrs["columns"]:
+                    g[k].resize((m,))
+        if n_snapshots is not None and self._has("snapshots"):
+            g = self._snap()
+            m = min(int(n_snapshots), int(g.attrs["n"]))
+            g.update_attributes({"n": m})  # un-commit first: then a kill mid-way is harmless
+            for k in g.array_keys():
+                a = g[k]
+                if a.metadata.dimension_names[0] == "frame":
+                    a.resize((m,) + a.shape[1:])
+
+    def lengths(self) -> dict[str, Any]:
+        """Committed lengths: {"series": {name: n}, "snapshots": n}."""
+        return {"series": {s: self.n_samples(s) for s in self.series_names()}, "snapshots": self.n_snapshots}
+
+    # -- checkpoints
+    def _checkpoint_names(self) -> list[str]:
+        if not self._has("checkpoints"):
+            return []
+        return sorted(k for k in self._group("checkpoints").group_keys() if re.fullmatch(r"c\d{8}", k))
+
+    def write_checkpoint(self, state: Mapping[str, Any], extra: Mapping[str, Any] | None = None) -> str:
+        """Write a crash-safe checkpoint; returns its name (``c<seq>``).
+
+        ``state``: name -> numpy array or scalar (numbers/bools), restored bitwise.
+        ``extra``: JSON-able. The committed series/snapshot lengths are recorded too.
+        """
+        entries: dict[str, str] = {}
+        arrays: dict[str, np.ndarray] = {}
+        for k, v in state.items():
+            _check_name(k, "state key")
+            arrays[k] = _as_array(v, f"state {k}")
+            entries[k] = ("ndarray" if isinstance(v, np.ndarray) else
+                          "numpy" if isinstance(v, np.generic) else "python")
+        extra = _jsonable(dict(extra or {}))
+        step = extra.get("step", state.get("step"))
+        step = int(step) if isinstance(step, (int, np.integer)) or (
+            isinstance(step, (float, np.floating)) and math.isfinite(step)) else None
+        ck = self._group("checkpoints", create=True, attributes={"latest": None})
+        old = self._checkpoint_names()
+        seq = int(old[-1][1:]) + 1 if old else 0  # past any leftover of a crashed write
+        name = f"c{seq:08d}"
+        g = ck.create_group(name, attributes={"complete": False}, overwrite=True)
+        for k, a in arrays.items():
+            z = g.create_array(k, shape=a.shape, dtype=a.dtype, chunks=tuple(max(1, s) for s in a.shape) or "auto",
+                               fill_value=_fill(a.dtype), **_codecs_for(a.dtype, categorical=False))
+            z[...] = a
+        _stage("arrays-written")
+        g.update_attributes({"complete": True, "entries": entries, "extra": extra,
+                             "lengths": self.lengths(), "step": step})
+        _stage("before-pointer")
+        ck.update_attributes({"latest": name})  # the commit: one atomically replaced file
+        _stage("after-pointer")
+        for o in old:  # older checkpoints, and leftovers of crashed writes
+            del ck[o]
+        return name
+
+    def checkpoint_info(self) -> dict[str, Any] | None:
+        """Attributes of the current checkpoint (name, step, extra, lengths) or None."""
+        if not self._has("checkpoints"):
+            return None
+        latest = self._group("checkpoints").attrs.get("latest")
+        if latest is None:
+            return None
+        return {"name": latest, **self._group(f"checkpoints/{latest}").attrs.asdict()}
+
+    def read_checkpoint(self) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        """The current checkpoint as ``(state, extra)``, or None if there is none."""
+        info = self.checkpoint_info()
+        if info is None:
+            return None
+        if not info.get("complete"):  # cannot happen through write_checkpoint
+            raise RuntimeError(f"{self.path}/checkpoints/{info['name']} is incomplete")
+        g = self._group(f"checkpoints/{info['name']}")
+        state: dict[str, Any] = {}
+        for k, how in info["entries"].items():
+            a = np.asarray(g[k][...])  # zarr hands 0-d arrays back as numpy scalars
+            state[k] = a if how == "ndarray" else a[()] if how == "numpy" else a.item()
+        return state, info["extra"]
+
+    def resume(self) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        """Prepare to continue an interrupted point: truncate series and snapshots to the
+        lengths recorded in the current checkpoint (to empty if there is none) and return
+        read_checkpoint(). Rows written after the checkpoint will be written again."""
+        # Temporary files of writes a kill interrupted (LocalStore writes <key>.<uuid>.partial
+        # and renames it); safe to remove because this process is the point's only writer.
+        for f in (self.run.path / self.path).rglob("*.partial"):
+            f.unlink(missing_ok=True)
+        info = self.checkpoint_info()
+        lengths = info["lengths"] if info else {"series": {}, "snapshots": 0}
+        self.truncate({s: lengths["series"].get(s, 0) for s in self.series_names()}, lengths["snapshots"])
+        return self.read_checkpoint()

@@ -1,0 +1,221 @@
+"""The DEM runner end to end: mu(I) validation (Fig. 1b), the run store, resume after an
+interruption (bitwise), the annulus through the runner."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from granflow.runner.sweep import plan, run_task
+from granflow.spec import load_spec
+from granflow.store import RunStore
+
+ROOT = Path(__file__).resolve().parents[1]
+SHEAR = ROOT / "experiments" / "planar_shear.toml"
+
+#: a tiny planar shear point (~5e6 grain-steps)
+TINY = {"geometry.sizes": [10.0], "geometry.length_over_d": 10.0, "sweep.v_tilde": [0.1],
+        "run.dt_over_tau_c": 0.05, "run.steady_displacement_over_d": 20.0,
+        "run.average_displacement_over_d": 20.0, "run.snapshots": 20}
+
+
+def _tiny_task(tmp_path, name, overrides=TINY):
+    ref = {"path": str(SHEAR), "profile": None, "overrides": overrides}
+    spec = load_spec(SHEAR, overrides=overrides)
+    store = tmp_path / f"{name}.zarr"
+    RunStore.create(str(store), spec.to_dict(), {})
+    (task,) = plan(spec, ref, str(store))
+    return task, store
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """`granflow run experiments/planar_shear.toml --profile quick` (about a minute)."""
+    from granflow.cli import main
+
+    out = tmp_path_factory.mktemp("quick") / "run"
+    assert main(["run", str(SHEAR), "--profile", "quick", "--out", str(out)]) == 0
+    return out
+
+
+def test_mu_I_validation(quick_run):
+    """Fig. 1b at reduced size: mu(I) within +-0.02 of mu_s + b I = 0.272 + 1.168 I for a few
+    inertial numbers in 0.02 < I < 0.2 (section 2.2)."""
+    res = json.loads((quick_run / "results.json").read_text())
+    pts = res["mu_I"]
+    assert len(pts) == 3
+    for p in pts:
+        assert set(p) >= {"I", "mu", "mu_err", "v_wall"}
+        assert 0.02 < p["I"] < 0.2
+        assert abs(p["mu"] - (0.272 + 1.168 * p["I"])) < 0.02
+        assert 0 < p["mu_err"] < 0.02
+    I = [p["I"] for p in pts]
+    assert I == sorted(I) and I[-1] > 3 * I[0]
+    assert (quick_run / "fig1b_mu_I.png").stat().st_size > 10_000
+    assert "mu_I" in (quick_run / "report.md").read_text() or "| I |" in \
+        (quick_run / "report.md").read_text()
+
+
+def test_quick_profiles_linear_and_uniform(quick_run):
+    """Planar shear without gravity: velocity linear in the bulk, tau and P uniform."""
+    st = RunStore.open(str(quick_run / "store.zarr"))
+    assert len(st.points()) == 3
+    for pid in st.points():
+        pt = st.point(pid)
+        assert pt.is_done
+        z = pt.read_field("line")
+        vx = pt.read_field("v_x")
+        syy = -pt.read_field("s_yy")
+        sxy = np.abs(pt.read_field("s_xy"))
+        H = pt.result["gap"]
+        mid = (z > 0.25 * H) & (z < 0.75 * H)
+        coef = np.polyfit(z[mid], vx[mid], 1)
+        resid = vx[mid] - np.polyval(coef, z[mid])
+        assert 1 - resid.var() / vx[mid].var() > 0.97          # R^2 of the linear fit
+        bulk = (z > 2.5) & (z < H - 3.0)
+        assert syy[bulk].std() / syy[bulk].mean() < 0.12
+        assert sxy[bulk].std() / sxy[bulk].mean() < 0.15
+        assert pt.n_snapshots == 100
+
+
+def test_done_point_is_not_recomputed(tmp_path):
+    task, store = _tiny_task(tmp_path, "a")
+    r1 = run_task(task)
+    t0 = time.perf_counter()
+    r2 = run_task(task)
+    assert time.perf_counter() - t0 < 5.0
+    assert r2["mu_wall"] == r1["mu_wall"] and r2["steps"] == r1["steps"]
+
+
+def test_interrupted_point_resumes_bitwise(tmp_path, monkeypatch):
+    """Ctrl-C mid-run writes a checkpoint; the resumed point ends bitwise like an
+    uninterrupted one (contact history included), with no duplicated snapshots."""
+    ref_task, ref_store = _tiny_task(tmp_path, "ref")
+    ref = run_task(ref_task)
+
+    task, store = _tiny_task(tmp_path, "cut")
+    task["slice_seconds"] = 0.05
+    import granflow.runner.progress as progress
+
+    calls = {"n": 0}
+    real = progress.report
+
+    def interrupt(fraction, message=""):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        real(fraction, message)
+
+    monkeypatch.setattr(progress, "report", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_task(task)
+    monkeypatch.setattr(progress, "report", real)
+    pt = RunStore.open(str(store)).point(task["id"])
+    assert not pt.is_done
+    ck = pt.read_checkpoint()
+    assert ck is not None and 0 < ck[1]["step"] < ref["steps"]
+    res = run_task(task)
+    assert res["steps"] == ref["steps"]
+    a = RunStore.open(str(ref_store)).point(task["id"])
+    b = RunStore.open(str(store)).point(task["id"])
+    sa, sb = a.read_series("series"), b.read_series("series")
+    for k in sa:
+        np.testing.assert_array_equal(sa[k], sb[k])
+    assert res["mu_wall"] == ref["mu_wall"]
+    assert b.n_snapshots == a.n_snapshots == 20
+    np.testing.assert_array_equal(a.read_snapshot(19)["x"], b.read_snapshot(19)["x"])
+
+
+def test_killed_run_resumes_from_checkpoint(tmp_path):
+    """kill -9 of `granflow run`, then `--resume`: same results as an uninterrupted run."""
+    spec = tmp_path / "tiny.toml"
+    text = SHEAR.read_text()
+    text += """
+[profiles.tiny]
+"geometry.sizes" = [10.0]
+"geometry.length_over_d" = 10.0
+"sweep.v_tilde" = [0.1]
+"run.dt_over_tau_c" = 0.05
+"run.steady_displacement_over_d" = 150.0
+"run.average_displacement_over_d" = 150.0
+"run.snapshots" = 30
+"""
+    spec.write_text(text)
+    env = dict(os.environ, GRANFLOW_CHECKPOINT_SECONDS="0.5")
+    cmd = [sys.executable, "-m", "granflow.cli", "run", str(spec), "--profile", "tiny"]
+    ref = tmp_path / "ref"
+    subprocess.run(cmd + ["--out", str(ref)], env=env, check=True, capture_output=True)
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(cmd + ["--out", str(cut)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            time.sleep(0.5)
+            try:
+                pt = RunStore.open(str(cut / "store.zarr")).point("s0-0.1")
+                info = pt.checkpoint_info()
+            except Exception:
+                continue
+            if info is not None and info.get("step", 0) > 0:
+                break
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not (cut / "results.json").exists()
+    subprocess.run(cmd + ["--out", str(cut), "--resume"], env=env, check=True,
+                   capture_output=True)
+    a = json.loads((ref / "results.json").read_text())["mu_I"]
+    b = json.loads((cut / "results.json").read_text())["mu_I"]
+    assert a == b
+
+
+def test_annulus_through_the_runner(tmp_path):
+    """A tiny annulus point: torque-based mu_wall, circle-averaged fields, mu(r) ~ (R/r)^2."""
+    ann = ROOT / "experiments" / "annular.toml"
+    ov = {"geometry.sizes": [6.0], "geometry.outer_radius_over_R": [2.0],
+          "sweep.v_tilde": [0.01], "run.dt_over_tau_c": 0.1,
+          "run.steady_displacement_over_d": 4.0, "run.average_displacement_over_d": 4.0,
+          "run.snapshots": 20}
+    spec = load_spec(ann, overrides=ov)
+    store = tmp_path / "ann.zarr"
+    RunStore.create(str(store), spec.to_dict(), {})
+    (task,) = plan(spec, {"path": str(ann), "profile": None, "overrides": ov}, str(store))
+    r = run_task(task)
+    assert 0.25 < r["mu_wall"] < 0.7
+    assert abs(r["P_meas"] - 1.0) < 0.25
+    assert r["v_tilde"] == pytest.approx(0.01)
+    assert r["mu_field_mean_abs_dev"] < 0.1
+    pt = RunStore.open(str(store)).point(task["id"])
+    rr = pt.read_field("line")
+    assert rr.min() > r["R"] and rr.max() < r["R_o"]
+    vt = pt.read_field("v_t")
+    assert vt[0] > vt[-1]               # the flow decays away from the rotating inner wall
+
+
+def test_info_and_render_from_the_store(quick_run, tmp_path, capsys):
+    """`granflow info` and `granflow render` read the store of a finished run."""
+    from granflow.cli import main
+
+    store = str(quick_run / "store.zarr")
+    assert main(["info", store]) == 0
+    text = capsys.readouterr().out
+    assert "s0-0.04" in text and "x" in text and "(" in text and "x)" in text
+    png = tmp_path / "frame.png"
+    assert main(["render", store, "--point", "s0-0.1", "--frame", "3", "--out", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    gif = tmp_path / "movie.gif"
+    assert main(["render", store, "--point", "s0-0.25", "--movie", "--out", str(gif)]) == 0
+    from PIL import Image
+
+    assert Image.open(gif).n_frames == 100
+    assert main(["render", store, "--point", "nope"]) == 2
+    assert "s0-0.04" in capsys.readouterr().err

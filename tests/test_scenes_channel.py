@@ -1,0 +1,124 @@
+"""The channel scenes (planar shear, planar shear with gravity, vertical chute) and the
+in-situ measurement of Appendix A, on reduced sizes (each test < ~1e8 grain-steps)."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from granflow.runner.dem_point import PointRun, plan_steps
+from granflow.scenes.channel import PAPER_DENSITY, channel_grains, channel_scene
+
+
+def _run(scene, value, steady, average, snapshots=20, **kw):
+    """A point with the given wall displacements (or times for the chute)."""
+    run = SimpleNamespace(snapshots=snapshots, steady_displacement_over_d=steady,
+                          average_displacement_over_d=average, steady_time=steady,
+                          average_time=average)
+    pr = PointRun(scene, value, plan_steps(scene, value, run), **kw)
+    pr.advance()
+    return pr
+
+
+def test_paper_grain_counts():
+    # section 4.3: 633, 1270, 1900, 2539, 3806 flowing grains for W/d = 10 ... 60, L = 60 d
+    paper = {10: 633, 20: 1270, 30: 1900, 40: 2539, 60: 3806}
+    for W, n in paper.items():
+        assert abs(channel_grains(60, W) - n) <= 0.002 * n + 1
+    assert PAPER_DENSITY == pytest.approx(3806 / 3600)
+
+
+def test_bad_channel_config_names_the_value():
+    with pytest.raises(ValueError, match="annulus"):
+        channel_scene("annulus", 20.0)
+    with pytest.raises(ValueError, match="too small"):
+        channel_scene("planar_shear", 2.0, length=20)
+
+
+@pytest.fixture(scope="module")
+def shear_scene():
+    return channel_scene("planar_shear", 12.0, length=12.0, dt_over_tauc=0.05)
+
+
+def test_pair_forces_sum_to_engine_forces(shear_scene):
+    pr = _run(shear_scene, 0.1, 5.0, 5.0, snapshots=5)
+    eng = pr.eng
+    pf = eng.pair_forces()
+    f = np.zeros((eng.N, 2))
+    np.add.at(f, pf["pairs"][:, 0], pf["force"])
+    np.add.at(f, pf["pairs"][:, 1], -pf["force"])
+    fe = eng.f.to_numpy()
+    nf = int(eng.n_free[None])
+    assert np.abs(f[:nf] - fe[:nf]).max() < 1e-9 * np.abs(fe).max()
+
+
+def test_planar_shear_profiles_and_wall_traction(shear_scene):
+    """Steady planar shear: tau and P uniform across the gap and equal to the wall tractions
+    (force balance), sigma_xx ~ sigma_yy, velocity increasing from the fixed to the moving wall."""
+    pr = _run(shear_scene, 0.1, 60.0, 120.0, snapshots=60)
+    r = pr.result()
+    p = r["profiles"]
+    z = np.asarray(p["coord"])
+    mid = (z > 2.5) & (z < shear_scene.H - 2.5)
+    syy = -np.asarray(p["s_yy"])[mid]
+    sxy = np.abs(np.asarray(p["s_xy"])[mid])
+    # contact stress in the bulk ~ wall traction (the kinetic part is a few % at I ~ 0.05)
+    assert abs(syy.mean() / r["P_meas"] - 1.0) < 0.08
+    assert abs(sxy.mean() / r["tau_wall"] - 1.0) < 0.1
+    assert syy.std() / syy.mean() < 0.1
+    assert 0.8 < r["s_xx_over_s_yy"] < 1.2
+    vx = np.asarray(p["v_x"])
+    assert vx[mid][-1] > vx[mid][0] + 0.3 * r["v_wall"]
+    assert 0.25 < r["mu_wall"] < 0.45
+    assert r["steady"]
+    assert math.isfinite(r["mu_wall_err"]) and r["mu_wall_err"] > 0
+
+
+def test_planar_gravity_pressure_profile():
+    """P(z) = P_wall + phi rho_s G z, z measured down from the moving top wall (section 4.1)."""
+    sc = channel_scene("planar_gravity", 11.75, length=12.0, height=16.0, dt_over_tauc=0.1)
+    pr = _run(sc, 0.01, 20.0, 40.0, snapshots=40)
+    r = pr.result()
+    assert r["G"] == pytest.approx(1.0 / (sc.packing.info["phi_unloaded"] * 11.75))
+    assert abs(r["P_meas"] - 1.0) < 0.1     # the top wall is loaded from the start
+    assert r["P_profile_mean_rel_dev"] < 0.05
+    # the bottom wall carries the top wall's load plus the weight of the grains
+    weight = sc.free_mass * r["G"] / sc.L
+    assert r["P_bottom"] == pytest.approx(r["P_meas"] + weight, rel=0.03)
+
+
+def test_chute_momentum_balance():
+    """Vertical chute: the walls' friction plus the change of momentum equals the weight
+    (momentum conservation, exact up to the Verlet end terms)."""
+    sc = channel_scene("chute", 10.0, length=12.0, dt_over_tauc=0.1)
+    run = SimpleNamespace(snapshots=10, steady_time=5.0, average_time=5.0)
+    pl = plan_steps(sc, 0.6, run)
+    pr = PointRun(sc, 0.6, pl)
+    eng = pr.eng
+    m = np.pi * eng.rad.to_numpy()[: sc.n_free] ** 2
+    P0 = float(np.sum(m * eng.v.to_numpy()[: sc.n_free, 0]))
+    eng.wall_sums(reset=True)
+    n = 4000
+    eng.run(n)
+    sums = eng.wall_sums(reset=True)
+    P1 = float(np.sum(m * eng.v.to_numpy()[: sc.n_free, 0]))
+    G = -sc.drive(0.6)["gravity"][0]
+    weight = sc.free_mass * G
+    walls_on_grains = -float(np.sum(sums["force"][:, 0])) * eng.dt_value
+    impulse = -weight * n * eng.dt_value + walls_on_grains
+    assert (P1 - P0) == pytest.approx(impulse, rel=1e-2, abs=1e-3 * weight * n * eng.dt_value)
+    # the drive: G = 2 L P mu_wall / M
+    assert weight == pytest.approx(2 * sc.L * 1.0 * 0.6)
+
+
+def test_chute_flows_above_and_arrests_below_threshold():
+    """From the flowing start (a parabolic profile), W = 10 d flows on at mu_wall = 0.7 and
+    arrests at 0.35 (NGF threshold (19): 0.45): section 4.3's two kinetic-energy criteria."""
+    sc = channel_scene("chute", 10.0, length=12.0, dt_over_tauc=0.1, g_p_factor=10.0)
+    flowing = _run(sc, 0.7, 40.0, 40.0, snapshots=20).result()
+    assert flowing["ekin"] > 1e-2
+    arrested = _run(sc, 0.35, 40.0, 40.0, snapshots=20).result()
+    assert arrested["ekin_filtered"] < 1e-7
+    assert arrested["mu_wall"] == pytest.approx(0.35, abs=0.01)   # static: weight on walls
+    assert abs(arrested["P_meas"] - 1.0) < 0.05
