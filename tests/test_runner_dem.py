@@ -219,3 +219,61 @@ def test_info_and_render_from_the_store(quick_run, tmp_path, capsys):
     assert Image.open(gif).n_frames == 100
     assert main(["render", store, "--point", "nope"]) == 2
     assert "s0-0.04" in capsys.readouterr().err
+
+
+def test_dask_sweep_with_a_killed_worker(tmp_path, monkeypatch):
+    """A reduced sweep through a real Dask scheduler and two workers on localhost; one worker
+    is killed mid-point: the point is retried on the other worker, resumes from its
+    checkpoint, and the results equal those of an uninterrupted serial run."""
+    from test_executors import _DaskCluster
+
+    from granflow.runner.dem_job import run_dem
+
+    spec_path = tmp_path / "tiny.toml"
+    spec_path.write_text(SHEAR.read_text() + """
+[profiles.tiny]
+"geometry.sizes" = [10.0]
+"geometry.length_over_d" = 10.0
+"sweep.v_tilde" = [0.1, 0.15]
+"run.dt_over_tau_c" = 0.05
+"run.steady_displacement_over_d" = 400.0
+"run.average_displacement_over_d" = 400.0
+"run.snapshots" = 20
+""")
+    spec = load_spec(spec_path, profile="tiny")
+    ref = {"path": str(spec_path), "profile": "tiny"}
+    serial, _ = run_dem(spec, ref, tmp_path / "serial", say=lambda m: None)
+    monkeypatch.setenv("GRANFLOW_CHECKPOINT_SECONDS", "0.5")
+    cluster = _DaskCluster(tmp_path)
+    store = tmp_path / "dask" / "store.zarr"
+    import threading
+
+    killed = {}
+
+    def killer():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            time.sleep(0.3)
+            try:
+                st = RunStore.open(str(store))
+                infos = [st.point(p).checkpoint_info() for p in st.points()]
+            except Exception:
+                continue
+            if any(i is not None for i in infos):
+                os.killpg(cluster.procs[1].pid, signal.SIGKILL)   # worker 0, mid-point
+                killed["at"] = time.monotonic()
+
+    th = threading.Thread(target=killer, daemon=True)
+    th.start()
+    try:
+        dask_res, _ = run_dem(spec, ref, tmp_path / "dask", scheduler=cluster.address,
+                              say=lambda m: None)
+    finally:
+        th.join(timeout=5)
+        cluster.close()
+    assert killed, "no checkpoint appeared: the worker was never killed"
+    a = {p["id"]: p for p in serial["points"]}
+    b = {p["id"]: p for p in dask_res["points"]}
+    assert sorted(a) == sorted(b) == ["s0-0.1", "s0-0.15"]
+    for pid in a:
+        assert a[pid]["mu_wall"] == b[pid]["mu_wall"] and a[pid]["steps"] == b[pid]["steps"]

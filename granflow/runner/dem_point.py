@@ -166,15 +166,21 @@ class PointRun:
                "dt": float(scene.dt), "seconds": round(self.wall_seconds, 3)}
         if scene.config != "chute":
             out["v_tilde"] = float(scene.v_tilde(drv["v_wall"]))
-        for name in ("mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap"):
+        for name in ("tau_wall", "P_meas", "P_bottom", "ekin", "gap"):
             x = s[name][avg]
             out[name] = float(np.mean(x))
             out[name + "_err"] = float(block_error(x))
+        # mu_wall as a ratio of means (an interval where a wall lost contact, P <= 0, has no
+        # ratio of its own); error by the delta method on tau - mu P
+        tau, P = s["tau_wall"][avg], s["P_meas"][avg]
+        mu = float(np.mean(tau) / np.mean(P)) if np.mean(P) > 0 else math.nan
+        out["mu_wall"] = mu
+        out["mu_wall_err"] = float(block_error((tau - mu * P) / np.mean(P)))
         ek = s["ekin"][avg]
         out["ekin_fluct"] = float(np.std(ek))
         out["ekin_filtered"] = float(np.mean(median_filter(ek, self.plan.get("median_filter", 1))))
         # steady state: where the stationary part of mu_wall starts (MSER) in the whole run
-        start = steady_start(s["mu_wall"])
+        start = steady_start(np.nan_to_num(s["mu_wall"], nan=0.0))
         out["steady_start_t"] = float(s["t"][start]) if len(s["t"]) else 0.0
         out["steady"] = bool(start <= len(s["t"]) - n_avg_rows)
         prof = self.sampler.averages()

@@ -57,7 +57,7 @@ import numpy as np
 from granflow import units
 
 #: bump when the preparation changes, so that cached packings are not reused
-PACKING_VERSION = 1
+PACKING_VERSION = 2   # 2: polydisperse wall rows (rougher walls, no wall slip)
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,7 @@ class PackingParams:
     ramp_time: float = 20.0         # gravity switched off linearly over this time
     max_time: float = 400.0         # cap on each phase, in sqrt(m / P) (error if reached)
     length: int | None = None       # periodic length L/d (an integer); None: L ~ aspect H
+    wall_polydisperse: bool = True  # wall rows drawn from the grains' diameter distribution
 
     def __post_init__(self):
         if self.n_grains < 10:
@@ -305,28 +306,55 @@ def _lattice(p: PackingParams, rng):
     ay = ax * math.sqrt(3.0) / 2.0
     k = np.arange(p.n_grains)
     row, col = k // nx, k % nx
-    y0 = 0.5 + 0.5 * a + 0.02
+    y0 = 0.5 * (1.0 + p.polydispersity) + 0.5 * a + 0.02   # above the largest wall grain
     x = np.stack([(col + 0.5 * (row % 2) + 0.25) * ax, y0 + row * ay], axis=1)
     x[:, 0] %= L
     radius = radius[rng.permutation(p.n_grains)]
     return x, radius, L, H_est
 
 
-def _wall_rows(L: int, y_top: float):
-    xs = np.arange(L) + 0.5
-    bottom = np.stack([xs, np.zeros(L)], axis=1)
-    top = np.stack([xs, np.full(L, y_top)], axis=1)
+def _wall_radii(p: PackingParams, L: int) -> tuple[np.ndarray, np.ndarray]:
+    """Radii of the bottom and top wall rows: L touching grains each along the periodic length.
+
+    A row of equal unit disks is nearly smooth (bumps of 0.13 d): flowing grains slip along it
+    (measured: the layer next to the wall moved at ~0.6 of the centre speed in a chute at
+    mu_wall = 0.35, which then never arrested).  The paper's walls, after da Cruz et al., are
+    touching glued grains of the flowing grains' polydispersity, so the rows draw their
+    diameters from the same distribution (rescaled so that L of them fill the length L), from
+    a stream of their own so the free grains do not change with this choice.
+    """
+    if not p.wall_polydisperse or p.polydispersity == 0:
+        return np.full(L, 0.5), np.full(L, 0.5)
+    rng = np.random.default_rng([p.seed, 7])
+    rows = []
+    for _ in range(2):
+        d = rng.uniform(1.0 - p.polydispersity, 1.0 + p.polydispersity, L)
+        rows.append(0.5 * d * (L / d.sum()))
+    return rows[0], rows[1]
+
+
+def _row_x(r: np.ndarray) -> np.ndarray:
+    """Centres of touching disks of radii r laid along x from 0."""
+    return np.cumsum(2.0 * r) - r
+
+
+def _wall_rows(L: int, y_top: float, r_bottom=None, r_top=None):
+    r_bottom = np.full(L, 0.5) if r_bottom is None else r_bottom
+    r_top = np.full(L, 0.5) if r_top is None else r_top
+    bottom = np.stack([_row_x(r_bottom), np.zeros(L)], axis=1)
+    top = np.stack([_row_x(r_top), np.full(L, y_top)], axis=1)
     return bottom, top
 
 
-def _touching_height(x, radius, L):
+def _touching_height(x, radius, L, r_top=None):
     """Lowest height of the top wall's centre line at which no wall grain overlaps a grain."""
-    xs = np.arange(L) + 0.5
+    r_top = np.full(L, 0.5) if r_top is None else r_top
+    xs = _row_x(r_top)
     top = x[:, 1] + radius > (x[:, 1] + radius).max() - 2.0
     x, radius = x[top], radius[top]
     dx = x[None, :, 0] - xs[:, None]
     dx -= L * np.round(dx / L)
-    reach = radius[None, :] + 0.5
+    reach = radius[None, :] + r_top[:, None]
     ok = np.abs(dx) < reach
     h = np.where(ok, x[None, :, 1] + np.sqrt(np.maximum(reach**2 - dx**2, 0.0)), -np.inf)
     return float(h.max())
@@ -343,9 +371,10 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     x, radius, L, H_est = _lattice(p, rng)
     N = p.n_grains
     y_start = x[:, 1].max() + radius.max() + 1.0
-    bottom, top = _wall_rows(L, y_start)
+    rb, rt = _wall_radii(p, L)
+    bottom, top = _wall_rows(L, y_start, rb, rt)
     X = np.concatenate([x, bottom, top])
-    R = np.concatenate([radius, np.full(2 * L, 0.5)])
+    R = np.concatenate([radius, rb, rt])
     K = np.concatenate([np.zeros(N, np.int32), np.ones(L, np.int32), np.full(L, 2, np.int32)])
 
     mat = Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e, mu_surf=p.mu_prep)
@@ -391,8 +420,8 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     # 3. top wall on the pile, gravity off, servo to P_wall
     st = eng.state()
     xf = st["x"][:N]
-    y_top = _touching_height(xf, radius, L)
-    bottom, top = _wall_rows(L, y_top)
+    y_top = _touching_height(xf, radius, L, rt)
+    bottom, top = _wall_rows(L, y_top, rb, rt)
     X = np.concatenate([xf, bottom, top])
     V = np.concatenate([st["v"][:N], np.zeros((2 * L, 2))])
     OM = np.concatenate([st["om"][:N], np.zeros(2 * L)])
