@@ -45,27 +45,37 @@ def _cmd_check(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from granflow.plots.ngf import ngf_figures
-    from granflow.runner import default_run_dir, run_ngf, write_run
-    from granflow.runner.dem_job import attach_ngf, figures, report, run_dem
-    from granflow.spec import format_spec
+    from granflow.runner import default_run_dir
 
     spec = _load(args)
     out = Path(args.out) if args.out else default_run_dir(spec)
-    t0 = time.perf_counter()
-    _progress(f"run {spec.experiment.name} ({spec.experiment.config}"
-              f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
-    ngf, tables = run_ngf(spec, progress=_progress)
+    ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile}
+    _cmd_run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
+                  scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress)
+    return 0
+
+
+def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, scheduler,
+                  ngf_only: bool, say) -> Path:
+    """The body of ``granflow run`` (also :func:`granflow.api.run`)."""
+    from granflow.plots.ngf import ngf_figures
+    from granflow.runner import run_ngf, write_run
+    from granflow.runner.dem_job import attach_ngf, figures, report, run_dem
+    from granflow.spec import format_spec
+
+    t0 = time.perf_counter()
+    say(f"run {spec.experiment.name} ({spec.experiment.config}"
+        f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
+    ngf, tables = run_ngf(spec, progress=say)
     results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
                "profile": spec.profile, "spec": spec.to_dict(), "ngf": ngf,
                "software": _versions()}
     figs = ngf_figures(ngf) if spec.output.figures else []
-    if not args.ngf_only:
-        ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile}
-        dem, _ = run_dem(spec, ref, out, resume=args.resume, workers=args.workers,
-                         scheduler=args.scheduler, say=_progress)
+    if not ngf_only:
+        dem, _ = run_dem(spec, ref, out, resume=resume, workers=workers,
+                         scheduler=scheduler, say=say)
         attach_ngf(dem, ngf)
         results.update(dem)
         tables["points"] = [{k: v for k, v in p.items() if not isinstance(v, (list, dict))}
@@ -78,12 +88,13 @@ def _cmd_run(args) -> int:
         if spec.output.figures:
             figs += figures(spec, dem, ngf if spec.experiment.config != "planar_shear" else None)
     write_run(out, results, tables, figs)
-    if not args.ngf_only:
+    if not ngf_only:
         (out / "report.md").write_text(report(spec, results, time.perf_counter() - t0))
     (out / "spec.resolved.toml").write_text(format_spec(spec))
-    _summary(ngf)
-    _progress(f"done in {time.perf_counter() - t0:.1f} s: {out}/results.json")
-    return 0
+    if say is _progress:
+        _summary(ngf)
+    say(f"done in {time.perf_counter() - t0:.1f} s: {out}/results.json")
+    return out
 
 
 def _cmd_info(args) -> int:
@@ -135,6 +146,17 @@ def _cmd_render(args) -> int:
         render_snapshot(f["x"], f["radius"], f["kind"], f["v"], title=f"{pid}, t = {t:.1f}",
                         path=out, **{k2: kw[k2] for k2 in ("box", "periodic")})
     print(out)
+    return 0
+
+
+def _cmd_accuracy(args) -> int:
+    from granflow.runner.accuracy import load_study, run_study
+
+    study = load_study(args.study)
+    out = Path(args.out) if args.out else Path("runs") / f"accuracy-{Path(args.study).stem}"
+    res = run_study(study, out, say=_progress)
+    print((out / "accuracy.md").read_text(), end="")
+    _progress(f"{len(res['rows'])} settings: {out}/accuracy.json, accuracy.png")
     return 0
 
 
@@ -312,6 +334,11 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--out", default=None, help="PNG, or GIF/MP4 with --movie")
     rd.set_defaults(func=_cmd_render)
 
+    ac = sub.add_parser("accuracy", help="DEM accuracy against time for a grid of settings")
+    ac.add_argument("study", help="study TOML (e.g. experiments/accuracy_planar.toml)")
+    ac.add_argument("--out", default=None, help="folder (default: runs/accuracy-<name>)")
+    ac.set_defaults(func=_cmd_accuracy)
+
     n = sub.add_parser("ngf", help="nonlocal granular fluidity model (sections 3-4)")
     nsub = n.add_subparsers(dest="ngf_command", required=True)
     t = nsub.add_parser("threshold", help="flow threshold mu_wall (tan(theta) for inclined)")
@@ -372,7 +399,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SpecError, UsageError, ValueError) as exc:
+    except (SpecError, UsageError, ValueError, FileNotFoundError) as exc:
         print(f"granflow: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -72,6 +72,34 @@ def write_data(pk, path, v_wall: float, linear_profile: bool = True) -> None:
     Path(path).write_text("\n".join(lines) + "\n")
 
 
+def write_state(path, x, radius, kind, v, omega, bounds, title: str = "granflow state") -> None:
+    """Write an arbitrary granflow state (positions, radii, kinds 0/1/2, velocities, spins)
+    as a LAMMPS ``atom_style sphere`` data file, atom type = kind + 1, with the ``bounds``
+    ((xlo, xhi), (ylo, yhi)) of the engine.  Velocities and spins are written as given
+    (wall grains should carry their prescribed ones, normally zero).  Added for
+    tools/lammps/in.chute (tools/lammps_crosscheck.py); :func:`write_data` is unchanged.
+    """
+    x = np.asarray(x, dtype=float)
+    radius = np.asarray(radius, dtype=float)
+    kind = np.asarray(kind, dtype=int)
+    v = np.asarray(v, dtype=float)
+    om = np.asarray(omega, dtype=float)
+    (xlo, xhi), (ylo, yhi) = bounds
+    n = len(radius)
+    ntypes = max(3, int(kind.max()) + 1)
+    lines = [f"{title} (tools/lammps/write_data.py write_state)", "",
+             f"{n} atoms", f"{ntypes} atom types", "",
+             f"{xlo:.17g} {xhi:.17g} xlo xhi", f"{ylo:.17g} {yhi:.17g} ylo yhi",
+             "-0.5 0.5 zlo zhi", "", "Atoms # sphere", ""]
+    for i in range(n):
+        lines.append(f"{i + 1} {int(kind[i]) + 1} {2.0 * radius[i]:.17g} 1 "
+                     f"{x[i, 0]:.17g} {x[i, 1]:.17g} 0")
+    lines += ["", "Velocities", ""]
+    for i in range(n):
+        lines.append(f"{i + 1} {v[i, 0]:.17g} {v[i, 1]:.17g} 0 0 0 {om[i]:.17g}")
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--grains", type=int, required=True)

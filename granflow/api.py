@@ -1,0 +1,161 @@
+"""The Python API: what ``granflow run`` does, from a script or a notebook.
+
+    import granflow.api as gf
+
+    spec = gf.load("experiments/planar_shear.toml", profile="quick",
+                   overrides={"sweep.v_tilde": [0.1]})
+    point = gf.run_point(spec, size=0, value=0.1)       # one point, in memory
+    point.result["mu_wall"], point.series, point.profiles  # dict, xarray Datasets
+    run = gf.run(spec, "runs/my-sweep", workers=2)        # the whole sweep, stored
+    run.results["mu_I"], run.point("s0-0.1").series      # results.json, stored data
+
+Datasets carry the paper's names: series over ``t`` (mu_wall, tau_wall, P_meas, ekin, gap),
+profiles over ``z`` (channel scenes) or ``r`` (annulus) with error bars as ``<name>_err``.
+Everything here calls the same code as the CLI (spec loader, scenes, runner, store).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+def load(path, profile: str | None = None, overrides: dict | None = None):
+    """A validated spec (``granflow.spec.load_spec``); ``overrides`` as {"run.snapshots": 50}."""
+    from granflow.spec import load_spec
+
+    spec = load_spec(path, profile=profile, overrides=overrides)
+    # (the spec is frozen; the reference is what worker processes reload the spec from)
+    object.__setattr__(spec, "_api_ref", {"path": str(Path(path).resolve()), "profile": profile,
+                                          "overrides": dict(overrides or {})})
+    return spec
+
+
+def _series_dataset(series: dict):
+    import xarray as xr
+
+    t = series["t"]
+    return xr.Dataset({k: ("t", np.asarray(v)) for k, v in series.items() if k != "t"},
+                      coords={"t": np.asarray(t)})
+
+
+def _profiles_dataset(prof: dict, radial: bool):
+    import xarray as xr
+
+    dim = "r" if radial else "z"
+    coord = np.asarray(prof["coord"])
+    data = {k: (dim, np.asarray(v)) for k, v in prof.items()
+            if k not in ("coord", "frames") and np.ndim(v) == 1}
+    return xr.Dataset(data, coords={dim: coord}, attrs={"frames": int(prof.get("frames", 0))})
+
+
+@dataclass
+class PointResult:
+    """One point: the result dict (as in results.json), its series and profiles."""
+
+    result: dict
+    series: object        # xarray.Dataset over t
+    profiles: object      # xarray.Dataset over z or r
+
+
+def run_point(spec, size: int = 0, value: float | None = None, *, progress=None) -> PointResult:
+    """Run one point of ``spec`` (size index, sweep value; default: the first) in memory."""
+    from granflow.runner.dem_point import PointRun, plan_steps
+    from granflow.runner.sweep import CHUTE_START_MU, CHUTE_START_TIME, sweep_values
+    from granflow.scenes.build import build_scene
+
+    if not 0 <= size < len(spec.geometry.sizes):
+        raise ValueError(f"size index {size} out of range: geometry.sizes has "
+                         f"{len(spec.geometry.sizes)} entries")
+    value = sweep_values(spec)[0] if value is None else float(value)
+    scene = build_scene(spec, size)
+    pl = plan_steps(scene, value, spec.run)
+    if scene.config == "chute":
+        pl.update(prelude_value=max(CHUTE_START_MU, value),
+                  n_prelude=int(round(CHUTE_START_TIME / scene.dt)),
+                  median_filter=int(spec.run.median_filter_width))
+    pr = PointRun(scene, value, pl)
+    while not pr.finished:
+        pr.advance(max_chunks=10)
+        if progress is not None:
+            progress(pr.fraction)
+    res = pr.result()
+    prof = pr.sampler.averages()
+    return PointResult(res, _series_dataset(pr.series()),
+                       _profiles_dataset(prof, scene.config == "annular"))
+
+
+class StoredPoint:
+    def __init__(self, store, pid: str):
+        self._pt = store.point(pid)
+        self.id = pid
+
+    @property
+    def result(self) -> dict | None:
+        return self._pt.result
+
+    @property
+    def series(self):
+        return _series_dataset(self._pt.read_series("series"))
+
+    @property
+    def profiles(self):
+        import xarray as xr
+
+        names = [n for n in self._pt.field_names() if n not in ("box", "periodic", "line")]
+        dim = "r" if (self.result or {}).get("config") == "annular" else "z"
+        coord = self._pt.read_field("line")
+        return xr.Dataset({n: (dim, self._pt.read_field(n)) for n in names},
+                          coords={dim: coord})
+
+    def snapshot(self, k: int = -1) -> dict:
+        return self._pt.read_snapshot(k)
+
+
+@dataclass
+class Run:
+    """A run folder: results.json and the store's points."""
+
+    path: Path
+
+    @property
+    def results(self) -> dict:
+        return json.loads((self.path / "results.json").read_text())
+
+    def _store(self):
+        from granflow.store import RunStore
+
+        return RunStore.open(str(self.path / "store.zarr"))
+
+    def points(self) -> list[str]:
+        return self._store().points()
+
+    def point(self, pid: str) -> StoredPoint:
+        st = self._store()
+        if pid not in st.points():
+            raise KeyError(f"no point {pid!r}; the run has {', '.join(st.points())}")
+        return StoredPoint(st, pid)
+
+
+def open_run(path) -> Run:
+    path = Path(path)
+    if not (path / "results.json").exists():
+        raise FileNotFoundError(f"{path} is not a finished run folder (no results.json)")
+    return Run(path)
+
+
+def run(spec, out, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
+        say=None) -> Run:
+    """The whole sweep of ``spec`` into the run folder ``out`` (as ``granflow run``)."""
+    from granflow.cli import _cmd_run_spec
+
+    ref = getattr(spec, "_api_ref", None)
+    if ref is None:
+        raise ValueError("run() needs a spec from granflow.api.load (it records the file the "
+                         "workers reload)")
+    _cmd_run_spec(spec, ref, Path(out), resume=resume, workers=workers, scheduler=scheduler,
+                  ngf_only=False, say=say or (lambda m: None))
+    return Run(Path(out))

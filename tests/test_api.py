@@ -1,0 +1,35 @@
+"""The worked example of docs/api.md runs as written (the API is the CLI's code)."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_docs_api_example_runs(monkeypatch, capsys):
+    text = (ROOT / "docs" / "api.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "docs/api.md has no python example"
+    monkeypatch.chdir(ROOT)
+    ns: dict = {}
+    exec(compile("\n".join(blocks), "docs/api.md", "exec"), ns)
+    out = capsys.readouterr().out
+    assert "mu_wall = " in out
+    point = ns["point"]
+    assert 0.25 < point.result["mu_wall"] < 0.5
+    assert point.series.sizes["t"] > 20 and "z" in point.profiles.coords
+    # the in-memory point and the stored sweep point are the same computation
+    assert ns["run"].point("s0-0.1").result["mu_wall"] == point.result["mu_wall"]
+    assert ns["stored"].snapshot(-1)["x"].shape[1] == 2
+
+
+def test_api_errors_are_clear():
+    import pytest
+
+    import granflow.api as gf
+
+    spec = gf.load(ROOT / "experiments" / "planar_shear.toml")
+    with pytest.raises(ValueError, match="size index 3"):
+        gf.run_point(spec, size=3)
+    with pytest.raises(FileNotFoundError, match="no results.json"):
+        gf.open_run(ROOT / "experiments")

@@ -1,0 +1,358 @@
+"""granflow vs LAMMPS on the vertical chute (section 4.3), same initial state, same protocol.
+
+    .venv/bin/python tools/lammps_crosscheck.py                          # W = 10, mu 0.30 0.35 0.45
+    .venv/bin/python tools/lammps_crosscheck.py --mu 0.35 --time 500 --fixed-walls
+    .venv/bin/python tools/lammps_crosscheck.py --pair tsuji             # per-pair damping as granflow
+    .venv/bin/python tools/lammps_crosscheck.py --collision              # binary restitution only
+
+The scene is the runner's (``channel_scene("chute", W, length=L, dt_over_tauc=...,
+g_p_factor=...)`` and ``scene.engine(0.7)``: the packing, the parabolic flowing start, gravity
+(-G, 0) with G = 2 L P mu_wall / M).  Its initial state is exported to a LAMMPS data file
+(tools/lammps/write_data.py ``write_state``) and run with tools/lammps/in.chute.  Protocol in
+both codes: mu_wall = 0.7 for --start-time, then G lowered to the target mu_wall, then --time
+more, printing every --every time units the mean kinetic energy per free grain (translational +
+rotational; granflow ``Engine.kinetic_energy().mean()``) at that instant and the top-wall
+pressure F_y / L averaged over the block.  The summary gives, per code and mu_wall, the median
+KE over the blocks of the second half of --time.
+
+LAMMPS pair styles (--pair):
+  hooke  ``gran/hooke/history`` with one gamma_n per unit m_eff (tools/lammps/in.shear's
+         convention: restitution e for the mean pair m_eff = m/2 only; a wall contact,
+         m_eff = m_free, is damped sqrt(2 m_free / m) times more than in granflow, e ~ 0.01).
+  tsuji  ``pair granular`` hooke with ``damping tsuji``: damping alpha sqrt(m_eff k_n) per
+         pair, alpha = granflow's damping_ratio(e) (the Tsuji polynomial is inverted for it),
+         i.e. granflow's convention exactly (every pair, wall contacts included, has e).
+--fixed-walls: both walls fixed in both codes (no servo).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+DECK = ROOT / "tools" / "lammps" / "in.chute"
+sys.path.insert(0, str(ROOT / "tools" / "lammps"))
+
+START_MU = 0.7
+
+
+def tsuji_alpha(e: float) -> float:
+    """LAMMPS pair granular's Tsuji polynomial alpha(e)."""
+    return (1.2728 - 4.2783 * e + 11.087 * e**2 - 22.348 * e**3 + 27.467 * e**4
+            - 18.022 * e**5 + 4.8218 * e**6)
+
+
+def tsuji_e_for(alpha: float) -> float:
+    """The e whose Tsuji alpha is ``alpha`` (bisection on [0, 1], alpha decreasing)."""
+    lo, hi = 0.0, 1.0
+    if not tsuji_alpha(hi) <= alpha <= tsuji_alpha(lo):
+        raise ValueError(f"alpha {alpha} outside the Tsuji range "
+                         f"[{tsuji_alpha(1.0):.4f}, {tsuji_alpha(0.0):.4f}]")
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if tsuji_alpha(mid) > alpha:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def build_scene(a):
+    from granflow.dem import Material
+    from granflow.scenes.channel import channel_scene
+
+    mat = Material(e=a.e, mu_surf=a.mu_surf)
+    return channel_scene("chute", a.width, length=a.length, dt_over_tauc=a.dt_over_tauc,
+                         g_p_factor=a.gp_factor, material=mat,
+                         progress=lambda s: print(s, file=sys.stderr))
+
+
+def initial_engine(scene, fixed_walls: bool):
+    """The runner's chute start (scene.engine(0.7)); with fixed_walls the same state in an
+    engine whose top wall is fixed (no servo)."""
+    eng = scene.engine(START_MU)
+    if not fixed_walls:
+        return eng
+    from granflow.dem import Effects, Engine, Wall, WallMode
+
+    st = eng.state()
+    pk = scene.packing
+    eff0 = scene.effects()
+    eff = Effects(friction=eff0.friction, gravity=eff0.gravity, periodic=eff0.periodic,
+                  walls=(Wall("bottom", mode=WallMode.FIXED), Wall("top", mode=WallMode.FIXED)))
+    margin = max(4.0, 0.25 * pk.H)
+    e2 = Engine.acquire(eff, scene.material, pk.n_total, dt=scene.dt, bounds=pk.bounds(margin),
+                        max_radius=max(0.5, float(pk.radius.max())))
+    e2.set_state(pk.x, pk.radius, pk.kind, v=st["v"], omega=st["om"])
+    e2.set_gravity(scene.drive(START_MU)["gravity"])
+    return e2
+
+
+def granflow_warmup(scene, n_warm, n_every, fixed_walls):
+    """Run the flowing start once; return the engine, its checkpoint and the start's rows.
+
+    Every target restarts from this checkpoint (a fresh ``scene.engine(0.7)`` per target is
+    not bitwise the same start: a pooled engine's set_state evaluates the forces with the
+    previous run's gravity and set_gravity then adds the difference, which rounds
+    differently, and the flow is chaotic)."""
+    eng = initial_engine(scene, fixed_walls)
+    L = scene.L
+    rows = []
+    eng.wall_sums(reset=True)
+    for _ in range(n_warm // n_every):
+        eng.run(n_every)
+        s = eng.wall_sums(reset=True)
+        P = float(np.asarray(s["force"])[1, 1]) / s["steps"] / L
+        rows.append((eng.step * eng.dt_value, float(eng.kinetic_energy().mean()), P, False))
+    return eng, eng.state(), rows
+
+
+def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks):
+    L = scene.L
+    # gravity field back to the start's (restore() does not set it; set_gravity adjusts the
+    # stored forces, which restore() then overwrites with the checkpoint's, G0 included)
+    eng.set_gravity(scene.drive(START_MU)["gravity"])
+    eng.restore(st_warm)
+    scene.set_value(eng, mu)
+    eng.wall_sums(reset=True)
+    rows = list(warm_rows)
+    t0 = time.perf_counter()
+    for _ in range(n_blocks):
+        eng.run(n_every)
+        s = eng.wall_sums(reset=True)
+        P = float(np.asarray(s["force"])[1, 1]) / s["steps"] / L
+        rows.append((eng.step * eng.dt_value, float(eng.kinetic_energy().mean()), P, True))
+    return rows, time.perf_counter() - t0
+
+
+def run_lammps(scene, mu, n_warm, n_every, n_blocks, a, workdir, data):
+    from granflow.dem.contacts import damping_ratio
+    from granflow import units
+
+    mat = scene.material
+    m = units.GRAIN_MASS
+    G0 = -scene.drive(START_MU)["gravity"][0]
+    G1 = -scene.drive(mu)["gravity"][0]
+    c = damping_ratio(mat.e)
+    var = {"data": str(data), "kn": mat.kn, "kt": mat.kt, "mu": mat.mu_surf,
+           "pairflag": 0 if a.pair == "hooke" else 1,
+           "gamman": c * math.sqrt(mat.kn / (m / 2.0)), "tsuji_e": tsuji_e_for(c),
+           "dt": scene.dt, "skin": 0.2, "P": scene.p_wall, "L": scene.L, "gp": scene.g_p,
+           "servo": 0 if a.fixed_walls else 1, "G0": G0, "G1": G1, "warmup": n_warm,
+           "every": n_every, "nblocks": n_blocks}
+    out = Path(workdir) / f"chute_mu{mu:.3f}.txt"
+    var["out"] = str(out)
+    cmd = ["lmp", "-in", str(DECK), "-log", str(Path(workdir) / f"log.mu{mu:.3f}"),
+           "-screen", "none"]
+    for k, v in var.items():
+        cmd += ["-var", k, f"{v:.17g}" if isinstance(v, float) else str(v)]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True,
+                       env=dict(os.environ, OMP_NUM_THREADS="1"))
+    wall = time.perf_counter() - t0
+    log = (Path(workdir) / f"log.mu{mu:.3f}")
+    text = log.read_text() if log.exists() else ""
+    if r.returncode != 0 or "ERROR" in text:
+        raise RuntimeError(f"LAMMPS failed:\n{' '.join(cmd)}\n{r.stderr[-2000:]}\n{text[-3000:]}")
+    rows = []
+    for f, stage in ((Path(str(out) + ".warm"), False), (out, True)):
+        # (fix print also prints at each run's set-up step: skip that first line)
+        lines = [ln for ln in f.read_text().splitlines() if ln.strip() and ln[0] != "#"]
+        for line in lines[1:]:
+            p = line.split()
+            if len(p) >= 5 and p[-1].startswith("stage"):
+                rows.append((float(p[0]), float(p[1]), float(p[2]), stage))
+    return rows, wall, " ".join(cmd)
+
+
+def second_half_median(rows, n_blocks):
+    ke = [r[1] for r in rows if r[3]]
+    return statistics.median(ke[len(ke) - max(1, n_blocks // 2):]) if ke else math.nan
+
+
+# ---------------------------------------------------------------------- binary collision
+def _lammps_collision(work, data, dt, nsteps, mat, pair):
+    from granflow import units
+    from granflow.dem.contacts import damping_ratio
+
+    c = damping_ratio(mat.e)
+    m = units.GRAIN_MASS
+    if pair == "hooke":
+        pline = (f"pair_style gran/hooke/history {mat.kn} {mat.kt} "
+                 f"{c * math.sqrt(mat.kn / (m / 2.0)):.17g} 0.0 {mat.mu_surf} 1\npair_coeff * *")
+    else:
+        pline = ("pair_style granular\npair_coeff * * hooke "
+                 f"{mat.kn} {tsuji_e_for(c):.17g} tangential linear_history {mat.kt} "
+                 f"0.0 {mat.mu_surf} damping tsuji")
+    deck = work / "in.coll"
+    deck.write_text(f"""dimension 2
+units lj
+atom_style sphere
+atom_modify map array
+boundary f f p
+newton off
+comm_modify vel yes
+read_data {data}
+group flow type 1
+set type 1 density/disc 1.0
+set type 2 density/disc 1.0e12
+neighbor 0.2 bin
+{pline}
+timestep {dt:.17g}
+fix integ flow nve/sphere disc
+fix plane all enforce2d
+compute pom all property/atom omegaz
+variable vx1 equal vx[1]
+variable vy1 equal vy[1]
+variable om1 equal c_pom[1]
+variable vx2 equal vx[2]
+variable vy2 equal vy[2]
+variable om2 equal c_pom[2]
+thermo_style custom step v_vx1 v_vy1 v_om1 v_vx2 v_vy2 v_om2
+thermo {nsteps}
+run {nsteps}
+print "RESULT ${{vx1}} ${{vy1}} ${{om1}} ${{vx2}} ${{vy2}} ${{om2}}"
+""")
+    subprocess.run(["lmp", "-in", str(deck), "-log", str(work / "log.c"), "-screen", "none"],
+                   capture_output=True, text=True, cwd=work)
+    txt = (work / "log.c").read_text()
+    line = [ln for ln in txt.splitlines() if ln.startswith("RESULT")][-1].split()
+    return np.array([float(q) for q in line[1:]]).reshape(2, 3)
+
+
+def collision(a):
+    """A free grain hitting a fixed wall grain (d = 1) or a free grain of d = 1, head-on and at
+    30 degrees, in granflow and in LAMMPS (both pair styles): normal restitution of the
+    relative velocity, final tangential velocity and spin of the first grain."""
+    from granflow.dem import Effects, Engine, Material, Wall, WallMode
+    from write_data import write_state
+
+    mat = Material(e=a.e, mu_surf=a.mu_surf)
+    dt = a.dt_over_tauc * mat.tau_c()
+    bounds = ((-5.0, 5.0), (-5.0, 5.0))
+    work = Path(tempfile.mkdtemp(prefix="gf_coll_"))
+    print(f"binary collision, grain 1 (radius r, |v0| = 1) on grain 2 (d = 1), dt = "
+          f"{a.dt_over_tauc} tau_c, e = {a.e}, mu_surf = {a.mu_surf}; e_n of the relative "
+          f"normal velocity, vy1 and om1 of grain 1 after the contact")
+    print(f"{'target':>6} {'r':>4} {'ang':>3} | {'e_n gf':>8} {'hooke':>8} {'tsuji':>8} |"
+          f" {'vy1 gf':>8} {'hooke':>8} {'tsuji':>8} | {'om1 gf':>8} {'hooke':>8} {'tsuji':>8}")
+    for target in ("wall", "free"):
+        walls = (Wall("w", mode=WallMode.FIXED),) if target == "wall" else ()
+        eff = Effects(friction=True, gravity=False, periodic=(False, False), walls=walls)
+        for rfree in (0.5, 0.4, 0.6):
+            for ang in (0.0, 30.0):
+                th = math.radians(ang)
+                v0 = np.array([math.cos(th), -math.sin(th)])
+                x = np.array([[-(rfree + 0.5) - 0.01, 0.0], [0.0, 0.0]])
+                rad = np.array([rfree, 0.5])
+                kind = np.array([0, 1 if target == "wall" else 0])
+                v = np.array([v0, [0.0, 0.0]])
+                eng = Engine.acquire(eff, mat, 2, dt=dt, bounds=bounds, max_radius=0.6)
+                eng.set_state(x, rad, kind, v=v, omega=np.zeros(2))
+                nsteps = int(round(0.2 / dt))
+                eng.run(nsteps)
+                st = eng.state()
+                g = np.column_stack([st["v"], st["om"]])
+                data = work / "c.data"
+                write_state(data, x, rad, kind, v, np.zeros(2), bounds, "collision")
+                res = {"gf": g}
+                for pair in ("hooke", "tsuji"):
+                    res[pair] = _lammps_collision(work, data, dt, nsteps, mat, pair)
+                en = {k: -(r[0, 0] - r[1, 0]) / v0[0] for k, r in res.items()}
+                print(f"{target:>6} {rfree:4.2f} {ang:3.0f} | {en['gf']:8.5f} {en['hooke']:8.5f} "
+                      f"{en['tsuji']:8.5f} | {res['gf'][0, 1]:8.5f} {res['hooke'][0, 1]:8.5f} "
+                      f"{res['tsuji'][0, 1]:8.5f} | {res['gf'][0, 2]:8.4f} "
+                      f"{res['hooke'][0, 2]:8.4f} {res['tsuji'][0, 2]:8.4f}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--width", type=float, default=10.0, help="W/d")
+    ap.add_argument("--length", type=float, default=60.0, help="L/d")
+    ap.add_argument("--mu", type=float, nargs="+", default=[0.30, 0.35, 0.45],
+                    help="target mu_wall values")
+    ap.add_argument("--time", type=float, default=1000.0, help="run time after the start")
+    ap.add_argument("--start-time", type=float, default=200.0, help="time at mu_wall = 0.7")
+    ap.add_argument("--every", type=float, default=100.0, help="output interval")
+    ap.add_argument("--dt-over-tauc", type=float, default=0.1)
+    ap.add_argument("--gp-factor", type=float, default=10.0, help="g_p / sqrt(m k_n)")
+    ap.add_argument("--e", type=float, default=0.1, help="restitution (both codes)")
+    ap.add_argument("--mu-surf", type=float, default=0.4, help="mu_surf (both codes)")
+    ap.add_argument("--pair", choices=("hooke", "tsuji"), default="hooke",
+                    help="LAMMPS pair style (see the module docstring)")
+    ap.add_argument("--fixed-walls", action="store_true", help="no servo in either code")
+    ap.add_argument("--codes", default="granflow,lammps")
+    ap.add_argument("--workdir", default="", help="keep LAMMPS files here (default: temp)")
+    ap.add_argument("--collision", action="store_true", help="binary-collision check only")
+    a = ap.parse_args(argv)
+    if a.collision:
+        collision(a)
+        return 0
+    codes = a.codes.split(",")
+    if "lammps" in codes and shutil.which("lmp") is None:
+        sys.exit("lammps_crosscheck: `lmp` not on PATH")
+    from write_data import write_state
+
+    scene = build_scene(a)
+    dt = scene.dt
+    n_every = int(round(a.every / dt))
+    n_warm = n_every * int(round(a.start_time / a.every))
+    n_blocks = int(round(a.time / a.every))
+    work = Path(a.workdir or tempfile.mkdtemp(prefix="gf_chute_"))
+    work.mkdir(parents=True, exist_ok=True)
+    eng0 = initial_engine(scene, a.fixed_walls)
+    st0 = eng0.state()
+    pk = scene.packing
+    data = work / "chute.data"
+    write_state(data, st0["x"], pk.radius, pk.kind, st0["v"], st0["om"],
+                pk.bounds(max(4.0, 0.25 * pk.H)),
+                f"granflow chute W={a.width} L={a.length} N_free={scene.n_free}")
+    print(f"# chute W/d = {a.width}, L/d = {scene.L}, {scene.n_free} free + "
+          f"{pk.n_total - scene.n_free} wall grains, phi = {scene.phi:.4f}, dt = "
+          f"{a.dt_over_tauc} tau_c = {dt:.6g}, g_p = {a.gp_factor} sqrt(m k_n), e = {a.e}, "
+          f"mu_surf = {a.mu_surf}, walls {'fixed' if a.fixed_walls else 'servo'}, LAMMPS pair "
+          f"{a.pair}; start {n_warm * dt:.0f} at mu 0.7, then {n_blocks * n_every * dt:.0f}; "
+          f"files in {work}", flush=True)
+    summary = []
+    gf_warm = None
+    for mu in a.mu:
+        gf = lm = None
+        if "granflow" in codes:
+            if gf_warm is None:
+                gf_warm = granflow_warmup(scene, n_warm, n_every, a.fixed_walls)
+            gf, wg = run_granflow(scene, *gf_warm, mu, n_every, n_blocks)
+            print(f"# mu {mu}: granflow {wg:.0f} s", flush=True)
+        if "lammps" in codes:
+            lm, wl, cmd = run_lammps(scene, mu, n_warm, n_every, n_blocks, a, work, data)
+            print(f"# mu {mu}: LAMMPS {wl:.0f} s: {cmd}", flush=True)
+        ref = gf or lm
+        print(f"mu_wall {mu:.2f}\n{'time':>8} {'KE granflow':>12} {'KE LAMMPS':>12} "
+              f"{'P_top gf':>9} {'P_top lmp':>9}")
+        for k, r in enumerate(ref):
+            g = gf[k] if gf else (r[0], math.nan, math.nan, r[3])
+            lv = lm[k] if lm and k < len(lm) else (r[0], math.nan, math.nan, r[3])
+            tag = "" if r[3] else "  (mu 0.7)"
+            print(f"{r[0]:8.0f} {g[1]:12.4e} {lv[1]:12.4e} {g[2]:9.4f} {lv[2]:9.4f}{tag}")
+        summary.append((mu, second_half_median(gf, n_blocks) if gf else math.nan,
+                        second_half_median(lm, n_blocks) if lm else math.nan))
+        sys.stdout.flush()
+    print("\nmedian KE per free grain over the last half of the run (P d^2)")
+    print(f"{'mu_wall':>7} {'granflow':>12} {'LAMMPS':>12}")
+    for mu, g, lv in summary:
+        print(f"{mu:7.2f} {g:12.4e} {lv:12.4e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
