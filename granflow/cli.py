@@ -2,6 +2,8 @@
 
     granflow check SPEC [--profile NAME]
     granflow run SPEC [--profile NAME] [--out DIR] [--resume] [--workers N] [--scheduler ADDR]
+    granflow fit RUN_DIR [RUN_DIR ...] [--out DIR]
+    granflow accuracy STUDY.toml [--out DIR]
     granflow info STORE
     granflow render STORE [--point P] [--frame N] [--movie] [--out PATH]
     granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
@@ -157,6 +159,18 @@ def _cmd_accuracy(args) -> int:
     res = run_study(study, out, say=_progress)
     print((out / "accuracy.md").read_text(), end="")
     _progress(f"{len(res['rows'])} settings: {out}/accuracy.json, accuracy.png")
+    return 0
+
+
+def _cmd_fit(args) -> int:
+    from granflow.runner.fit import fit_runs, format_fit, write_fit
+
+    res = fit_runs(args.runs, fit_mu_s_with_A=args.fit_mu_s_with_A, mu_s=args.mu_s,
+                   profile=not args.no_profile)
+    print(format_fit(res), end="" if format_fit(res).endswith("\n") else "\n")
+    if args.out:
+        path = write_fit(res, Path(args.out))
+        _progress(f"fit written: {path}")
     return 0
 
 
@@ -338,6 +352,15 @@ def build_parser() -> argparse.ArgumentParser:
     ac.add_argument("study", help="study TOML (e.g. experiments/accuracy_planar.toml)")
     ac.add_argument("--out", default=None, help="folder (default: runs/accuracy-<name>)")
     ac.set_defaults(func=_cmd_accuracy)
+
+    ft = sub.add_parser("fit", help="fit mu_s, b (mu(I)) and A (thresholds) to DEM runs")
+    ft.add_argument("runs", nargs="+", help="run folders (results.json) of granflow run")
+    ft.add_argument("--mu-s", type=float, default=None, help="fix mu_s for the A fit")
+    ft.add_argument("--fit-mu-s-with-A", action="store_true",
+                    help="fit mu_s jointly with A to the thresholds")
+    ft.add_argument("--no-profile", action="store_true", help="skip the profile-likelihood CI")
+    ft.add_argument("--out", default=None, help="folder for fit.json and fit.png")
+    ft.set_defaults(func=_cmd_fit)
 
     n = sub.add_parser("ngf", help="nonlocal granular fluidity model (sections 3-4)")
     nsub = n.add_subparsers(dest="ngf_command", required=True)

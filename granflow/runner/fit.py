@@ -407,7 +407,7 @@ def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
     dof = len(points) - npar
     at_bound = bool(np.isclose(A_hat, A_BOUNDS, rtol=1e-6).any())
     out = {"n": len(points), "fit_mu_s": bool(fit_mu_s),
-           "A": _interval(A_hat, 0.7*math.sqrt(cov[0, 0])), "chi2": chi2, "dof": dof,
+           "A": _interval(A_hat, math.sqrt(cov[0, 0])), "chi2": chi2, "dof": dof,
            "chi2_dof": _chi2_dof(chi2, dof), "at_bound": at_bound,
            "n_per_config": {c: int(ix.size) for c, ix in model.idx.items()},
            "residuals": model.per_config(A_hat, mu_hat)}
