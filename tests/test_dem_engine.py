@@ -255,7 +255,9 @@ def test_stable_dense_vibrated_and_sheared(kn, dt_frac):
     ke = np.array(ke)
     assert np.all(np.isfinite(ke))
     assert ke[20:].max() < 5 * ke[10:20].mean() + 1e-6, ke
-    assert ke[20:].mean() < 0.05  # ~ (v_lid)^2 m scale, not exploding
+    # bounded by the kinetic energy of a grain moving with the lid, m v_lid^2 / 2 ~ 0.1:
+    # the lid drags the packing, nothing explodes
+    assert ke[20:].mean() < 0.5 * MASS * 0.5**2
 
 
 # ----------------------------------------------------------------------- specialisation

@@ -43,12 +43,15 @@ def test_servo_lid_reaches_target_pressure():
     eng.run(1)  # the sums hold exactly the steps run since set_state
     s = eng.wall_sums()
     assert s["steps"] == 1 and np.array_equal(s["force"], eng.wall_forces()[0])
-    eng.run(12000)
+    eng.run(40000)
     st0 = eng.state()
     eng.run(1)
     st1 = eng.state()
-    # one step of the law: the speed uses the force of the previous step
-    sv = (st0["w_fn"][1] - P * L) / GP
+    # one step of the law, semi-implicit in the wall contacts' dashpots (engine._move_walls):
+    # the force of the previous step, linearised in the wall speed with slope -G
+    G = st0["w_G"][1]
+    assert G > 0
+    sv = (st0["w_fn"][1] - P * L + G * st0["w_sv"][1]) / (GP + G)
     assert st1["w_sv"][1] == pytest.approx(sv, rel=1e-12)
     assert st1["w_disp"][1] - st0["w_disp"][1] == pytest.approx(
         [0.0, sv * eng.dt_value], rel=1e-9, abs=1e-18)
@@ -85,7 +88,12 @@ def test_packing_settles_at_rest_under_gravity_on_rough_floor():
     eng.run(int(14.0 / eng.dt_value))
     ke = eng.kinetic_energy()
     assert ke.mean() < 1e-7, ke.mean()
-    assert -eng.wall_forces()[0][0][1] / L == pytest.approx(1.0, rel=1e-3)
+    # the floor force averaged over 2 time units (the instantaneous force still carries the
+    # pile's faint elastic breathing, ~0.5% at KE ~ 1e-8)
+    eng.wall_sums(reset=True)
+    eng.run(int(2.0 / eng.dt_value))
+    s = eng.wall_sums()
+    assert -s["force"][0][1] / s["steps"] / L == pytest.approx(1.0, rel=1e-3)
 
 
 # ----------------------------------------------------------------------- prescribed motion

@@ -3,6 +3,8 @@
     .venv/bin/python tools/lammps_crosscheck.py                          # W = 10, mu 0.30 0.35 0.45
     .venv/bin/python tools/lammps_crosscheck.py --mu 0.35 --time 500 --fixed-walls
     .venv/bin/python tools/lammps_crosscheck.py --pair tsuji             # per-pair damping as granflow
+    .venv/bin/python tools/lammps_crosscheck.py --pair tsuji --perturb 2  # an independent replica
+    .venv/bin/python tools/lammps_crosscheck.py --walls frozen --mu 0.35  # gap frozen after the start
     .venv/bin/python tools/lammps_crosscheck.py --collision              # binary restitution only
 
 The scene is the runner's (``channel_scene("chute", W, length=L, dt_over_tauc=...,
@@ -18,11 +20,14 @@ KE over the blocks of the second half of --time.
 LAMMPS pair styles (--pair):
   hooke  ``gran/hooke/history`` with one gamma_n per unit m_eff (tools/lammps/in.shear's
          convention: restitution e for the mean pair m_eff = m/2 only; a wall contact,
-         m_eff = m_free, is damped sqrt(2 m_free / m) times more than in granflow, e ~ 0.01).
+         m_eff = m_free, is damped sqrt(2 m_free / m) times more than in granflow: e < 0.01
+         for d = 1 against a wall grain; see --collision).
   tsuji  ``pair granular`` hooke with ``damping tsuji``: damping alpha sqrt(m_eff k_n) per
          pair, alpha = granflow's damping_ratio(e) (the Tsuji polynomial is inverted for it),
          i.e. granflow's convention exactly (every pair, wall contacts included, has e).
---fixed-walls: both walls fixed in both codes (no servo).
+--walls fixed (= --fixed-walls): both walls fixed in both codes from the start (no servo; at the
+packing's gap the grains jam at once, even at mu_wall = 0.7); --walls frozen: the servo runs
+during the flowing start, then the top wall stops where it is in both codes.
 """
 
 from __future__ import annotations
@@ -78,15 +83,25 @@ def build_scene(a):
                          progress=lambda s: print(s, file=sys.stderr))
 
 
-def initial_engine(scene, fixed_walls: bool):
+def initial_engine(scene, fixed_walls: bool, perturb: int = 0):
     """The runner's chute start (scene.engine(0.7)); with fixed_walls the same state in an
-    engine whose top wall is fixed (no servo)."""
+    engine whose top wall is fixed (no servo).  perturb > 0: a replica, the free grains'
+    velocities changed by 1e-6 sqrt(P/rho_s) Gaussian noise (seed perturb); the flow is
+    chaotic, so this gives statistically independent runs of the same protocol."""
     eng = scene.engine(START_MU)
+    st = eng.state()
+    if perturb:
+        v = np.array(st["v"], dtype=float)
+        nf = scene.n_free
+        v[:nf] += 1e-6 * np.random.default_rng(perturb).standard_normal((nf, 2))
+        st["v"] = v
+        pk = scene.packing
+        eng.set_state(pk.x, pk.radius, pk.kind, v=v, omega=st["om"])
+        eng.set_gravity(scene.drive(START_MU)["gravity"])
     if not fixed_walls:
         return eng
     from granflow.dem import Effects, Engine, Wall, WallMode
 
-    st = eng.state()
     pk = scene.packing
     eff0 = scene.effects()
     eff = Effects(friction=eff0.friction, gravity=eff0.gravity, periodic=eff0.periodic,
@@ -99,14 +114,14 @@ def initial_engine(scene, fixed_walls: bool):
     return e2
 
 
-def granflow_warmup(scene, n_warm, n_every, fixed_walls):
+def granflow_warmup(scene, n_warm, n_every, fixed_walls, perturb=0):
     """Run the flowing start once; return the engine, its checkpoint and the start's rows.
 
     Every target restarts from this checkpoint (a fresh ``scene.engine(0.7)`` per target is
     not bitwise the same start: a pooled engine's set_state evaluates the forces with the
     previous run's gravity and set_gravity then adds the difference, which rounds
     differently, and the flow is chaotic)."""
-    eng = initial_engine(scene, fixed_walls)
+    eng = initial_engine(scene, fixed_walls, perturb)
     L = scene.L
     rows = []
     eng.wall_sums(reset=True)
@@ -118,13 +133,20 @@ def granflow_warmup(scene, n_warm, n_every, fixed_walls):
     return eng, eng.state(), rows
 
 
-def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks):
+def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=False):
     L = scene.L
     # gravity field back to the start's (restore() does not set it; set_gravity adjusts the
     # stored forces, which restore() then overwrites with the checkpoint's, G0 included)
     eng.set_gravity(scene.drive(START_MU)["gravity"])
     eng.restore(st_warm)
-    scene.set_value(eng, mu)
+    if eng.effects.any_servo:
+        scene.set_value(eng, mu)
+        if frozen:   # the gap stays where the start left it: the servo's speed ~ 1e-300
+            eng.set_servo(1, scene.p_wall, scene.L, 1e300)
+        else:
+            eng.set_servo(1, scene.p_wall, scene.L, scene.g_p)
+    else:   # fixed walls: set_value would set the (absent) top-wall velocity
+        eng.set_gravity(scene.drive(mu)["gravity"])
     eng.wall_sums(reset=True)
     rows = list(warm_rows)
     t0 = time.perf_counter()
@@ -149,7 +171,7 @@ def run_lammps(scene, mu, n_warm, n_every, n_blocks, a, workdir, data):
            "pairflag": 0 if a.pair == "hooke" else 1,
            "gamman": c * math.sqrt(mat.kn / (m / 2.0)), "tsuji_e": tsuji_e_for(c),
            "dt": scene.dt, "skin": 0.2, "P": scene.p_wall, "L": scene.L, "gp": scene.g_p,
-           "servo": 0 if a.fixed_walls else 1, "G0": G0, "G1": G1, "warmup": n_warm,
+           "servo": {"servo": 1, "fixed": 0, "frozen": 2}[a.walls], "G0": G0, "G1": G1, "warmup": n_warm,
            "every": n_every, "nblocks": n_blocks}
     out = Path(workdir) / f"chute_mu{mu:.3f}.txt"
     var["out"] = str(out)
@@ -291,11 +313,20 @@ def main(argv=None) -> int:
     ap.add_argument("--mu-surf", type=float, default=0.4, help="mu_surf (both codes)")
     ap.add_argument("--pair", choices=("hooke", "tsuji"), default="hooke",
                     help="LAMMPS pair style (see the module docstring)")
-    ap.add_argument("--fixed-walls", action="store_true", help="no servo in either code")
+    ap.add_argument("--walls", choices=("servo", "fixed", "frozen"), default="servo",
+                    help="top wall: servo (the runner's); fixed: both walls fixed from the "
+                         "start (no servo at all); frozen: servo during the flowing start, "
+                         "then the gap is frozen")
+    ap.add_argument("--fixed-walls", action="store_true", help="= --walls fixed")
+    ap.add_argument("--perturb", type=int, default=0,
+                    help="replica seed: perturb the initial velocities by 1e-6 (0: none)")
     ap.add_argument("--codes", default="granflow,lammps")
     ap.add_argument("--workdir", default="", help="keep LAMMPS files here (default: temp)")
     ap.add_argument("--collision", action="store_true", help="binary-collision check only")
     a = ap.parse_args(argv)
+    if a.fixed_walls:
+        a.walls = "fixed"
+    a.fixed_walls = a.walls == "fixed"
     if a.collision:
         collision(a)
         return 0
@@ -311,7 +342,7 @@ def main(argv=None) -> int:
     n_blocks = int(round(a.time / a.every))
     work = Path(a.workdir or tempfile.mkdtemp(prefix="gf_chute_"))
     work.mkdir(parents=True, exist_ok=True)
-    eng0 = initial_engine(scene, a.fixed_walls)
+    eng0 = initial_engine(scene, a.fixed_walls, a.perturb)
     st0 = eng0.state()
     pk = scene.packing
     data = work / "chute.data"
@@ -321,17 +352,17 @@ def main(argv=None) -> int:
     print(f"# chute W/d = {a.width}, L/d = {scene.L}, {scene.n_free} free + "
           f"{pk.n_total - scene.n_free} wall grains, phi = {scene.phi:.4f}, dt = "
           f"{a.dt_over_tauc} tau_c = {dt:.6g}, g_p = {a.gp_factor} sqrt(m k_n), e = {a.e}, "
-          f"mu_surf = {a.mu_surf}, walls {'fixed' if a.fixed_walls else 'servo'}, LAMMPS pair "
-          f"{a.pair}; start {n_warm * dt:.0f} at mu 0.7, then {n_blocks * n_every * dt:.0f}; "
-          f"files in {work}", flush=True)
+          f"mu_surf = {a.mu_surf}, walls {a.walls}, LAMMPS pair "
+          f"{a.pair}, replica {a.perturb}; start {n_warm * dt:.0f} at mu 0.7, then "
+          f"{n_blocks * n_every * dt:.0f}; files in {work}", flush=True)
     summary = []
     gf_warm = None
     for mu in a.mu:
         gf = lm = None
         if "granflow" in codes:
             if gf_warm is None:
-                gf_warm = granflow_warmup(scene, n_warm, n_every, a.fixed_walls)
-            gf, wg = run_granflow(scene, *gf_warm, mu, n_every, n_blocks)
+                gf_warm = granflow_warmup(scene, n_warm, n_every, a.fixed_walls, a.perturb)
+            gf, wg = run_granflow(scene, *gf_warm, mu, n_every, n_blocks, a.walls == "frozen")
             print(f"# mu {mu}: granflow {wg:.0f} s", flush=True)
         if "lammps" in codes:
             lm, wl, cmd = run_lammps(scene, mu, n_warm, n_every, n_blocks, a, work, data)

@@ -33,8 +33,11 @@ def ensure(arch: str = "cpu", precision: str = "float64", threads: int = 0) -> i
         ti.reset()
     fp = ti.f64 if precision == "float64" else ti.f32
     archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
+    # float32: every f64 kernel argument (k_n, dt, ...) narrowed into an f32 field makes Taichi
+    # print a "may lose precision" warning per kernel and site; that narrowing is the point
+    # of float32, so only errors are shown (granflow.dem.limits checks what float32 can resolve)
     kw = dict(arch=archs[arch], default_fp=fp, default_ip=ti.i32, offline_cache=True,
-              log_level=ti.WARN)
+              log_level=ti.WARN if precision == "float64" else ti.ERROR)
     if arch == "cpu":
         kw["cpu_max_num_threads"] = threads
     env = _save_fp_env()

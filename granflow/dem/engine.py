@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from granflow.dem import backend
+from granflow.dem import backend, limits
 from granflow.dem.contacts import damping_ratio, hooke_history
 from granflow.dem.effects import Effects, WallMode
 from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grain
@@ -84,6 +84,8 @@ class Engine:
                  bounds, skin: float = 0.2, max_pairs_per_grain: int = 12,
                  precision: str = "float64", arch: str = "cpu", threads: int = 1,
                  max_radius: float = 0.6):
+        # before Taichi is (re)initialised: a refused float32 must not reset other engines
+        limits.emit(limits.check_precision(precision, material, bounds))
         self.gen = backend.ensure(arch, precision, threads)
         self.effects = effects
         self.material = material
@@ -135,6 +137,7 @@ class Engine:
         self.w_force = ti.Vector.field(2, R, W)
         self.w_torque = ti.field(R, W)
         self.w_fn = ti.field(R, W)
+        self.w_G = ti.field(R, W)            # d(-F_n)/d(wall speed): the wall contacts' dashpots
         self.w_fsum = ti.Vector.field(2, ti.f64, W)
         self.w_tsum = ti.field(ti.f64, W)
         self.w_fnsum = ti.field(ti.f64, W)
@@ -204,6 +207,7 @@ class Engine:
         bounds are runtime values, reset here.  The caller then calls ``set_state``; the
         reused engine's trajectory is bitwise that of a fresh one (tests/test_dem_engine.py).
         """
+        limits.emit(limits.check_precision(precision, material, bounds))
         gen = backend.ensure(arch, precision, threads)
         key = (effects, int(n_grains), int(max_pairs_per_grain), float(skin), float(max_radius),
                precision, arch, int(threads))
@@ -232,10 +236,12 @@ class Engine:
                                  f"3 cells of {self.cell_size} (2 max radius + skin)")
         if self._cells_for(b) > self.max_cells:
             raise ValueError("bounds need more cells than this engine allocated")
+        limits.emit(limits.check_precision(self.precision, material, b))
         self.material = material
         self._kn, self._kt = material.kn, material.kt
         self._cdamp = damping_ratio(material.e)
         self._mu = material.mu_surf
+        self._have_state = False
         self.set_dt(dt)
         self.bounds = b
         self.box[None] = [b[0][1] - b[0][0], b[1][1] - b[1][0]]
@@ -262,6 +268,8 @@ class Engine:
             raise ValueError(f"kind must be in 0..{self.effects.n_walls}")
         if np.any(radius <= 0) or radius.max() > self.max_radius:
             raise ValueError(f"radii must be in (0, max_radius = {self.max_radius}]")
+        self._rmin = float(radius[kind == 0].min() if n_free else radius.min())
+        limits.emit(limits.check_dt(self.dt_value, self.material, self._rmin))
         m = np.pi * radius**2
         inv_m = np.where(kind == 0, 1.0 / m, 0.0)
         inv_I = np.where(kind == 0, 2.0 / (m * radius**2), 0.0)
@@ -327,6 +335,9 @@ class Engine:
             raise ValueError(f"wall {wall.name!r} has no servo")
         if not (g_p > 0 and L > 0):
             raise ValueError("servo needs g_p > 0 and L > 0")
+        if P > 0:
+            limits.emit(limits.check_servo(float(g_p), self.dt_value, self.material.kn, float(L),
+                                           e=self.material.e, strict=False))
         self.w_P[w], self.w_L[w], self.w_gp[w] = float(P), float(L), float(g_p)
 
     def _wall(self, w, modes):
@@ -335,6 +346,8 @@ class Engine:
             raise ValueError(f"wall {wall.name!r} is {wall.mode.value}, not {modes[0].value}")
 
     def set_dt(self, dt: float):
+        if self._have_state:
+            limits.emit(limits.check_dt(float(dt), self.material, self._rmin))
         self.dt_value = float(dt)
         self.dt[None] = self.dt_value
 
@@ -386,7 +399,7 @@ class Engine:
         """Copies of the dynamic state (numpy), enough to restart bitwise (checkpoint)."""
         out = {k: getattr(self, k).to_numpy() for k in
                ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
-                "w_force", "w_torque")}
+                "w_G", "w_force", "w_torque")}
         n = int(self.np[None])
         out["pairs"] = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
         out["row"] = self.row.to_numpy()
@@ -404,9 +417,17 @@ class Engine:
             if bad.size:
                 raise EngineError(f"step {int(st['step'])}: checkpoint has a non-finite "
                                   f"{k} for grain {bad[0]}")
+        problem = limits.checkpoint_problem(st["x"], self.rad.to_numpy(), self.kind.to_numpy(),
+                                            st["pairs"], self.bounds, self.effects.periodic,
+                                            step=int(st["step"]))
+        if problem:
+            raise EngineError(problem)
         for k in ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
                   "w_force", "w_torque"):
             getattr(self, k).from_numpy(np.asarray(st[k]))
+        # (checkpoints written before the semi-implicit servo have no w_G)
+        self.w_G.from_numpy(np.asarray(st.get("w_G", np.zeros(self.W)),
+                                       dtype=self.w_fn.to_numpy().dtype))
         pairs = np.asarray(st["pairs"], dtype=np.int32)
         n = pairs.shape[0]
         if n > self.cap:
@@ -558,11 +579,21 @@ class Engine:
         m2 = 0.0 * dt
         if ti.static(self.effects.n_walls > 0):
             for w in ti.static(range(self.effects.n_walls)):
+                # Servo law (section 2.2), semi-implicit in the wall contacts' dashpots: the
+                # force F_n that sets the wall speed itself depends on that speed through the
+                # dashpots, F_n(w) ~ F_n(w_old) - G (w - w_old).  The explicit update
+                # w = (F_n(w_old) - P L) / g_p therefore feeds back with gain G / g_p and chatters
+                # (the speed flips sign every step) once G > g_p, i.e. below g_p ~ 1 sqrt(m k_n)
+                # per unit wall length -- the paper's g_p = 100 at L ~ 100.  Solving the linear
+                # part exactly, w = (F_n - P L + G w_old) / (g_p + G), keeps the law and its
+                # fixed points and removes the loop (tests/test_hard_cases.py).
                 if ti.static(self._servo[w] == 1):
-                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]) / self.w_gp[w]
+                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]
+                                    + self.w_G[w] * self.w_sv[w]) / (self.w_gp[w] + self.w_G[w])
                     self.w_disp[w] += self.w_sv[w] * dt * self.w_dir[w]
                 if ti.static(self._servo[w] == 2):
-                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]) / self.w_gp[w]
+                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]
+                                    + self.w_G[w] * self.w_sv[w]) / (self.w_gp[w] + self.w_G[w])
                     self.w_dR[w] += self.w_sv[w] * dt
                 if ti.static(self._mode[w] == 1):
                     self.w_disp[w] += self.w_vel[w] * dt
@@ -622,6 +653,7 @@ class Engine:
                 self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
                 self.w_torque[w] = 0.0
                 self.w_fn[w] = 0.0
+                self.w_G[w] = 0.0
         ti.loop_config(serialize=True)
         for p in range(self.np[None]):
             i = self.pi[p]
@@ -652,10 +684,11 @@ class Engine:
                 self.tq[i] += self.rad[i] * ft
                 self.tq[j] += self.rad[j] * ft
                 if ti.static(self.effects.n_walls > 0):
+                    gd = cdamp * ti.sqrt(meff * kn)
                     if self.kind[j] > 0:
-                        self._on_wall(j, -fi, self.rad[j] * ft)
+                        self._on_wall(j, -fi, self.rad[j] * ft, n, gd)
                     if self.kind[i] > 0:
-                        self._on_wall(i, fi, self.rad[i] * ft)
+                        self._on_wall(i, fi, self.rad[i] * ft, n, gd)
             else:
                 if ti.static(self.effects.friction):
                     self.hist[p] = 0.0
@@ -670,7 +703,8 @@ class Engine:
                     self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
 
     @ti.func
-    def _on_wall(self, i, force, torque):
+    def _on_wall(self, i, force, torque, n, gd):
+        """Force on wall grain i; n the contact normal, gd its dashpot coefficient."""
         w = self.kind[i] - 1
         self.w_force[w] += force
         rel = self._min_image(self.x[i] - self.w_centre[w])
@@ -679,8 +713,13 @@ class Engine:
             if w == k:
                 if ti.static(self._servo[k] == 1):
                     self.w_fn[k] += force.dot(self.w_dir[k])
+                    c = n.dot(self.w_dir[k])
+                    self.w_G[k] += gd * c * c
                 if ti.static(self._servo[k] == 2):
-                    self.w_fn[k] += force.dot(radial_unit(self.x0[i], self.w_centre[k]))
+                    er = radial_unit(self.x0[i], self.w_centre[k])
+                    self.w_fn[k] += force.dot(er)
+                    c = n.dot(er)
+                    self.w_G[k] += gd * c * c
 
     @ti.func
     def _fail(self, code, grain, step):
@@ -728,6 +767,7 @@ class Engine:
                 self.w_dR[w] = 0.0
                 self.w_sv[w] = 0.0
                 self.w_fn[w] = 0.0
+                self.w_G[w] = 0.0
                 self.w_torque[w] = 0.0
                 self.w_fsum[w] = ti.Vector([0.0, 0.0], dt=ti.f64)
                 self.w_tsum[w] = 0.0

@@ -28,6 +28,9 @@ import numpy as np
 from granflow import units
 from granflow.measure import ProfileSampler, block_error, steady_start
 
+#: servo damping during the start-up (first half of the steady phase), times the spec's g_p
+STARTUP_GP_FACTOR = 0.1
+
 SERIES = ("t", "step", "mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap")
 
 #: engine cost used for the up-front estimate (float64, 1 thread, this machine's bench:
@@ -66,6 +69,14 @@ class PointRun:
         self.plan = dict(plan)
         self.on_snapshot = on_snapshot
         self.n_prelude = int(self.plan.get("n_prelude", 0))
+        # start-up servo: the paper's g_p moves a wall at only ~P L / g_p ~ 1e-3 d per time
+        # unit, so the dilation of a freshly sheared (or freshly lowered) packing keeps the
+        # wall pressure far from P_wall for hundreds of time units.  For the first half of
+        # the steady phase the servo is STARTUP_GP_FACTOR lighter, then the spec's g_p for
+        # the rest of the steady phase and the whole averaging phase.
+        every = self.plan["every"]
+        self.n_startup = self.n_prelude + every * (int(self.plan.get(
+            "n_startup", self.plan["n_steady"] // 2)) // every)   # whole sampling intervals
         self.eng = scene.engine(self.plan.get("prelude_value", self.value)
                                 if self.n_prelude else self.value)
         self.eng.wall_sums(reset=True)
@@ -76,7 +87,16 @@ class PointRun:
             self.sampler = ProfileSampler(z0, dz, n, length=scene.L, periodic_x=scene.L)
         self.rows: list[list[float]] = []
         self.done_steps = 0
+        self._servo_phase = None
+        self._set_servo_phase()
         self.wall_seconds = 0.0
+
+    def _set_servo_phase(self) -> None:
+        phase = "startup" if self.done_steps < self.n_startup else "spec"
+        if phase != self._servo_phase:
+            g = self.scene.g_p * (STARTUP_GP_FACTOR if phase == "startup" else 1.0)
+            self.scene.set_servo_damping(self.eng, g)
+            self._servo_phase = phase
 
     # ----------------------------------------------------------------- running
     @property
@@ -109,6 +129,7 @@ class PointRun:
             else:
                 self.eng.run(every)
                 self.done_steps += every
+                self._set_servo_phase()
                 self._sample(averaging=self.done_steps - self.n_prelude > self.plan["n_steady"])
             self.wall_seconds += time.perf_counter() - t0
             k += 1
@@ -142,6 +163,8 @@ class PointRun:
         rows = np.asarray(st["rows"], dtype=float)
         self.rows = [list(r) for r in rows.reshape(-1, len(SERIES))]
         self.done_steps = int(st["done_steps"])
+        self._servo_phase = None
+        self._set_servo_phase()
         if self.n_prelude and self.done_steps >= self.n_prelude:
             self.scene.set_value(self.eng, self.value)  # (the drive is not engine state)
         self.wall_seconds = float(st.get("wall_seconds", 0.0))

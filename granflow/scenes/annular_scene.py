@@ -74,6 +74,10 @@ class AnnularScene:
     def set_value(self, eng, value: float) -> None:
         eng.set_wall_omega(0, self.wall_speed(value) / self.R)
 
+    def set_servo_damping(self, eng, g_p: float) -> None:
+        """Servo damping of the outer ring (the runner lightens it during start-up)."""
+        eng.set_servo(1, self.p_wall, 2.0 * math.pi * self.R_o, g_p)
+
     def lines(self, spacing: float = 0.5) -> tuple[float, float, int]:
         """Circles from the inner ring's outer edge R to the outer ring's inner edge R_o."""
         lo, hi = self.R, self.R_o

@@ -164,6 +164,10 @@ class ChannelScene:
         if self.gravity:
             eng.set_gravity(drv["gravity"])
 
+    def set_servo_damping(self, eng, g_p: float) -> None:
+        """Servo damping of the top wall (the runner lightens it during start-up)."""
+        eng.set_servo(1, self.p_wall, self.L, g_p)
+
     # ------------------------------------------------------------------ measurement
     def lines(self, spacing: float = 0.5) -> tuple[float, float, int]:
         """(z0, dz, n): measurement lines across the gap, from the bottom wall's grain tops

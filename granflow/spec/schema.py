@@ -308,7 +308,9 @@ SECTIONS: tuple[Section, ...] = (
         (
             Field("dt_over_tau_c", "float", 0.01, "tau_c", "Time step over the paper's binary collision time "
                   "tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)); section 2.1 uses 0.01 and at most 0.1 "
-                  "(footnote ‡).", min=0.0, max=0.2, min_inclusive=False),
+                  "(footnote ‡); above ~0.11 the explicit scheme is unstable for dense packings "
+                  "(granflow.dem.limits, docs/accuracy.md).", min=0.0, max=0.11,
+                  min_inclusive=False),
             Field("steady_displacement_over_d", "float",
                   ByConfig({"planar_shear": 24000.0, "planar_gravity": 5500.0, "annular": 48.0}), "d",
                   "Wall displacement before averaging starts: 400 H (section 2.2), 5500 d (4.1), 48 d (4.2).",
