@@ -71,11 +71,15 @@ def test_packing_dense_and_sound(cached_packing):
     assert np.all(np.diff(pk.kind) >= 0)  # free, bottom wall, top wall
     d = 2 * pk.radius[:n_free]
     assert d.min() >= 0.8 - 1e-12 and d.max() <= 1.2 + 1e-12
-    # walls: touching diameter-1 grains tiling the periodic length
+    # walls: L touching grains of the grains' polydispersity tiling the periodic length
     for w in (1, 2):
         sel = pk.kind == w
-        assert sel.sum() == pk.L and np.allclose(pk.radius[sel], 0.5)
-        assert np.allclose(np.diff(np.sort(pk.x[sel, 0])), 1.0)
+        r = pk.radius[sel]
+        assert sel.sum() == pk.L and np.isclose(2 * r.sum(), pk.L)
+        assert 0.35 < r.min() and r.max() < 0.65 and r.std() > 0.02   # rough, not equal
+        order = np.argsort(pk.x[sel, 0])
+        gaps = np.diff(pk.x[sel, 0][order]) - (r[order][1:] + r[order][:-1])
+        assert np.allclose(gaps, 0.0, atol=1e-9)                       # touching
     (xlo, xhi), (ylo, yhi) = pk.bounds()
     assert np.all((pk.x[:, 0] >= xlo) & (pk.x[:, 0] < xhi))
     assert np.all((pk.x[:, 1] > ylo) & (pk.x[:, 1] < yhi))

@@ -174,8 +174,8 @@ def test_out_of_range_names_key_value_and_range(tmp_path):
         ("material.e", 0.0, False),  # exclusive lower bound
         ("material.polydispersity", 0.5, False),
         ("material.polydispersity", 0.0, True),
-        ("run.dt_over_tau_c", 0.2, True),
-        ("run.dt_over_tau_c", 0.2000001, False),
+        ("run.dt_over_tau_c", 0.11, True),
+        ("run.dt_over_tau_c", 0.1100001, False),
         ("material.kn_over_P", 99.0, False),
         ("ngf.mu_s", 2.0, False),
         ("run.threads", -1, False),
@@ -281,7 +281,7 @@ def test_profile_bad_value_names_profile(tmp_path):
     p = write(tmp_path, MINIMAL_CHUTE + '\n[profiles.fast]\n"run.dt_over_tau_c" = 0.5\n')
     load_spec(p)  # values of unselected profiles are not used
     msg = error_of(p, profile="fast")
-    assert "run.dt_over_tau_c = 0.5" in msg and "[profiles.fast]" in msg and "<= 0.2" in msg
+    assert "run.dt_over_tau_c = 0.5" in msg and "[profiles.fast]" in msg and "<= 0.11" in msg
 
 
 def test_override_unknown_key():

@@ -1,11 +1,12 @@
 """granflow vs LAMMPS on the vertical chute (section 4.3), same initial state, same protocol.
 
-    .venv/bin/python tools/lammps_crosscheck.py                          # W = 10, mu 0.30 0.35 0.45
+    .venv/bin/python tools/lammps_crosscheck.py                 # W = 10, mu 0.30 0.35 0.45
     .venv/bin/python tools/lammps_crosscheck.py --mu 0.35 --time 500 --fixed-walls
-    .venv/bin/python tools/lammps_crosscheck.py --pair tsuji             # per-pair damping as granflow
-    .venv/bin/python tools/lammps_crosscheck.py --pair tsuji --perturb 2  # an independent replica
-    .venv/bin/python tools/lammps_crosscheck.py --walls frozen --mu 0.35  # gap frozen after the start
-    .venv/bin/python tools/lammps_crosscheck.py --collision              # binary restitution only
+    .venv/bin/python tools/lammps_crosscheck.py --pair tsuji    # per-pair damping as granflow
+    .venv/bin/python tools/lammps_crosscheck.py --perturb 2     # an independent replica
+    .venv/bin/python tools/lammps_crosscheck.py --walls frozen  # gap frozen after the start
+    .venv/bin/python tools/lammps_crosscheck.py --servo-trace 400   # does the servo chatter?
+    .venv/bin/python tools/lammps_crosscheck.py --collision     # binary restitution only
 
 The scene is the runner's (``channel_scene("chute", W, length=L, dt_over_tauc=...,
 g_p_factor=...)`` and ``scene.engine(0.7)``: the packing, the parabolic flowing start, gravity
@@ -133,7 +134,8 @@ def granflow_warmup(scene, n_warm, n_every, fixed_walls, perturb=0):
     return eng, eng.state(), rows
 
 
-def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=False):
+def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=False,
+                 trace=0):
     L = scene.L
     # gravity field back to the start's (restore() does not set it; set_gravity adjusts the
     # stored forces, which restore() then overwrites with the checkpoint's, G0 included)
@@ -142,7 +144,11 @@ def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=F
     if eng.effects.any_servo:
         scene.set_value(eng, mu)
         if frozen:   # the gap stays where the start left it: the servo's speed ~ 1e-300
-            eng.set_servo(1, scene.p_wall, scene.L, 1e300)
+            import warnings
+
+            with warnings.catch_warnings():   # (granflow may warn of an over-damped servo)
+                warnings.simplefilter("ignore")
+                eng.set_servo(1, scene.p_wall, scene.L, 1e300)
         else:
             eng.set_servo(1, scene.p_wall, scene.L, scene.g_p)
     else:   # fixed walls: set_value would set the (absent) top-wall velocity
@@ -155,7 +161,12 @@ def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=F
         s = eng.wall_sums(reset=True)
         P = float(np.asarray(s["force"])[1, 1]) / s["steps"] / L
         rows.append((eng.step * eng.dt_value, float(eng.kinetic_energy().mean()), P, True))
-    return rows, time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    servo = []
+    for _ in range(trace):   # the top wall's servo speed and F_y / L at every step
+        eng.run(1)
+        servo.append((float(eng.w_sv.to_numpy()[1]), float(eng.wall_forces()[0][1, 1]) / L))
+    return rows, wall, np.array(servo).reshape(-1, 2)
 
 
 def run_lammps(scene, mu, n_warm, n_every, n_blocks, a, workdir, data):
@@ -171,8 +182,9 @@ def run_lammps(scene, mu, n_warm, n_every, n_blocks, a, workdir, data):
            "pairflag": 0 if a.pair == "hooke" else 1,
            "gamman": c * math.sqrt(mat.kn / (m / 2.0)), "tsuji_e": tsuji_e_for(c),
            "dt": scene.dt, "skin": 0.2, "P": scene.p_wall, "L": scene.L, "gp": scene.g_p,
-           "servo": {"servo": 1, "fixed": 0, "frozen": 2}[a.walls], "G0": G0, "G1": G1, "warmup": n_warm,
-           "every": n_every, "nblocks": n_blocks}
+           "servo": {"servo": 1, "fixed": 0, "frozen": 2}[a.walls], "G0": G0, "G1": G1,
+           "warmup": n_warm,
+           "every": n_every, "nblocks": n_blocks, "trace": a.servo_trace}
     out = Path(workdir) / f"chute_mu{mu:.3f}.txt"
     var["out"] = str(out)
     cmd = ["lmp", "-in", str(DECK), "-log", str(Path(workdir) / f"log.mu{mu:.3f}"),
@@ -195,7 +207,10 @@ def run_lammps(scene, mu, n_warm, n_every, n_blocks, a, workdir, data):
             p = line.split()
             if len(p) >= 5 and p[-1].startswith("stage"):
                 rows.append((float(p[0]), float(p[1]), float(p[2]), stage))
-    return rows, wall, " ".join(cmd)
+    servo = np.zeros((0, 2))
+    if a.servo_trace:
+        servo = np.loadtxt(str(out) + ".servo", comments="#", ndmin=2)[1:, 1:3]
+    return rows, wall, " ".join(cmd), servo
 
 
 def second_half_median(rows, n_blocks):
@@ -320,6 +335,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fixed-walls", action="store_true", help="= --walls fixed")
     ap.add_argument("--perturb", type=int, default=0,
                     help="replica seed: perturb the initial velocities by 1e-6 (0: none)")
+    ap.add_argument("--servo-trace", type=int, default=0, metavar="N",
+                    help="after the run, N more steps recording the servo speed every step")
     ap.add_argument("--codes", default="granflow,lammps")
     ap.add_argument("--workdir", default="", help="keep LAMMPS files here (default: temp)")
     ap.add_argument("--collision", action="store_true", help="binary-collision check only")
@@ -357,15 +374,19 @@ def main(argv=None) -> int:
           f"{n_blocks * n_every * dt:.0f}; files in {work}", flush=True)
     summary = []
     gf_warm = None
+    traces = []
     for mu in a.mu:
         gf = lm = None
         if "granflow" in codes:
             if gf_warm is None:
                 gf_warm = granflow_warmup(scene, n_warm, n_every, a.fixed_walls, a.perturb)
-            gf, wg = run_granflow(scene, *gf_warm, mu, n_every, n_blocks, a.walls == "frozen")
+            gf, wg, sv = run_granflow(scene, *gf_warm, mu, n_every, n_blocks,
+                                      a.walls == "frozen", a.servo_trace)
+            traces.append(("granflow", mu, sv))
             print(f"# mu {mu}: granflow {wg:.0f} s", flush=True)
         if "lammps" in codes:
-            lm, wl, cmd = run_lammps(scene, mu, n_warm, n_every, n_blocks, a, work, data)
+            lm, wl, cmd, sv = run_lammps(scene, mu, n_warm, n_every, n_blocks, a, work, data)
+            traces.append(("LAMMPS", mu, sv))
             print(f"# mu {mu}: LAMMPS {wl:.0f} s: {cmd}", flush=True)
         ref = gf or lm
         print(f"mu_wall {mu:.2f}\n{'time':>8} {'KE granflow':>12} {'KE LAMMPS':>12} "
@@ -382,6 +403,15 @@ def main(argv=None) -> int:
     print(f"{'mu_wall':>7} {'granflow':>12} {'LAMMPS':>12}")
     for mu, g, lv in summary:
         print(f"{mu:7.2f} {g:12.4e} {lv:12.4e}")
+    if a.servo_trace:
+        print(f"\ntop-wall servo speed over {a.servo_trace} steps after the run (d per time "
+              f"unit): mean, rms, fraction of steps where it flips sign; F_y/L mean, rms")
+        for code, mu, sv in traces:
+            if len(sv) > 1:
+                v, p = sv[:, 0], sv[:, 1]
+                flips = float(np.mean(np.sign(v[1:]) != np.sign(v[:-1])))
+                print(f"{code:>8} mu {mu:.2f}: v {v.mean():10.3e} {v.std():10.3e} flips "
+                      f"{flips:4.2f}   P {p.mean():7.3f} {p.std():7.3f}")
     return 0
 
 

@@ -268,7 +268,7 @@ def gravity_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
     _, tau = coarse(z[keep], np.abs(np.asarray(prof["s_xy"]))[keep])
     G = -out["gravity"][1]
     depth = top - zc
-    P_expected = out["P_meas"] + scene.phi * G * depth
+    P_expected = out["P_meas"] + scene.phi * G * depth       # the paper's P(z), section 4.1
     rel = np.abs(P / P_expected - 1.0)
     mu_ant = out["mu_wall"] / (1.0 + depth / scene.size)
     return {"ell": scene.size, "G": G, "P_profile_max_rel_dev": float(np.nanmax(rel)),
