@@ -51,8 +51,8 @@ def _cmd_run(args) -> int:
 
     spec = _load(args)
     out = Path(args.out) if args.out else default_run_dir(spec)
-    if args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers < 0:
+        raise UsageError(f"--workers must be >= 0 (0 = one per core), got {args.workers}")
     ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile}
     _cmd_run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
                   scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress)
@@ -328,8 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, help="run folder (default: runs/<name>[-<profile>])")
     r.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from its store's checkpoints")
-    r.add_argument("--workers", type=int, default=1,
-                   help="local worker processes running points in parallel (default 1)")
+    r.add_argument("--workers", type=int, default=0,
+                   help="local worker processes running points in parallel (default 0: one "
+                        "per CPU core, at most one per point; 1: in this process)")
     r.add_argument("--scheduler", default=None,
                    help="Dask scheduler address tcp://HOST:PORT (docs/cluster.md)")
     r.add_argument("--ngf-only", action="store_true", help="skip the DEM sweep")

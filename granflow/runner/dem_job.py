@@ -16,7 +16,10 @@ interrupted by Ctrl-C, SIGTERM or a dead worker continues where it stopped.
 
 from __future__ import annotations
 
+import os
 import shutil
+
+import numpy as np
 import time
 from pathlib import Path
 
@@ -47,7 +50,7 @@ def _versions() -> dict:
     return out
 
 
-def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, workers: int = 1,
+def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, workers: int = 0,
             scheduler: str | None = None, say=print, checkpoint_seconds: float | None = None):
     """Run every DEM point of ``spec`` into ``out_dir/store.zarr``; returns (reduced, results)."""
     from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
@@ -66,6 +69,11 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     else:
         RunStore.create(str(store_path), spec.to_dict(), _versions())
     tasks = plan(spec, spec_ref, str(store_path))
+    if not workers and scheduler is None:
+        # one process per core (the engine's time loop is serial), at most one per point
+        workers = max(1, min(os.cpu_count() or 1, len(tasks)))
+    if scheduler is not None:
+        workers = None
     if checkpoint_seconds is not None:
         for t in tasks:
             t["checkpoint_seconds"] = checkpoint_seconds
@@ -128,6 +136,16 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
     if cfg in ("planar_gravity", "annular", "chute"):
         figs.append(("dem_locus.png",
                      lambda p: P.plot_dem_locus(cfg, dem["thresholds"], ngf, p)))
+    if dem.get("profiles"):
+        prof = [dict(p) for p in dem["profiles"]]
+        by_size = {float(p["size"]): p for p in (ngf or {}).get("profiles", [])}
+        for p in prof:
+            n = by_size.get(float(p["size"]))
+            if n is not None and cfg != "chute":
+                x = np.asarray(n["x"], float)
+                p["ngf_x"] = (x - x[0]).tolist() if cfg == "annular" else n["x"]
+                p["ngf_v"] = n["v_over_v_wall"]
+        figs.append(("dem_profiles.png", lambda p, prof=prof: P.plot_dem_profiles(cfg, prof, p)))
     if cfg == "chute":
         figs.append(("chute_ekin.png",
                      lambda p: P.plot_chute_energy(dem["points"], p, spec.run.ekin_flow,

@@ -267,4 +267,43 @@ def reduce_results(spec, results: list[dict]) -> dict:
             out["thresholds"] = boundary_thresholds(curves)
     else:
         out["thresholds"] = chute_bounds(spec, results)
+    if cfg != "planar_shear":
+        out["profiles"] = steady_profiles(cfg, spec, results)
+    return out
+
+
+def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
+    """Per size, the normalised steady profile of its slowest point (the chute: the slowest
+    still-flowing target) for Figs. 2d, 3d: v/v_wall and mu/mu_wall against the coordinate
+    of the NGF solution, with the anticipated mu-field (9), (13) or (17)."""
+    out = []
+    for i, size in enumerate(spec.geometry.sizes):
+        pts = [r for r in results if r["index"] == i and "profiles" in r]
+        if cfg == "chute":
+            pts = [r for r in pts if r["ekin"] >= float(spec.run.ekin_flow)]
+        if not pts:
+            continue
+        r = min(pts, key=lambda r: r["value"])
+        p = r["profiles"]
+        c = np.asarray(p["coord"], float)
+        mw = r["mu_wall"]
+        if cfg == "annular":
+            x = c - r["R"]
+            v = np.asarray(p["v_t"], float) / r["v_wall"]
+            mu = np.abs(np.asarray(p["s_rt"], float)) / -np.asarray(p["s_rr"], float)
+            ant = (r["R"] / c) ** 2
+        else:
+            top = r["gap"] - 0.5
+            vx = np.asarray(p["v_x"], float)
+            mu = np.abs(np.asarray(p["s_xy"], float)) / -np.asarray(p["s_yy"], float)
+            if cfg == "planar_gravity":
+                x = top - c
+                v = vx / r["v_wall"]
+                ant = 1.0 / (1.0 + x / float(size))
+            else:
+                x = c - 0.5 * (top + 0.5)
+                v = vx / np.nanmin(vx) if np.nanmin(vx) < 0 else vx / np.nanmax(vx)
+                ant = np.abs(x) / (0.5 * (top - 0.5))
+        out.append({"size": float(size), "value": r["value"], "x": x.tolist(), "v": v.tolist(),
+                    "mu_ratio": (mu / mw).tolist(), "mu_anticipated": ant.tolist()})
     return out

@@ -19,7 +19,7 @@ def material_from_spec(spec):
 
 
 def engine_options(spec) -> dict:
-    """Engine keywords from [material] and [run]: precision, backend, threads.
+    """Engine keywords from [material] and [run]: precision, backend, threads, skin.
 
     ``run.threads = 0`` means automatic: ``$GRANFLOW_THREADS`` (set by the runner's worker
     processes so that parallel points do not oversubscribe the cores), else 1 -- the engine's
@@ -27,7 +27,7 @@ def engine_options(spec) -> dict:
     """
     threads = int(spec.run.threads) or int(os.environ.get("GRANFLOW_THREADS", "1") or 1)
     return {"precision": spec.material.precision, "arch": spec.run.backend,
-            "threads": max(1, threads)}
+            "threads": max(1, threads), "skin": float(spec.run.neighbour_skin)}
 
 
 def build_scene(spec, index: int, *, progress=None, cache: bool = True):

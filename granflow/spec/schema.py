@@ -336,6 +336,8 @@ SECTIONS: tuple[Section, ...] = (
                   "before averaging (section 4.3; the paper does not give the width, 51 is granflow's choice).",
                   min=1, max=10**6, odd=True, applies_to=_GR),
             Field("threads", "int", 0, doc="CPU threads for the engine; 0 = automatic.", min=0, max=4096),
+            Field("neighbour_skin", "float", 0.2, "d", "Verlet-list skin: the lists are rebuilt when a grain "
+                  "has moved skin/2; changes the cost, not the physics (docs/accuracy.md).", min=0.02, max=2.0),
             Field("backend", "str", "cpu", doc="Compute backend of the DEM engine.",
                   choices=("cpu", "cuda", "vulkan")),
         ),
@@ -581,6 +583,7 @@ class Run:
     ekin_arrest: float | None
     median_filter_width: int | None
     threads: int
+    neighbour_skin: float
     backend: str
 
 
