@@ -84,6 +84,23 @@ def test_quick_profiles_linear_and_uniform(quick_run):
         assert pt.n_snapshots == 100
 
 
+def test_snapshot_stresses_are_stored_when_asked(tmp_path):
+    """output.snapshot_stresses: each snapshot holds the per-grain stresses; their area-
+    weighted sum over the free grains is the line-averaged stress times the cell area."""
+    ov = dict(TINY, **{"output.snapshot_stresses": True})
+    task, store = _tiny_task(tmp_path, "st", overrides=ov)
+    task["spec_ref"]["overrides"] = ov
+    run_task(task)
+    pt = RunStore.open(str(store)).point(task["id"])
+    f = pt.read_snapshot(-1)
+    s = f["stress"]
+    assert s.shape == (f["x"].shape[0], 2, 2)
+    free = f["kind"] == 0
+    assert np.all(s[~free] == 0)
+    sigma_yy = s[free, 1, 1] * np.pi * f["radius"][free] ** 2
+    assert sigma_yy.sum() < 0                    # compressive (P = -sigma_yy > 0)
+
+
 def test_done_point_is_not_recomputed(tmp_path):
     task, store = _tiny_task(tmp_path, "a")
     r1 = run_task(task)

@@ -167,9 +167,15 @@ def run_task(task: dict) -> dict:
     def on_snapshot(pr, snap):
         if point is not None:
             # every grain, wall grains included (they move: servo, rotation), for rendering
-            point.append_snapshot({"x": pr.eng.x.to_numpy().astype(float),
-                                   "v": pr.eng.v.to_numpy().astype(float),
-                                   "t": np.float64(pr.eng.step * pr.eng.dt_value)})
+            frame = {"x": pr.eng.x.to_numpy().astype(float),
+                     "v": pr.eng.v.to_numpy().astype(float),
+                     "t": np.float64(pr.eng.step * pr.eng.dt_value)}
+            if spec.output.snapshot_stresses:
+                # per-grain Appendix A stresses (zero for wall grains, which carry none)
+                st = np.zeros((frame["x"].shape[0], 2, 2))
+                st[: snap["stress"].shape[0]] = snap["stress"]
+                frame["stress"] = st
+            point.append_snapshot(frame)
         counters["snapshots"] += 1
 
     pr = PointRun(scene, task["value"], pl, on_snapshot=on_snapshot)
