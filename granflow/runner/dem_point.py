@@ -294,7 +294,20 @@ def annular_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
 def chute_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
     """Vertical chute (section 4.3): the target mu_wall, the measured one (total weight over
     both walls); the kinetic-energy criteria are applied by the sweep."""
-    return {"mu_wall_target": out["value"], "W": scene.size}
+    # anticipated mu-field (17): mu(x) = mu_wall |x| / (W/2), x from the centreline; and
+    # sigma_zz ~ sigma_xx (here s_xx ~ s_yy), both on 2 d bins away from the walls
+    z = np.asarray(prof["coord"])
+    top = out["gap"] - 0.5
+    half = 0.5 * (top - 0.5)
+    keep = (z > 1.5) & (z < top - 1.5)
+    zc, tau = coarse(z[keep], np.abs(np.asarray(prof["s_xy"]))[keep])
+    _, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
+    _, sxx = coarse(z[keep], -np.asarray(prof["s_xx"])[keep])
+    x = zc - 0.5 * (top + 0.5)
+    mu_ant = out["mu_wall"] * np.abs(x) / half
+    return {"mu_wall_target": out["value"], "W": scene.size,
+            "mu_field_mean_abs_dev": float(np.nanmean(np.abs(tau / P - mu_ant))),
+            "s_xx_over_s_yy": float(np.nanmean(sxx / P))}
 
 
 def median_filter(x, width: int) -> np.ndarray:
