@@ -184,7 +184,3 @@ def attach_ngf(dem: dict, ngf: dict | None) -> None:
     by_size = {float(t["size"]): t["mu_wall"] for t in ngf.get("thresholds", [])}
     for t in dem["thresholds"]:
         t["ngf_mu_wall"] = by_size.get(float(t["size"]))
-
-
-def elapsed(t0: float) -> float:
-    return time.perf_counter() - t0
