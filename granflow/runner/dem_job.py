@@ -20,7 +20,6 @@ import os
 import shutil
 
 import numpy as np
-import time
 from pathlib import Path
 
 from granflow.runner.sweep import (CHUTE_START_MU, cost_summary, plan, point_id, reduce_results,
