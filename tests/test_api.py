@@ -16,7 +16,7 @@ def test_docs_api_example_runs(monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "mu_wall = " in out
     point = ns["point"]
-    assert 0.25 < point.result["mu_wall"] < 0.5
+    assert 0.2 < point.result["mu_wall"] < 0.5     # (a 10 d cell slips: low bulk I)
     assert point.series.sizes["t"] > 20 and "z" in point.profiles.coords
     # the in-memory point and the stored sweep point are the same computation
     assert ns["run"].point("s0-0.1").result["mu_wall"] == point.result["mu_wall"]

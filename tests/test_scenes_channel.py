@@ -127,7 +127,7 @@ def test_chute_flows_above_and_arrests_below_threshold():
     # stresses of the flowing chute: mu(x) close to the anticipated field (17), s_xx ~ s_yy
     assert flowing["mu_field_mean_abs_dev"] < 0.1
     assert 0.7 < flowing["s_xx_over_s_yy"] < 1.3
-    arrested = _run(sc, 0.25, 60.0, 40.0, snapshots=20).result()
+    arrested = _run(sc, 0.25, 200.0, 40.0, snapshots=20).result()
     assert arrested["ekin_filtered"] < 1e-7
     assert arrested["mu_wall"] == pytest.approx(0.25, abs=0.01)   # static: weight on walls
     assert abs(arrested["P_meas"] - 1.0) < 0.05

@@ -88,7 +88,7 @@ from granflow import units
 from granflow.scenes.packing import cache_dir
 
 #: bump when the preparation changes, so that cached packings are not reused
-ANNULUS_VERSION = 1
+ANNULUS_VERSION = 2   # 2: prepared under the semi-implicit servo
 
 #: smallest inner radius R (in d) accepted: below it the inner ring has < 10 grains
 MIN_R = 4.0

@@ -57,7 +57,7 @@ import numpy as np
 from granflow import units
 
 #: bump when the preparation changes, so that cached packings are not reused
-PACKING_VERSION = 2   # 2: polydisperse wall rows (rougher walls, no wall slip)
+PACKING_VERSION = 3   # 2: polydisperse wall rows; 3: prepared under the semi-implicit servo
 
 
 @dataclass(frozen=True)
