@@ -77,7 +77,8 @@ def test_quick_profiles_linear_and_uniform(quick_run):
         mid = (z > 0.25 * H) & (z < 0.75 * H)
         coef = np.polyfit(z[mid], vx[mid], 1)
         resid = vx[mid] - np.polyval(coef, z[mid])
-        assert 1 - resid.var() / vx[mid].var() > 0.97          # R^2 of the linear fit
+        r_squared = 1 - resid.var() / vx[mid].var()            # of the linear fit
+        assert r_squared > 0.97
         bulk = (z > 2.5) & (z < H - 3.0)
         assert syy[bulk].std() / syy[bulk].mean() < 0.12
         assert sxy[bulk].std() / sxy[bulk].mean() < 0.15
