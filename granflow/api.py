@@ -63,8 +63,8 @@ class PointResult:
 
 def run_point(spec, size: int = 0, value: float | None = None, *, progress=None) -> PointResult:
     """Run one point of ``spec`` (size index, sweep value; default: the first) in memory."""
-    from granflow.runner.dem_point import PointRun, plan_steps
-    from granflow.runner.sweep import CHUTE_START_MU, CHUTE_START_TIME, sweep_values
+    from granflow.runner.dem_point import PointRun
+    from granflow.runner.sweep import point_plan, sweep_values
     from granflow.scenes.build import build_scene
 
     if not 0 <= size < len(spec.geometry.sizes):
@@ -72,12 +72,7 @@ def run_point(spec, size: int = 0, value: float | None = None, *, progress=None)
                          f"{len(spec.geometry.sizes)} entries")
     value = sweep_values(spec)[0] if value is None else float(value)
     scene = build_scene(spec, size)
-    pl = plan_steps(scene, value, spec.run)
-    if scene.config == "chute":
-        pl.update(prelude_value=max(CHUTE_START_MU, value),
-                  n_prelude=int(round(CHUTE_START_TIME / scene.dt)),
-                  median_filter=int(spec.run.median_filter_width))
-    pr = PointRun(scene, value, pl)
+    pr = PointRun(scene, value, point_plan(scene, value, spec))
     while not pr.finished:
         pr.advance(max_chunks=10)
         if progress is not None:

@@ -54,10 +54,12 @@ def estimate_grains(spec, index: int) -> int:
     cfg = spec.experiment.config
     size = float(spec.geometry.sizes[index])
     if cfg == "annular":
+        from granflow.scenes.annulus import AnnularParams
+
         ratio = spec.geometry.outer_radius_ratios()[index]
-        Ro = ratio * size
-        free = 0.80 * math.pi * (Ro * Ro - size * size) / (math.pi / 4 * 1.0133)
-        return int(free + math.pi * (size + Ro + 2))
+        free = AnnularParams(R=size, outer_ratio=ratio,
+                             polydispersity=float(spec.material.polydispersity)).free_grain_count()
+        return int(free + math.pi * (2.0 * size + ratio * size + 2.0))   # + the two rings
     L = float(spec.geometry.length_over_d)
     gap = float(spec.geometry.height_over_d or 60.0) if cfg == "planar_gravity" else size
     return channel_grains(L, gap) + 2 * int(round(L))
@@ -140,9 +142,21 @@ class _Stop(Exception):
     """SIGTERM: checkpoint and leave (the point resumes later)."""
 
 
+def point_plan(scene, value: float, spec) -> dict:
+    """Step counts of a point (:func:`plan_steps`), plus the chute's flowing start."""
+    from granflow.runner.dem_point import plan_steps
+
+    pl = plan_steps(scene, value, spec.run)
+    if scene.config == "chute":
+        pl["prelude_value"] = max(CHUTE_START_MU, value)
+        pl["n_prelude"] = int(round(CHUTE_START_TIME / scene.dt))
+        pl["median_filter"] = int(spec.run.median_filter_width)
+    return pl
+
+
 def run_task(task: dict) -> dict:
     """Run (or resume, or just read back) one point; returns its result dict."""
-    from granflow.runner.dem_point import PointRun, plan_steps
+    from granflow.runner.dem_point import PointRun
     from granflow.runner.progress import report
     from granflow.scenes.build import build_scene
 
@@ -157,11 +171,7 @@ def run_task(task: dict) -> dict:
         if point.is_done:
             return point.result
     scene = build_scene(spec, task["index"])
-    pl = plan_steps(scene, task["value"], spec.run)
-    if scene.config == "chute":
-        pl["prelude_value"] = max(CHUTE_START_MU, task["value"])
-        pl["n_prelude"] = int(round(CHUTE_START_TIME / scene.dt))
-        pl["median_filter"] = int(spec.run.median_filter_width)
+    pl = point_plan(scene, task["value"], spec)
     counters = {"snapshots": 0}
 
     def on_snapshot(pr, snap):
@@ -240,14 +250,10 @@ def run_task(task: dict) -> dict:
         for name, arr in prof.items():
             point.write_field(name, np.asarray(arr), dims=("line",), coords={"line": coord})
         res["profile_frames"] = frames
+        from granflow.runner.output import _jsonable
+
         point.mark_done(_jsonable(res))
     return res
-
-
-def _jsonable(obj):
-    from granflow.runner.output import _jsonable as j
-
-    return j(obj)
 
 
 # ---------------------------------------------------------------------- reduce

@@ -146,6 +146,8 @@ class RLECodec(ArrayBytesCodec):
         return self._encode_sync(chunk_array, chunk_spec)
 
     def compute_encoded_size(self, input_byte_length: int, chunk_spec: ArraySpec) -> int:
+        # zarr's protocol for variable-size codecs (as its blosc and vlen codecs do): the
+        # size depends on the data, callers such as sharding catch this
         raise NotImplementedError("RLE output size depends on the data")
 
 
