@@ -28,6 +28,12 @@ class Wall:
         dH/dt = (F_n / L - P_wall) L / g_p,
     with F_n the force of the grains on the wall along the outward normal and L the wall's
     length (the periodic length, or 2 pi R_o for a ring).
+
+    ``drive`` says what sets the prescribed motion of a translating or rotating wall:
+    ``"kinematic"`` (the velocity or angular velocity given by the scene) or ``"load"``
+    (stress control: the wall is a rigid body of inertia M driven by an applied force along
+    ``drive_dir``, or an applied torque about ``centre``, against the grains' force on it,
+    M dV/dt = F_applied + F_grains . drive_dir, I dOmega/dt = T_applied + T_grains).
     """
 
     name: str
@@ -35,12 +41,18 @@ class Wall:
     servo: str = "none"
     servo_dir: tuple[float, float] = (0.0, 1.0)
     centre: tuple[float, float] = (0.0, 0.0)
+    drive: str = "kinematic"
+    drive_dir: tuple[float, float] = (1.0, 0.0)
 
     def __post_init__(self):
         if self.servo not in ("none", "translate", "radial"):
             raise ValueError(f"wall {self.name!r}: servo must be none, translate or radial")
         if self.servo == "radial" and self.mode == WallMode.TRANSLATE:
             raise ValueError(f"wall {self.name!r}: a radial servo ring cannot also translate")
+        if self.drive not in ("kinematic", "load"):
+            raise ValueError(f"wall {self.name!r}: drive must be kinematic or load")
+        if self.drive == "load" and self.mode == WallMode.FIXED:
+            raise ValueError(f"wall {self.name!r}: a load-driven wall must translate or rotate")
 
 
 @dataclass(frozen=True)
@@ -59,6 +71,10 @@ class Effects:
     @property
     def any_rotation(self) -> bool:
         return any(w.mode == WallMode.ROTATE for w in self.walls)
+
+    @property
+    def any_load(self) -> bool:
+        return any(w.drive == "load" for w in self.walls)
 
     @property
     def any_servo(self) -> bool:

@@ -138,6 +138,9 @@ class Engine:
         self.w_torque = ti.field(R, W)
         self.w_fn = ti.field(R, W)
         self.w_G = ti.field(R, W)            # d(-F_n)/d(wall speed): the wall contacts' dashpots
+        self.w_load = ti.field(R, W)         # applied force (translation) or torque (rotation)
+        self.w_inertia = ti.field(R, W)      # mass or moment of inertia of a load-driven wall
+        self.w_ddir = ti.Vector.field(2, R, W)
         self.w_fsum = ti.Vector.field(2, ti.f64, W)
         self.w_tsum = ti.field(ti.f64, W)
         self.w_fnsum = ti.field(ti.f64, W)
@@ -189,8 +192,11 @@ class Engine:
         for w, wall in enumerate(effects.walls):
             self.w_dir[w] = list(wall.servo_dir)
             self.w_centre[w] = list(wall.centre)
+            self.w_ddir[w] = list(wall.drive_dir)
+            self.w_inertia[w] = 1.0
         self._mode = tuple(MODE_CODE[w.mode] for w in effects.walls)
         self._servo = tuple(SERVO_CODE[w.servo] for w in effects.walls)
+        self._load = tuple(w.drive == "load" for w in effects.walls)
         self._walls_move = effects.any_servo or any(m != 0 for m in self._mode)
 
     # ------------------------------------------------------------------ reuse
@@ -328,6 +334,22 @@ class Engine:
         self._wall(w, (WallMode.ROTATE,))
         self.w_omega[w] = float(omega)
 
+    def set_wall_load(self, w: int, load: float, inertia: float):
+        """Stress control of wall w: applied force along its ``drive_dir`` (translating wall)
+        or torque about its centre (rotating wall), and its mass or moment of inertia."""
+        wall = self.effects.walls[w]
+        if wall.drive != "load":
+            raise ValueError(f"wall {wall.name!r} is driven kinematically, not by a load")
+        if not (inertia > 0 and math.isfinite(inertia) and math.isfinite(load)):
+            raise ValueError("a load-driven wall needs a finite load and an inertia > 0")
+        self.w_load[w], self.w_inertia[w] = float(load), float(inertia)
+
+    def wall_motion(self) -> dict:
+        """Each wall's current velocity, angular velocity, displacement and angle."""
+        W = self.effects.n_walls
+        return {"velocity": self.w_vel.to_numpy()[:W], "omega": self.w_omega.to_numpy()[:W],
+                "displacement": self.w_disp.to_numpy()[:W], "angle": self.w_phi.to_numpy()[:W]}
+
     def set_servo(self, w: int, P: float, L: float, g_p: float):
         """Target pressure P_wall, wall length L and damping g_p of wall w's servo."""
         wall = self.effects.walls[w]
@@ -399,7 +421,7 @@ class Engine:
         """Copies of the dynamic state (numpy), enough to restart bitwise (checkpoint)."""
         out = {k: getattr(self, k).to_numpy() for k in
                ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
-                "w_G", "w_force", "w_torque")}
+                "w_G", "w_force", "w_torque", "w_vel", "w_omega")}
         n = int(self.np[None])
         out["pairs"] = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
         out["row"] = self.row.to_numpy()
@@ -428,6 +450,10 @@ class Engine:
         # (checkpoints written before the semi-implicit servo have no w_G)
         self.w_G.from_numpy(np.asarray(st.get("w_G", np.zeros(self.W)),
                                        dtype=self.w_fn.to_numpy().dtype))
+        # (a load-driven wall's speed is dynamic state; older checkpoints keep the scene's)
+        for k in ("w_vel", "w_omega"):
+            if k in st:
+                getattr(self, k).from_numpy(np.asarray(st[k]))
         pairs = np.asarray(st["pairs"], dtype=np.int32)
         n = pairs.shape[0]
         if n > self.cap:
@@ -595,6 +621,14 @@ class Engine:
                     self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]
                                     + self.w_G[w] * self.w_sv[w]) / (self.w_gp[w] + self.w_G[w])
                     self.w_dR[w] += self.w_sv[w] * dt
+                # Stress control: leapfrog for the wall as a rigid body, with the grains' force
+                # (torque) of the last force evaluation -- the velocity at the half step, the
+                # same scheme as the grains' kick-drift-kick.
+                if ti.static(self._load[w] and self._mode[w] == 1):
+                    a = (self.w_load[w] + self.w_force[w].dot(self.w_ddir[w])) / self.w_inertia[w]
+                    self.w_vel[w] += a * dt * self.w_ddir[w]
+                if ti.static(self._load[w] and self._mode[w] == 2):
+                    self.w_omega[w] += (self.w_load[w] + self.w_torque[w]) / self.w_inertia[w] * dt
                 if ti.static(self._mode[w] == 1):
                     self.w_disp[w] += self.w_vel[w] * dt
                 if ti.static(self._mode[w] == 2):
