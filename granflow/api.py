@@ -8,6 +8,8 @@
     point.result["mu_wall"], point.series, point.profiles  # dict, xarray Datasets
     run = gf.run(spec, "runs/my-sweep", workers=2)        # the whole sweep, stored
     run.results["mu_I"], run.point("s0-0.1").series      # results.json, stored data
+    ramp = gf.run_ramp(spec, size=0, direction="up", mu_applied=[0.2, 0.3, 0.4])
+    ramp.result["bound_lo"], ramp.result["steps_held"]   # stress-controlled ramp
 
 Datasets carry the paper's names: series over ``t`` (mu_wall, tau_wall, P_meas, ekin, gap),
 profiles over ``z`` (channel scenes) or ``r`` (annulus) with error bars as ``<name>_err``.
@@ -81,6 +83,30 @@ def run_point(spec, size: int = 0, value: float | None = None, *, progress=None)
     prof = pr.sampler.averages()
     return PointResult(res, _series_dataset(pr.series()),
                        _profiles_dataset(prof, scene.config == "annular"))
+
+
+def run_ramp(spec, size: int = 0, direction: str = "down", mu_applied=None, *,
+             progress=None) -> PointResult:
+    """One stress-controlled ramp (:mod:`granflow.runner.ramp`) of ``spec`` in memory:
+    ``direction`` "down" (cessation) or "up" (start-up), over ``mu_applied`` (default the
+    spec's ``stress.mu_applied``).  The result's ``steps_held`` lists each held value."""
+    from granflow.runner.ramp import ramp_for
+    from granflow.scenes.build import build_scene
+
+    if spec.stress.mu_applied is None:
+        raise ValueError(f"{spec.experiment.config} has no stress-controlled wall")
+    values = spec.stress.mu_applied if mu_applied is None else [float(m) for m in mu_applied]
+    if not len(values):
+        raise ValueError("no applied stress ratios: give mu_applied or set stress.mu_applied")
+    if not 0 <= size < len(spec.geometry.sizes):
+        raise ValueError(f"size index {size} out of range: geometry.sizes has "
+                         f"{len(spec.geometry.sizes)} entries")
+    rr = ramp_for(build_scene(spec, size), spec, direction, values)
+    while not rr.finished:
+        rr.advance(max_chunks=10)
+        if progress is not None:
+            progress(rr.fraction)
+    return PointResult(rr.result(), _series_dataset(rr.series()), None)
 
 
 class StoredPoint:

@@ -87,6 +87,10 @@ def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, sch
         if "thresholds" in dem:
             tables["thresholds"] = [{k: v for k, v in t.items() if not isinstance(v, list)}
                                     for t in dem["thresholds"]]
+        if "stress" in dem:
+            tables["stress"] = [{k: (v if not isinstance(v, list) else
+                                     "[" + ", ".join("-" if x is None else f"{x:g}" for x in v) + "]")
+                                 for k, v in row.items()} for row in dem["stress"]]
         if spec.output.figures:
             figs += figures(spec, dem, ngf if spec.experiment.config != "planar_shear" else None)
     write_run(out, results, tables, figs)

@@ -163,3 +163,25 @@ def test_load_drive_needs_a_moving_wall_and_a_positive_inertia():
         eng.set_wall_load(0, 1.0, 0.0)
     with pytest.raises(ValueError, match="kinematically"):
         eng.set_wall_load(1, 1.0, 1.0)
+
+
+def test_reused_engine_repeats_a_gravity_run_bitwise():
+    """An engine reused for a second run of the same state and gravity gives the same
+    trajectory as its first run (pooled engines: results must not depend on what a worker
+    process ran before)."""
+    eff = Effects(friction=True, gravity=True, walls=(Wall("floor"),))
+    floor = np.stack([np.arange(12) * 1.0, np.zeros(12)], 1)
+    # touching (slightly overlapping) grains: the first forces have contact terms
+    gx, gy = np.meshgrid(0.7 + 0.99 * np.arange(8), 0.99 + 0.99 * np.arange(3))
+    free = np.stack([gx.ravel(), gy.ravel()], 1)
+    x = np.vstack([free, floor])
+    kind = np.array([0] * len(free) + [1] * 12)
+    eng = Engine(eff, Material(), len(x), dt=1e-3, bounds=((-5, 20), (-5, 20)))
+    runs = []
+    for g in ((0.0, -1.0), (0.0, -0.3), (0.0, -1.0)):
+        eng.set_state(x, np.full(len(x), 0.5), kind)
+        eng.set_gravity(g)
+        eng.run(3000)
+        runs.append(eng.state()["x"])
+    assert np.array_equal(runs[0], runs[2])
+    assert not np.array_equal(runs[0], runs[1])

@@ -8,7 +8,7 @@ history is not even allocated).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 
 class WallMode(enum.Enum):
@@ -79,3 +79,10 @@ class Effects:
     @property
     def any_servo(self) -> bool:
         return any(w.servo != "none" for w in self.walls)
+
+
+def with_load_drive(effects: Effects, wall: int, drive_dir=(1.0, 0.0)) -> Effects:
+    """The same effects with wall ``wall`` stress-controlled (``drive = "load"``)."""
+    walls = list(effects.walls)
+    walls[wall] = replace(walls[wall], drive="load", drive_dir=tuple(map(float, drive_dir)))
+    return replace(effects, walls=tuple(walls))

@@ -260,7 +260,8 @@ class Engine:
 
     # ------------------------------------------------------------------ host API
     def set_state(self, x, radius, kind, v=None, omega=None):
-        """Positions, radii and kinds (0 free, w + 1 for grains of wall w); free grains first."""
+        """Positions, radii and kinds (0 free, w + 1 for grains of wall w); free grains first.
+        Gravity is reset to zero: set it after the state."""
         x = np.asarray(x, dtype=float)
         radius = np.asarray(radius, dtype=float)
         kind = np.asarray(kind, dtype=np.int32)
@@ -300,6 +301,11 @@ class Engine:
         if self.hist is not None:
             self.hist.fill(0)
         self._have_state = True
+        # A new state starts without gravity (call set_gravity after set_state, which adds it
+        # to these forces): a pooled engine used to keep the previous run's gravity in the
+        # kernel sum where a fresh one had none, and the different rounding made a point's
+        # (chaotic) trajectory depend on which point its worker process had run before.
+        self.gravity[None] = [0.0, 0.0]
         self._rebuild_and_forces()
 
     def _wrap(self, x):

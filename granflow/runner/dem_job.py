@@ -22,8 +22,8 @@ import shutil
 import numpy as np
 from pathlib import Path
 
-from granflow.runner.sweep import (CHUTE_START_MU, cost_summary, plan, point_id, reduce_results,
-                                   run_task)
+from granflow.runner.sweep import (CHUTE_START_MU, chain_tasks, cost_summary, flatten_results,
+                                   plan, point_id, reduce_results, run_task)
 
 
 def _versions() -> dict:
@@ -67,7 +67,11 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
         RunStore.open(str(store_path), mode="a")
     else:
         RunStore.create(str(store_path), spec.to_dict(), _versions())
-    tasks = plan(spec, spec_ref, str(store_path))
+    from granflow.runner.ramp import plan_ramps, stress_summary
+
+    point_tasks = plan(spec, spec_ref, str(store_path))
+    tasks = chain_tasks(point_tasks) if spec.run.warm_start else list(point_tasks)
+    tasks += plan_ramps(spec, spec_ref, str(store_path))
     if not workers and scheduler is None:
         # one process per core (the engine's time loop is serial), at most one per point
         workers = max(1, min(os.cpu_count() or 1, len(tasks)))
@@ -78,14 +82,28 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
             t["checkpoint_seconds"] = checkpoint_seconds
     say("cost: " + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
     prog = Progress(tasks)
-    results = run_tasks(run_task, tasks, scheduler=scheduler, workers=workers, progress=prog)
+    raw = run_tasks(run_task, tasks, scheduler=scheduler, workers=workers, progress=prog)
+    results, ramps = flatten_results(raw)
     if spec.experiment.config == "chute" and spec.sweep.refine_bounds:
-        results = _refine_chute(spec, spec_ref, str(store_path), tasks, results, run_tasks,
+        results = _refine_chute(spec, spec_ref, str(store_path), point_tasks, results, run_tasks,
                                 scheduler, workers, say, refine_targets, checkpoint_seconds)
     reduced = reduce_results(spec, results)
     say(prog.table([_row(spec, r) for r in results],
                    ["point", "size", "value", "mu_wall", "+-", "steps", "s"]))
+    if ramps:
+        reduced["ramps"] = ramps
+        reduced["stress"] = stress_summary(spec, ramps, reduced)
+        say(prog.table([_ramp_row(r) for r in ramps],
+                       ["ramp", "size", "steps held", "flowing at", "threshold", "s"]))
     return reduced, results
+
+
+def _ramp_row(r):
+    held = r["steps_held"]
+    flows = ", ".join(f"{h['mu_applied']:g}" for h in held if h["flowing"]) or "-"
+    thr = "n/a" if r["mu_threshold"] is None else \
+        f"{r['mu_threshold']:.3f} +- {r['mu_threshold_err']:.3f}"
+    return [r["id"], f"{r['size']:g}", str(len(held)), flows, thr, f"{r['seconds']:.0f}"]
 
 
 def _row(spec, r):
@@ -145,6 +163,12 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
                 p["ngf_x"] = (x - x[0]).tolist() if cfg == "annular" else n["x"]
                 p["ngf_v"] = n["v_over_v_wall"]
         figs.append(("dem_profiles.png", lambda p, prof=prof: P.plot_dem_profiles(cfg, prof, p)))
+    if dem.get("stress"):
+        from granflow.plots.stress import plot_stress_ramps
+
+        figs.append(("stress_ramps.png",
+                     lambda p: plot_stress_ramps(cfg, dem["ramps"], dem["stress"],
+                                                 dem.get("flow_curves"), p)))
     if cfg == "chute":
         figs.append(("chute_ekin.png",
                      lambda p: P.plot_chute_energy(dem["points"], p, spec.run.ekin_flow,
@@ -173,7 +197,28 @@ def report(spec, dem: dict, seconds: float) -> str:
             lines.append(f"| {t['size']:g} | {mw} | {er} | "
                          f"{'n/a' if ng is None else f'{ng:.4f}'} |")
         lines += ["", "![locus](dem_locus.png)", ""]
+    if dem.get("stress"):
+        lines += ["Stress-controlled ramps (docs/stress.md): thresholds bracketed by the held "
+                  "steps; the rate-controlled plateau of the same size for comparison.", "",
+                  "| size | cessation (down) | start-up (up) | hysteresis | rate plateau |",
+                  "|---|---|---|---|---|"]
+        for s in dem["stress"]:
+            hy, rp = s.get("hysteresis"), s.get("rate_plateau")
+            hys = "n/a" if hy is None else f"{hy:+.3f} +- {s['hysteresis_err']:.3f}"
+            lines.append(f"| {s['size']:g} | {_bracket(s.get('cessation'))} | "
+                         f"{_bracket(s.get('startup'))} | {hys} | "
+                         f"{'n/a' if rp is None else f'{rp:.3f}'} |")
+        lines += ["", "![ramps](stress_ramps.png)", ""]
     return "\n".join(lines) + "\n"
+
+
+def _bracket(b) -> str:
+    """[lo, hi] of a ramp threshold; an open side (no such step seen) as < or >."""
+    if b is None:
+        return "n/a"
+    lo = "<" if b[0] is None else f"{b[0]:.3f}"
+    hi = ">" if b[1] is None else f"{b[1]:.3f}"
+    return f"[{lo}, {hi}]"
 
 
 def attach_ngf(dem: dict, ngf: dict | None) -> None:

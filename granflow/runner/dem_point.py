@@ -204,7 +204,9 @@ class PointRun:
         out["ekin_filtered"] = float(np.mean(median_filter(ek, self.plan.get("median_filter", 1))))
         # steady state: where the stationary part of mu_wall starts (MSER) in the whole run
         start = steady_start(np.nan_to_num(s["mu_wall"], nan=0.0))
-        out["steady_start_t"] = float(s["t"][start]) if len(s["t"]) else 0.0
+        # (time since the point's start: a warm-started or reused engine's clock runs on)
+        t0 = s["t"][0] - self.plan["every"] * scene.dt if len(s["t"]) else 0.0
+        out["steady_start_t"] = float(s["t"][start] - t0) if len(s["t"]) else 0.0
         out["steady"] = bool(start <= len(s["t"]) - n_avg_rows)
         prof = self.sampler.averages()
         out["profiles"] = {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v

@@ -154,12 +154,33 @@ def point_plan(scene, value: float, spec) -> dict:
     return pl
 
 
-def run_task(task: dict) -> dict:
-    """Run (or resume, or just read back) one point; returns its result dict."""
+def warm_plan(pl: dict, fraction: float) -> dict:
+    """The plan of a warm-started point: ``fraction`` of the steady phase (whole sampling
+    intervals, at least one), no chute prelude (its neighbour's state is the flowing start)."""
+    out = dict(pl)
+    every = out["every"]
+    out["n_steady"] = every * max(1, int(round(fraction * out["n_steady"] / every)))
+    out.pop("n_prelude", None)
+    out.pop("prelude_value", None)
+    return out
+
+
+def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> dict:
+    """Run (or resume, or just read back) one point; returns its result dict.
+
+    ``warm``: the engine state to start from (a warm-start chain's previous point) instead of
+    the prepared packing; ``keep_final``: leave the final state as the point's checkpoint
+    (a chain's next point starts from it, :func:`final_engine_state`)."""
     from granflow.runner.dem_point import PointRun
-    from granflow.runner.progress import report
     from granflow.scenes.build import build_scene
 
+    kind = task.get("kind", "point")
+    if kind == "chain":
+        return run_chain(task)
+    if kind == "ramp":
+        from granflow.runner.ramp import run_ramp_task
+
+        return run_ramp_task(task)
     spec = load_task_spec(task["spec_ref"])
     store = None
     point = None
@@ -172,6 +193,8 @@ def run_task(task: dict) -> dict:
             return point.result
     scene = build_scene(spec, task["index"])
     pl = point_plan(scene, task["value"], spec)
+    if warm is not None:
+        pl = warm_plan(pl, float(spec.run.warm_steady_fraction))
     counters = {"snapshots": 0}
 
     def on_snapshot(pr, snap):
@@ -189,14 +212,17 @@ def run_task(task: dict) -> dict:
         counters["snapshots"] += 1
 
     pr = PointRun(scene, task["value"], pl, on_snapshot=on_snapshot)
-    if point is not None:
-        ck = point.read_checkpoint()
-        if ck is not None:
-            state, extra = ck
-            pr.restore(_unflatten(state))
-            counters["snapshots"] = int(extra["snapshots"])
-            point.truncate(n_snapshots=counters["snapshots"])
-        elif point.n_snapshots:
+    if warm is not None:
+        pr.eng.restore(warm)
+        scene.set_value(pr.eng, task["value"])
+        pr.eng.wall_sums(reset=True)
+
+    def on_restore(extra):
+        counters["snapshots"] = int(extra["snapshots"])
+        point.truncate(n_snapshots=counters["snapshots"])
+
+    def fresh():
+        if point.n_snapshots:
             point.truncate(n_snapshots=0)
         pk = scene.packing
         point.write_grains(pk.radius, pk.kind)
@@ -205,12 +231,54 @@ def run_task(task: dict) -> dict:
         point.write_field("periodic", np.asarray(pr.eng.effects.periodic, dtype=np.int8),
                           dims=("axis",))
 
+    drive_task(pr, task, point, extra=lambda: {"snapshots": counters["snapshots"]},
+               on_restore=on_restore, on_fresh=fresh)
+    res = pr.result()
+    res["id"] = task["id"]
+    res["index"] = task["index"]
+    res["warm_start"] = warm is not None
+    if point is not None:
+        series = pr.series()
+        point.write_series("series", series)
+        prof = pr.sampler.averages()
+        coord = prof.pop("coord")
+        frames = prof.pop("frames")
+        for name, arr in prof.items():
+            point.write_field(name, np.asarray(arr), dims=("line",), coords={"line": coord})
+        res["profile_frames"] = frames
+        from granflow.runner.output import _jsonable
+
+        if keep_final:
+            point.write_checkpoint(_flatten(pr.state()), {"snapshots": counters["snapshots"],
+                                                          "step": int(pr.eng.step),
+                                                          "final": True})
+        point.mark_done(_jsonable(res))
+    elif keep_final:
+        res["_final_engine"] = pr.eng.state()
+    return res
+
+
+def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_fresh=None):
+    """Advance a point-like run ``pr`` to its end: restore its checkpoint from the store if
+    there is one, checkpoint every ``checkpoint_seconds`` of wall time and on Ctrl-C/SIGTERM
+    (then raise KeyboardInterrupt), report progress."""
+    from granflow.runner.progress import report
+
+    if point is not None:
+        ck = point.read_checkpoint()
+        if ck is not None:
+            state, ex = ck
+            pr.restore(_unflatten(state))
+            if on_restore is not None:
+                on_restore(ex)
+        elif on_fresh is not None:
+            on_fresh()
+
     def checkpoint():
         if point is not None:
-            point.write_checkpoint(_flatten(pr.state()),
-                                   {"snapshots": counters["snapshots"],
-                                    "step": int(pr.eng.step)})
+            point.write_checkpoint(_flatten(pr.state()), {**extra(), "step": int(pr.eng.step)})
 
+    span = task.get("progress_span", (0.0, 1.0))
     old = None
     if hasattr(signal, "SIGTERM"):
         try:
@@ -227,7 +295,7 @@ def run_task(task: dict) -> dict:
         while not pr.finished:
             # short slices for the progress display, a checkpoint every ``interval`` seconds
             pr.advance(deadline=time.monotonic() + slice_s)
-            report(pr.fraction, f"step {pr.eng.step}")
+            report(span[0] + span[1] * pr.fraction, f"{task['id']} step {pr.eng.step}")
             if not pr.finished and time.monotonic() - last >= interval:
                 checkpoint()
                 last = time.monotonic()
@@ -238,22 +306,63 @@ def run_task(task: dict) -> dict:
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
-    res = pr.result()
-    res["id"] = task["id"]
-    res["index"] = task["index"]
-    if point is not None:
-        series = pr.series()
-        point.write_series("series", series)
-        prof = pr.sampler.averages()
-        coord = prof.pop("coord")
-        frames = prof.pop("frames")
-        for name, arr in prof.items():
-            point.write_field(name, np.asarray(arr), dims=("line",), coords={"line": coord})
-        res["profile_frames"] = frames
-        from granflow.runner.output import _jsonable
 
-        point.mark_done(_jsonable(res))
-    return res
+
+# ---------------------------------------------------------------------- warm-start chains
+def chain_tasks(tasks: list[dict]) -> list[dict]:
+    """Warm-start continuation (``run.warm_start``): one chain task per size, its points from
+    the most fluid value down (largest v_tilde or chute mu_wall), each starting from the
+    previous one's final state.  Chains of different sizes run in parallel."""
+    chains = []
+    for i in sorted({t["index"] for t in tasks}):
+        pts = sorted((t for t in tasks if t["index"] == i), key=lambda t: -t["value"])
+        chains.append({"id": f"chain-s{i}", "kind": "chain", "index": i, "chain": pts,
+                       "value": math.nan, "grains": pts[0]["grains"],
+                       "steps": sum(t["steps"] for t in pts), "cost": sum(t["cost"] for t in pts)})
+    return chains
+
+
+def final_engine_state(task: dict, result: dict) -> dict | None:
+    """The final engine state of a finished point (its kept checkpoint, or the result's)."""
+    if "_final_engine" in result:
+        return result.pop("_final_engine")
+    if not task.get("store"):
+        return None
+    from granflow.store import RunStore
+
+    ck = RunStore.open(task["store"], mode="r").point(task["id"]).read_checkpoint()
+    if ck is None or not ck[1].get("final"):
+        return None
+    return _unflatten(ck[0])["engine"]
+
+
+def run_chain(task: dict) -> dict:
+    """Run a warm-start chain; returns {"kind": "chain", "results": [...]}, in chain order."""
+    pts = task["chain"]
+    results = []
+    warm = None
+    for k, sub in enumerate(pts):
+        sub = dict(sub, progress_span=(k / len(pts), 1.0 / len(pts)))
+        for key in ("checkpoint_seconds", "slice_seconds"):
+            if key in task:
+                sub[key] = task[key]
+        res = run_task(sub, warm=warm, keep_final=True)
+        warm = final_engine_state(sub, res)
+        results.append(res)
+    return {"kind": "chain", "id": task["id"], "results": results}
+
+
+def flatten_results(results: list) -> tuple[list[dict], list[dict]]:
+    """(point results, ramp results) from run_tasks output (chains unpacked)."""
+    points, ramps = [], []
+    for r in results:
+        if r.get("kind") == "chain":
+            points.extend(r["results"])
+        elif r.get("kind") == "ramp":
+            ramps.append(r)
+        else:
+            points.append(r)
+    return points, ramps
 
 
 # ---------------------------------------------------------------------- reduce

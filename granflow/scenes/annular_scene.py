@@ -65,11 +65,31 @@ class AnnularScene:
     def v_tilde(self, v_wall: float) -> float:
         return units.v_tilde_annular(v_wall, self.R, self.p_wall)
 
-    def engine(self, value: float):
-        return annular_engine(self.packing, self.wall_speed(value),
-                              dt_over_tauc=self.dt / self.material.tau_c(),
-                              material=self.material, p_wall=self.p_wall, g_p=self.g_p,
-                              **self.engine_kw)
+    def engine(self, value: float, *, load: dict | None = None):
+        """The annulus engine at wall speed ``value``; with ``load = {"mu": mu_applied,
+        "inertia_factor": f}`` the inner ring is torque-controlled (:meth:`set_load`) and
+        ``value`` only sets its starting speed."""
+        eng = annular_engine(self.packing, self.wall_speed(value),
+                             dt_over_tauc=self.dt / self.material.tau_c(),
+                             material=self.material, p_wall=self.p_wall, g_p=self.g_p,
+                             load_drive=load is not None, **self.engine_kw)
+        if load is not None:
+            self.set_load(eng, load["mu"], load.get("inertia_factor", 1.0))
+        return eng
+
+    def set_load(self, eng, mu_applied: float, inertia_factor: float = 1.0) -> None:
+        """Applied torque mu_applied P_wall 2 pi R^2 (counter-clockwise) on the inner ring, whose
+        moment of inertia is ``inertia_factor`` times that of its glued grains."""
+        pk = self.packing
+        ring = pk.kind == 1
+        m = np.pi * pk.radius[ring] ** 2
+        I = float(np.sum(m * (np.sum(pk.x[ring] ** 2, axis=1) + 0.5 * pk.radius[ring] ** 2)))
+        eng.set_wall_load(0, float(mu_applied) * self.p_wall * 2.0 * math.pi * self.R**2,
+                          float(inertia_factor) * I)
+
+    def wall_travel(self, eng) -> float:
+        """Arc length at R the inner ring has turned since the engine's state was set."""
+        return float(eng.w_phi.to_numpy()[0]) * self.R
 
     def set_value(self, eng, value: float) -> None:
         eng.set_wall_omega(0, self.wall_speed(value) / self.R)

@@ -477,7 +477,8 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
 def annular_engine(pk: AnnularPacking, v_wall: float = 0.0, *, dt_over_tauc: float = 0.05,
                    material=None, p_wall: float | None = None, g_p: float | None = None,
                    initial_profile: bool = True, profile_length: float = 3.0,
-                   friction: bool = True, margin: float | None = None, **engine_kw):
+                   friction: bool = True, margin: float | None = None, load_drive: bool = False,
+                   **engine_kw):
     """An :class:`~granflow.dem.Engine` set up as the annular shear cell, state loaded.
 
     The inner ring (wall 0) turns at Omega = ``v_wall`` / R, so its outermost points (radius
@@ -488,14 +489,19 @@ def annular_engine(pk: AnnularPacking, v_wall: float = 0.0, *, dt_over_tauc: flo
     steady profile that shortens the start-up transient.  The engine comes from
     :meth:`~granflow.dem.Engine.acquire` (a sweep reuses the compiled kernels; it is the same
     object for every call with the same shape).  ``engine_kw`` go to the engine (precision,
-    arch, threads, skin, max_pairs_per_grain...).
+    arch, threads, skin, max_pairs_per_grain...).  ``load_drive``: the inner ring is
+    torque-controlled (``Engine.set_wall_load``), ``v_wall`` its starting speed.
     """
     from granflow.dem import Engine
+    from granflow.dem.effects import with_load_drive
 
     mat = material or pk.material()
     dt = dt_over_tauc * mat.tau_c()
     engine_kw.setdefault("max_radius", max(pk.wall_radius, float(pk.radius.max())))
-    eng = Engine.acquire(pk.effects(friction=friction), mat, pk.n_total, dt=dt,
+    eff = pk.effects(friction=friction)
+    if load_drive:
+        eff = with_load_drive(eff, 0)
+    eng = Engine.acquire(eff, mat, pk.n_total, dt=dt,
                          bounds=pk.bounds(margin), **engine_kw)
     Omega = float(v_wall) / pk.R
     x = pk.x

@@ -102,8 +102,17 @@ class ChannelScene:
     def gravity(self) -> bool:
         return self.config in ("planar_gravity", "chute")
 
-    def effects(self):
-        return self.packing.effects(friction=self.material.mu_surf > 0, gravity=self.gravity)
+    def effects(self, load: bool = False):
+        """The scene's effects; ``load``: the top wall stress-controlled along x instead of
+        moving at a prescribed speed (granflow.runner.ramp)."""
+        from granflow.dem.effects import with_load_drive
+
+        eff = self.packing.effects(friction=self.material.mu_surf > 0, gravity=self.gravity)
+        if load:
+            if self.config == "chute":
+                raise ValueError("the chute is gravity-driven: no wall to load")
+            eff = with_load_drive(eff, 1, (1.0, 0.0))
+        return eff
 
     # ------------------------------------------------------------------ drive
     def drive(self, value: float) -> dict:
@@ -126,8 +135,11 @@ class ChannelScene:
         return self.drive(value)["v_wall"]
 
     # ------------------------------------------------------------------ engine
-    def engine(self, value: float, *, linear_profile: bool = True):
-        """A (pooled) engine with the packing loaded and the drive for ``value`` applied."""
+    def engine(self, value: float, *, linear_profile: bool = True, load: dict | None = None):
+        """A (pooled) engine with the packing loaded and the drive for ``value`` applied.
+
+        ``load = {"mu": mu_applied, "inertia_factor": f}``: the top wall is stress-controlled
+        (:meth:`set_load`) and ``value`` only sets its starting speed (and the gravity)."""
         from granflow.dem import Engine
 
         pk = self.packing
@@ -135,7 +147,7 @@ class ChannelScene:
         kw = dict(self.engine_kw)
         kw.setdefault("max_radius", max(0.5, float(pk.radius.max())))
         margin = max(4.0, 0.25 * pk.H)
-        eng = Engine.acquire(self.effects(), self.material, pk.n_total, dt=self.dt,
+        eng = Engine.acquire(self.effects(load is not None), self.material, pk.n_total, dt=self.dt,
                              bounds=pk.bounds(margin), **kw)
         v = np.array(pk.v, dtype=float)
         free = pk.kind == 0
@@ -155,7 +167,21 @@ class ChannelScene:
         eng.set_wall_velocity(1, (vw, 0.0))
         if self.gravity:
             eng.set_gravity(drv["gravity"])
+        if load is not None:
+            self.set_load(eng, load["mu"], load.get("inertia_factor", 1.0))
         return eng
+
+    # ------------------------------------------------------------------ stress control
+    def set_load(self, eng, mu_applied: float, inertia_factor: float = 1.0) -> None:
+        """Applied shear force mu_applied P_wall L along +x on the top wall, whose mass is
+        ``inertia_factor`` times that of its glued grains."""
+        r = self.packing.radius[self.packing.kind == 2]
+        eng.set_wall_load(1, float(mu_applied) * self.p_wall * self.L,
+                          float(inertia_factor) * float(np.sum(np.pi * r * r)))
+
+    def wall_travel(self, eng) -> float:
+        """Distance the top wall has moved along the drive (x) since the engine's state was set."""
+        return float(eng.w_disp.to_numpy()[1, 0])
 
     def set_value(self, eng, value: float) -> None:
         """Change the drive of a running engine (a warm start or the chute's lowering of G)."""

@@ -335,11 +335,51 @@ SECTIONS: tuple[Section, ...] = (
             Field("median_filter_width", "int", 51, "snapshots", "Width of the median filter applied to E_kin(t) "
                   "before averaging (section 4.3; the paper does not give the width, 51 is granflow's choice).",
                   min=1, max=10**6, odd=True, applies_to=_GR),
+            Field("warm_start", "bool", False, doc="Warm-start continuation: at each size the sweep points run "
+                  "in one chain from the most to the least fluid value (fastest wall speed, largest chute "
+                  "mu_wall), each starting from its neighbour's final state instead of the prepared "
+                  "packing (as section 4.3 lowers the chute's G from a flowing state); the chain runs "
+                  "serially, sizes in parallel (docs/stress.md)."),
+            Field("warm_steady_fraction", "float", 0.5, doc="Warm-started points run this fraction of the "
+                  "steady phase (steady_displacement_over_d or steady_time) before averaging; the first "
+                  "point of a chain runs all of it.", min=0.0, max=1.0, min_inclusive=False),
             Field("threads", "int", 0, doc="CPU threads for the engine; 0 = automatic.", min=0, max=4096),
             Field("neighbour_skin", "float", 0.2, "d", "Verlet-list skin: the lists are rebuilt when a grain "
                   "has moved skin/2; changes the cost, not the physics (docs/accuracy.md).", min=0.02, max=2.0),
             Field("backend", "str", "cpu", doc="Compute backend of the DEM engine.",
                   choices=("cpu", "cuda", "vulkan")),
+        ),
+    ),
+    Section(
+        "stress",
+        "Stress-controlled driving (beyond the paper, docs/stress.md): the moving wall (planar top "
+        "wall, annulus inner ring) is pushed by an applied shear stress mu_applied P_wall (torque "
+        "mu_applied P_wall 2 pi R^2 on the ring) instead of moving at a prescribed speed, held in "
+        "steps along a ramp. Ramp down from a flowing start gives the cessation threshold, ramp up "
+        "from rest the start-up threshold; both are compared with the rate-controlled plateau of "
+        "the same spec's [sweep]. Empty mu_applied = no stress-controlled runs.",
+        (
+            Field("mu_applied", "float_list", [], "-", "Applied wall stress ratios tau_applied / P_wall of "
+                  "the ramp steps (the down ramp visits them from the largest, the up ramp from the "
+                  "smallest).", min=0.0, max=2.0, min_inclusive=False, min_len=0, increasing=True,
+                  applies_to=_WS),
+            Field("ramps", "str", "both", doc="Which ramps to run at each size.", choices=("both", "down", "up"),
+                  applies_to=_WS),
+            Field("hold_time", "float", 1000.0, "sqrt(m/P_wall)", "Time each ramp step is held; the second "
+                  "half is the measurement window.", min=0.0, max=1e9, min_inclusive=False, applies_to=_WS),
+            Field("flow_displacement_over_d", "float", 1.0, "d", "A step counts as flowing when the wall "
+                  "travels more than this (along the drive; arc length at R for the ring) in the second "
+                  "half of its hold.", min=0.0, max=1e6, min_inclusive=False, applies_to=_WS),
+            Field("start_v_tilde", "float", 0.0, "-", "Wall speed v_tilde of the flowing start of the down "
+                  "ramp (grains and wall set moving, then the load takes over); 0 = the smallest "
+                  "sweep.v_tilde (a slow start: a fast flow carries momentum that a small stress "
+                  "deficit takes long to remove).", min=0.0, max=1.0, applies_to=_WS),
+            Field("wall_inertia_factor", "float", 1.0, doc="Mass (moment of inertia) of the load-driven "
+                  "wall over that of its glued grains.", min=1e-3, max=1e6, applies_to=_WS),
+            Field("servo_factor", "float", 0.1, doc="Servo damping in the measurement half of each hold, "
+                  "times loading.g_p_over_sqrt_mkn (the first half always uses 0.1): the paper's g_p lets "
+                  "the packing dilate or compact only ~1e-3 d per time unit, too slow for a ramp "
+                  "(docs/stress.md).", min=1e-3, max=10.0, applies_to=_WS),
         ),
     ),
     Section(
@@ -582,9 +622,24 @@ class Run:
     ekin_flow: float | None
     ekin_arrest: float | None
     median_filter_width: int | None
+    warm_start: bool
+    warm_steady_fraction: float
     threads: int
     neighbour_skin: float
     backend: str
+
+
+@dataclass(frozen=True)
+class Stress:
+    """``[stress]``: stress-controlled ramps (beyond the paper)."""
+
+    mu_applied: tuple[float, ...] | None
+    ramps: str | None
+    hold_time: float | None
+    flow_displacement_over_d: float | None
+    start_v_tilde: float | None
+    wall_inertia_factor: float | None
+    servo_factor: float | None
 
 
 @dataclass(frozen=True)
@@ -617,6 +672,7 @@ SECTION_CLASSES: dict[str, type] = {
     "loading": Loading,
     "sweep": Sweep,
     "run": Run,
+    "stress": Stress,
     "ngf": NGF,
     "output": Output,
 }
@@ -650,6 +706,7 @@ class Spec:
     run: Run
     ngf: NGF
     output: Output
+    stress: Stress
     source: Any = dc_field(default=None, compare=False)
     profile: str | None = dc_field(default=None, compare=False)
 
