@@ -67,7 +67,7 @@ def plot_dem_locus(config: str, thresholds: list, ngf: dict | None, path) -> Non
         ax.plot([p["mu_wall"] for p in loc], [p["size"] for p in loc], "k-",
                 label=f"NGF analytic {EQ.get(config, '')}")
     sizes = [t["size"] for t in thresholds]
-    if config == "chute":
+    if config in ("chute", "inclined"):
         for t in thresholds:
             lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
             if lo is not None and hi is not None:
@@ -105,7 +105,7 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
         if pr.get("mu_anticipated") is not None:
             ins.plot(x, pr["mu_anticipated"], "-", color=col, lw=0.8)
     ax.set_xlabel(pr_label(config))
-    ax.set_ylabel(r"$v/v_{\rm wall}$" if config != "chute" else r"$v/v_{\max}$")
+    ax.set_ylabel(r"$v/v_{\max}$" if config in ("chute", "inclined") else r"$v/v_{\rm wall}$")
     ins.set_ylabel(r"$\mu/\mu_{\rm wall}$", fontsize=7)
     ins.tick_params(labelsize=7)
     ax.set_title(f"{config}: steady profiles, DEM (symbols), NGF (lines)", fontsize=9)
@@ -115,24 +115,28 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
 
 def pr_label(config: str) -> str:
     return {"planar_gravity": r"$z/d$ (from the moving wall)", "annular": r"$(r-R)/d$",
-            "chute": r"$x/d$ (from the centreline)", "planar_shear": r"$z/d$"}.get(config, "")
+            "chute": r"$x/d$ (from the centreline)", "planar_shear": r"$z/d$",
+            "inclined": r"$y/d$ (above the base)"}.get(config, "")
 
 
-def plot_chute_energy(points: list, path, ekin_flow: float, ekin_arrest: float) -> None:
-    """Chute: <E_kin> and the median-filtered <E_kin> per grain against mu_wall, per width."""
+def plot_chute_energy(points: list, path, ekin_flow: float, ekin_arrest: float,
+                      config: str = "chute") -> None:
+    """Chute (inclined plane): <E_kin> and the median-filtered <E_kin> per grain against the
+    target mu_wall (tan(theta)), per width (layer thickness)."""
     fig, ax = plt.subplots(figsize=(5, 4))
     widths = sorted({p["size"] for p in points})
     for k, W in enumerate(widths):
-        pts = sorted((p for p in points if p["size"] == W), key=lambda p: p["mu_wall_target"])
-        mw = [p["mu_wall_target"] for p in pts]
+        pts = sorted((p for p in points if p["size"] == W), key=lambda p: p["value"])
+        mw = [p["value"] for p in pts]
         ax.semilogy(mw, [max(p["ekin"], 1e-16) for p in pts], "o-", color=f"C{k}", mfc="w",
-                    label=f"W/d = {W:g}")
+                    label=f"{SIZE_LABEL[config]} = {W:g}")
         ax.semilogy(mw, [max(p.get("ekin_filtered", p["ekin"]), 1e-16) for p in pts], "x:",
                     color=f"C{k}")
     ax.axhline(ekin_flow, color="0.4", ls="--", lw=0.8, label="flow (upper bound)")
     ax.axhline(ekin_arrest, color="0.4", ls=":", lw=0.8, label="arrest (lower bound)")
-    ax.set_xlabel(r"$\mu_{\rm wall}$")
+    ax.set_xlabel(MU_LABEL[config])
     ax.set_ylabel(r"$\langle E_{\rm kin}\rangle / (P_{\rm wall} d^2)$ per grain")
-    ax.set_title("vertical chute: kinetic energy (o: raw, x: median-filtered)", fontsize=9)
+    name = "vertical chute" if config == "chute" else "inclined plane"
+    ax.set_title(f"{name}: kinetic energy (o: raw, x: median-filtered)", fontsize=9)
     ax.legend(fontsize=7)
     _save(fig, path)

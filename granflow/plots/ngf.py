@@ -117,8 +117,9 @@ def ngf_figures(ngf: dict) -> list:
     """(filename, draw(path)) pairs for a run's NGF results."""
     if ngf["config"] == "planar_shear":
         return [("ngf_mu_I.png", lambda p: plot_mu_I(ngf, p))]
-    figs = [("ngf_locus.png", lambda p: plot_locus(ngf, p)),
-            ("ngf_flowcurves.png", lambda p: plot_flowcurves(ngf, p))]
+    figs = [("ngf_locus.png", lambda p: plot_locus(ngf, p))]
+    if ngf.get("flow_curves"):
+        figs.append(("ngf_flowcurves.png", lambda p: plot_flowcurves(ngf, p)))
     if ngf.get("profiles"):
         figs.append(("ngf_profiles.png", lambda p: plot_profiles(ngf, p)))
     return figs

@@ -79,7 +79,7 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     say("cost: " + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
     prog = Progress(tasks)
     results = run_tasks(run_task, tasks, scheduler=scheduler, workers=workers, progress=prog)
-    if spec.experiment.config == "chute" and spec.sweep.refine_bounds:
+    if spec.experiment.config in ("chute", "inclined") and spec.sweep.refine_bounds:
         results = _refine_chute(spec, spec_ref, str(store_path), tasks, results, run_tasks,
                                 scheduler, workers, say, refine_targets, checkpoint_seconds)
     reduced = reduce_results(spec, results)
@@ -98,13 +98,16 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
     from granflow.runner.progress import Progress
     from granflow.runner.thresholds import chute_bounds
 
+    start = CHUTE_START_MU
+    if spec.experiment.config == "inclined":
+        from granflow.scenes.inclined import START_TAN as start
     for _ in range(rounds):
         bounds = chute_bounds(spec, results)
         new = []
         for i, b in enumerate(bounds):
             for mu in refine_targets(b, spec.run.ekin_flow, spec.run.ekin_arrest):
                 pid = point_id(i, mu)
-                if any(t["id"] == pid for t in tasks) or mu >= CHUTE_START_MU:
+                if any(t["id"] == pid for t in tasks) or mu >= start:
                     continue
                 base = next(t for t in tasks if t["index"] == i)
                 t = dict(base, id=pid, value=mu)
@@ -113,7 +116,7 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
                 new.append(t)
         if not new:
             break
-        say(f"chute: refining the bounds with {len(new)} more points")
+        say(f"{spec.experiment.config}: refining the bounds with {len(new)} more points")
         tasks = tasks + new
         results = results + run_tasks(run_task, new, scheduler=scheduler, workers=workers,
                                       progress=Progress(new))
@@ -132,7 +135,7 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
     if cfg in ("planar_gravity", "annular"):
         figs.append(("dem_flowcurves.png",
                      lambda p: P.plot_dem_flowcurves(cfg, dem["flow_curves"], ngf, p)))
-    if cfg in ("planar_gravity", "annular", "chute"):
+    if cfg in ("planar_gravity", "annular", "chute", "inclined"):
         figs.append(("dem_locus.png",
                      lambda p: P.plot_dem_locus(cfg, dem["thresholds"], ngf, p)))
     if dem.get("profiles"):
@@ -145,10 +148,10 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
                 p["ngf_x"] = (x - x[0]).tolist() if cfg == "annular" else n["x"]
                 p["ngf_v"] = n["v_over_v_wall"]
         figs.append(("dem_profiles.png", lambda p, prof=prof: P.plot_dem_profiles(cfg, prof, p)))
-    if cfg == "chute":
-        figs.append(("chute_ekin.png",
+    if cfg in ("chute", "inclined"):
+        figs.append((f"{cfg}_ekin.png",
                      lambda p: P.plot_chute_energy(dem["points"], p, spec.run.ekin_flow,
-                                                   spec.run.ekin_arrest)))
+                                                   spec.run.ekin_arrest, config=cfg)))
     return figs
 
 
@@ -173,7 +176,31 @@ def report(spec, dem: dict, seconds: float) -> str:
             lines.append(f"| {t['size']:g} | {mw} | {er} | "
                          f"{'n/a' if ng is None else f'{ng:.4f}'} |")
         lines += ["", "![locus](dem_locus.png)", ""]
+    if cfg == "inclined":
+        lines += _inclined_report(spec, dem)
     return "\n".join(lines) + "\n"
+
+
+def _inclined_report(spec, dem: dict) -> list[str]:
+    """The inclined plane's bounds per H against eq. (8), and each point's balance checks."""
+    lines = ["Bounds of the threshold tan(theta) per layer thickness (lower: arrested, median-"
+             f"filtered E_kin < {spec.run.ekin_arrest:g}; upper: E_kin crosses {spec.run.ekin_flow:g}; "
+             "P_wall d^2 per grain), NGF eq. (8): tan(theta) = mu_s + (pi A / (2 H/d))^2.", "",
+             "| H/d | lower | upper | NGF (8) |", "|---|---|---|---|"]
+
+    def fmt(x):
+        return "n/a" if x is None else f"{x:.4f}"
+
+    for t in dem["thresholds"]:
+        lines.append(f"| {t['size']:g} | {fmt(t.get('mu_wall_lower'))} | "
+                     f"{fmt(t.get('mu_wall_upper'))} | {fmt(t.get('ngf_mu_wall'))} |")
+    lines += ["", "| H/d | tan(theta) | E_kin | E_kin filtered | base tau/P | bulk s_xy/-s_yy | "
+              "max dev. of P from the weight above |", "|---|---|---|---|---|---|---|"]
+    for p in sorted(dem["points"], key=lambda p: (p["size"], p["value"])):
+        lines.append(f"| {p['size']:g} | {p['value']:.4g} | {p['ekin']:.3g} | "
+                     f"{p['ekin_filtered']:.3g} | {p['mu_wall']:.4f} | {p['mu_bulk']:.4f} | "
+                     f"{p['P_weight_max_rel_dev']:.3f} |")
+    return lines + ["", "![E_kin](inclined_ekin.png)", ""]
 
 
 def attach_ngf(dem: dict, ngf: dict | None) -> None:

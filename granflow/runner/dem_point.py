@@ -27,6 +27,7 @@ import numpy as np
 
 from granflow import units
 from granflow.measure import ProfileSampler, block_error, steady_start
+from granflow.measure.sampler import CART_COMPONENTS
 
 #: servo damping during the start-up (first half of the steady phase), times the spec's g_p
 STARTUP_GP_FACTOR = 0.1
@@ -42,7 +43,7 @@ def plan_steps(scene, value: float, run) -> dict:
     """Step counts of a point from the spec's [run] table (displacements or times)."""
     dt = scene.dt
     n_snap = max(2, int(run.snapshots))
-    if scene.config == "chute":
+    if scene.config in ("chute", "inclined"):
         t_steady, t_avg = float(run.steady_time), float(run.average_time)
     else:
         v = abs(scene.wall_speed(value))
@@ -187,7 +188,7 @@ class PointRun:
                "n_grains": int(scene.n_free), "n_total": int(scene.packing.n_total),
                "phi_packing": float(scene.phi), "steps": int(self.done_steps),
                "dt": float(scene.dt), "seconds": round(self.wall_seconds, 3)}
-        if scene.config != "chute":
+        if scene.config not in ("chute", "inclined"):
             out["v_tilde"] = float(scene.v_tilde(drv["v_wall"]))
         for name in ("tau_wall", "P_meas", "P_bottom", "ekin", "gap"):
             x = s[name][avg]
@@ -310,6 +311,59 @@ def chute_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
             "s_xx_over_s_yy": float(np.nanmean(sxx / P))}
 
 
+def inclined_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
+    """Inclined plane (section 3): the exact balance of a uniform layer, steady or at rest.
+
+    At every height mu = s_xy / (-s_yy) = tan(theta) (``mu_bulk``: ratio of the bulk sums; the
+    base traction ratio ``mu_wall`` is tan(theta) too) and -s_yy(y) = G cos(theta) rho_s
+    int_y^inf phi dy', the weight above (``P_weight_*``), which for a uniform phi is the
+    lithostatic phi rho_s G cos(theta) (depth) (``P_lithostatic_*``, depth below the equivalent
+    surface of a layer of the bulk phi with the same mass).  The weight above is integrated up
+    from the first line, where it is P_wall (the whole weight, docs/inclined.md) less the
+    grains below: the lines need not reach the grains of a dilated surface.  Bulk: 3 d clear
+    of the base grains' tops and of the mean free surface, on 2 d bins.  The stresses are the
+    contact stresses of Appendix A (no kinetic part); snapshots of a flowing layer scatter by a
+    factor ~10 (collisions of stiff grains), hence ``mu_bulk_err``, the block error of the
+    per-snapshot bulk sums.
+    ``I_bulk``: the median inertial number of the bins; ``v_monotone``: v_x increases bin by
+    bin towards the surface."""
+    z = np.asarray(prof["coord"], float)
+    dz = float(z[1] - z[0]) if z.size > 1 else 1.0
+    phi = np.nan_to_num(np.asarray(prof["phi"], float))
+    G_n = -out["gravity"][1]
+    below = np.cumsum(phi) * dz - 0.5 * phi * dz             # int_{z0 - dz/2}^y phi (midpoint)
+    above = scene.p_wall / G_n - below                         # M / L - below
+    surface = out["gap"]
+    keep = (z > 3.5) & (z < surface - 3.0)
+    if keep.sum() < 2:
+        keep = (z > 0.5) & (z < surface)
+    zc, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
+    _, Pw = coarse(z[keep], G_n * above[keep])
+    _, vx = coarse(z[keep], np.asarray(prof["v_x"])[keep])
+    phi_b = float(np.mean(phi[keep]))
+    h_eq = z[0] + above[0] / phi_b
+    P_lith = phi_b * G_n * (h_eq - zc)
+    gd = np.gradient(vx, zc) if zc.size > 1 else np.zeros_like(vx)
+    I = np.abs(gd) * np.sqrt(units.GRAIN_MASS / np.where(P > 0, P, np.nan))
+    mu_b = float(abs(np.sum(np.asarray(prof["s_xy"])[keep])) / -np.sum(np.asarray(prof["s_yy"])[keep]))
+    if frames.shape[0] > 1:
+        comp = list(CART_COMPONENTS)
+        fxy = np.abs(frames[:, keep, comp.index("s_xy")].sum(axis=1))
+        fyy = -frames[:, keep, comp.index("s_yy")].sum(axis=1)
+        mu_err = float(block_error((fxy - mu_b * fyy) / np.mean(fyy)))
+    else:
+        mu_err = math.inf
+    return {"tan_theta": out["value"], "theta_deg": float(math.degrees(math.atan(out["value"]))),
+            "H": scene.size, "H_settled": float(scene.H), "G_normal": float(G_n),
+            "mu_bulk": mu_b, "mu_bulk_err": mu_err, "phi_bulk": phi_b,
+            "surface": float(surface), "surface_equivalent": float(h_eq),
+            "P_weight_max_rel_dev": float(np.nanmax(np.abs(P / Pw - 1.0))),
+            "P_lithostatic_max_rel_dev": float(np.nanmax(np.abs(P / P_lith - 1.0))),
+            "I_bulk": float(np.nanmedian(I)) if I.size else math.nan,
+            "v_surface": float(vx[-1]) if vx.size else math.nan,
+            "v_monotone": bool(vx.size > 1 and np.all(np.diff(vx) > 0))}
+
+
 def median_filter(x, width: int) -> np.ndarray:
     """Running median of odd ``width`` (edges: the window shrinks), section 4.3's filter."""
     from scipy.ndimage import median_filter as mf
@@ -321,3 +375,4 @@ def median_filter(x, width: int) -> np.ndarray:
 
 SUMMARIES = {"planar_shear": planar_summary, "planar_gravity": gravity_summary,
              "annular": annular_summary, "chute": chute_summary}
+SUMMARIES["inclined"] = inclined_summary

@@ -160,7 +160,7 @@ def _collect(run_dirs) -> tuple[list, list, list, list, list]:
                     info["n_skipped"] += 1
                     continue
                 lab = f"{name}: {cfg} size {size:g}"
-                if cfg == "chute":
+                if cfg in ("chute", "inclined"):     # upper and lower bounds (section 4.3)
                     lo, hi = _num(t.get("mu_wall_lower")), _num(t.get("mu_wall_upper"))
                     if lo is None or hi is None:
                         have = ("mu_wall <= %.4g" % hi if hi is not None else

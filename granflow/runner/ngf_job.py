@@ -18,7 +18,7 @@ from granflow.ngf.thresholds import threshold_locus
 #: spec configuration -> NGF configuration (planar shear without gravity is homogeneous:
 #: the NGF model reduces to the local rheology (1), threshold mu_s at every size)
 NGF_CONFIG = {"planar_gravity": "planar_gravity", "annular": "annular", "chute": "chute",
-              "planar_shear": None}
+              "planar_shear": None, "inclined": "inclined"}
 
 #: the dimensionless wall speed at which the paper shows profiles (Figs. 2d, 3d)
 PROFILE_V_TILDE = {"planar_gravity": 1e-3, "annular": 1e-4, "chute": 1e-3}
@@ -107,6 +107,12 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
                             A=ngf.A)
     out["locus"] = [{"size": t.size, "mu_wall": t.mu_wall} for t in locus]
     tables["ngf_locus"] = out["locus"]
+    if config == "inclined":
+        # eq. (8) is the whole NGF result here: no wall speed, so no flow curves (the steady
+        # solver of granflow.ngf.steady is written for wall-driven cells)
+        out["flow_curves"], out["profiles"] = [], []
+        out["seconds"] = time.perf_counter() - t0
+        return out, tables
 
     kw = dict(mu_s=ngf.mu_s, b=ngf.b, A=ngf.A, grid_spacing=ngf.grid_spacing)
     curves, profiles, rows = [], [], []

@@ -1,7 +1,8 @@
 """The DEM side of ``granflow run``: plan the sweep, run its points, reduce them to results.
 
 Plan: every size of ``geometry.sizes`` times every sweep value (``sweep.v_tilde`` for the
-boundary-driven configurations, ``sweep.mu_wall`` for the chute) is one task, with its cost
+boundary-driven configurations, ``sweep.mu_wall`` for the chute, ``sweep.tan_theta`` for the
+inclined plane) is one task, with its cost
 (grain-steps) estimated before anything runs.  A task is a small dict -- the spec's file,
 profile and overrides, the size index and the value, the store path -- so it can run in this
 process, in a worker process or on a Dask worker (:mod:`granflow.runner.executors`).
@@ -40,6 +41,8 @@ CHUTE_START_TIME = 200.0
 def sweep_values(spec) -> list[float]:
     if spec.experiment.config == "chute":
         return [float(v) for v in spec.sweep.mu_wall]
+    if spec.experiment.config == "inclined":
+        return [float(v) for v in spec.sweep.tan_theta]
     return [float(v) for v in spec.sweep.v_tilde]
 
 
@@ -61,6 +64,8 @@ def estimate_grains(spec, index: int) -> int:
                              polydispersity=float(spec.material.polydispersity)).free_grain_count()
         return int(free + math.pi * (2.0 * size + ratio * size + 2.0))   # + the two rings
     L = float(spec.geometry.length_over_d)
+    if cfg == "inclined":
+        return channel_grains(L, size) + int(round(L))     # the layer and its base
     gap = float(spec.geometry.height_over_d or 60.0) if cfg == "planar_gravity" else size
     return channel_grains(L, gap) + 2 * int(round(L))
 
@@ -74,6 +79,10 @@ def estimate_steps(spec, index: int, value: float) -> int:
     cfg = spec.experiment.config
     if cfg == "chute":
         return int((CHUTE_START_TIME + spec.run.steady_time + spec.run.average_time) / dt)
+    if cfg == "inclined":
+        from granflow.scenes.inclined import START_TIME
+
+        return int((START_TIME + spec.run.steady_time + spec.run.average_time) / dt)
     size = float(spec.geometry.sizes[index])
     v = value * size * math.sqrt(float(spec.loading.P_wall) / units.GRAIN_MASS)
     disp = spec.run.steady_displacement_over_d + spec.run.average_displacement_over_d
@@ -150,6 +159,13 @@ def point_plan(scene, value: float, spec) -> dict:
     if scene.config == "chute":
         pl["prelude_value"] = max(CHUTE_START_MU, value)
         pl["n_prelude"] = int(round(CHUTE_START_TIME / scene.dt))
+        pl["median_filter"] = int(spec.run.median_filter_width)
+    if scene.config == "inclined":
+        from granflow.scenes.inclined import START_TAN, START_TIME
+
+        # the flowing start (section 4.3's protocol): a steeper tilt, then lowered
+        pl["prelude_value"] = max(START_TAN, value)
+        pl["n_prelude"] = int(round(START_TIME / scene.dt))
         pl["median_filter"] = int(spec.run.median_filter_width)
     return pl
 
@@ -267,7 +283,7 @@ def reduce_results(spec, results: list[dict]) -> dict:
         out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
                         "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],
                         "mu_bulk": r["mu_bulk"], "P": r["P_meas"]} for r in results]
-    if cfg != "chute":
+    if cfg not in ("chute", "inclined"):
         curves = []
         for i, size in enumerate(spec.geometry.sizes):
             pts = sorted((r for r in results if r["index"] == i), key=lambda r: r["v_tilde"])
@@ -291,7 +307,7 @@ def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
     out = []
     for i, size in enumerate(spec.geometry.sizes):
         pts = [r for r in results if r["index"] == i and "profiles" in r]
-        if cfg == "chute":
+        if cfg in ("chute", "inclined"):
             pts = [r for r in pts if r["ekin"] >= float(spec.run.ekin_flow)]
         if not pts:
             continue
@@ -312,6 +328,11 @@ def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
                 x = top - c
                 v = vx / r["v_wall"]
                 ant = 1.0 / (1.0 + x / float(size))
+            elif cfg == "inclined":
+                # height above the base grains' tops; mu = tan(theta) everywhere (section 3)
+                x = c - 0.5
+                v = vx / np.nanmax(vx)
+                ant = np.ones_like(c)
             else:
                 x = c - 0.5 * (top + 0.5)
                 v = vx / np.nanmin(vx) if np.nanmin(vx) < 0 else vx / np.nanmax(vx)

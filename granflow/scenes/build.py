@@ -46,6 +46,11 @@ def build_scene(spec, index: int, *, progress=None, cache: bool = True):
         ratio = spec.geometry.outer_radius_ratios()[index]
         return annular_scene(size, ratio, wall_grain_diameter=spec.geometry.wall_grain_diameter,
                              **common)
+    if cfg == "inclined":
+        from granflow.scenes.inclined import inclined_scene
+
+        common.pop("g_p_factor")      # no servo: a free surface
+        return inclined_scene(size, length=float(spec.geometry.length_over_d), **common)
     from granflow.scenes.channel import channel_scene
 
     return channel_scene(cfg, size, length=float(spec.geometry.length_over_d),

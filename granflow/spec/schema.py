@@ -24,13 +24,14 @@ from dataclasses import field as dc_field
 from dataclasses import fields as dc_fields
 from typing import Any, Callable, Mapping
 
-#: the four DEM/NGF configurations (sections 2.2, 4.1, 4.2, 4.3)
-CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "annular", "chute")
+#: the DEM/NGF configurations (sections 2.2, 4.1, 4.2, 4.3; inclined plane: section 3, eq. 8)
+CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "annular", "chute", "inclined")
 
 #: boundary-driven configurations, swept in the wall speed (sections 2.2, 4.1, 4.2)
 WALL_SPEED_CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "annular")
-#: gravity-driven configurations, swept in the target mu_wall (section 4.3)
-GRAVITY_CONFIGS: tuple[str, ...] = ("chute",)
+#: gravity-driven configurations, classified flowing / arrested by E_kin (section 4.3): the
+#: chute (swept in the target mu_wall) and the inclined plane (swept in tan(theta))
+GRAVITY_CONFIGS: tuple[str, ...] = ("chute", "inclined")
 #: configurations with two parallel walls and a periodic direction (sections 2.2, 4.1, 4.3)
 PERIODIC_CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "chute")
 
@@ -40,6 +41,7 @@ SIZE_MEANING: dict[str, str] = {
     "planar_gravity": "loading length ell/d = P_wall / (phi rho_s G d) (section 4.1)",
     "annular": "inner radius R/d, to the outermost points of the inner-wall grains (section 4.2)",
     "chute": "nominal chute width W/d (section 4.3)",
+    "inclined": "nominal layer thickness H/d on the rough base (section 3, eq. 8)",
 }
 
 #: the sweep mode each configuration uses
@@ -48,6 +50,7 @@ SWEEP_MODE: dict[str, str] = {
     "planar_gravity": "wall_speed",
     "annular": "wall_speed",
     "chute": "gravity",
+    "inclined": "gravity",
 }
 
 
@@ -224,7 +227,8 @@ SECTIONS: tuple[Section, ...] = (
             Field("name", "str", FILE_STEM, doc="Run name; outputs go to runs/<name> unless output.dir is set. "
                   "Default: the spec file's stem.", pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"),
             Field("config", "str", REQUIRED, doc="Flow configuration: planar shear (section 2.2), planar shear "
-                  "with gravity (4.1), annular shear (4.2) or vertical chute (4.3).", choices=CONFIGS),
+                  "with gravity (4.1), annular shear (4.2), vertical chute (4.3) or inclined plane "
+                  "(section 3, eq. 8; docs/inclined.md).", choices=CONFIGS),
             Field("description", "str", "", doc="Free text (expected grain counts, provenance)."),
             Field("seed", "int", 0, doc="Seed of the random packing and polydispersity.", min=0, max=2**63 - 1),
         ),
@@ -258,8 +262,8 @@ SECTIONS: tuple[Section, ...] = (
                   + "; ".join(f"{c}: {m}" for c, m in SIZE_MEANING.items()) + ".",
                   min=0.0, max=1e5, min_inclusive=False, increasing=True),
             Field("length_over_d", "float", 60.0, "d", "Periodic length L/d along the flow (planar cells: x, "
-                  "chute: z); the paper uses 60 (sections 2.2, 4.1, 4.3).", min=4.0, max=1e5,
-                  applies_to=PERIODIC_CONFIGS),
+                  "chute: z, inclined plane: along the slope); the paper uses 60 (sections 2.2, 4.1, 4.3).",
+                  min=4.0, max=1e5, applies_to=PERIODIC_CONFIGS + ("inclined",)),
             Field("height_over_d", "float", 60.0, "d", "Initial wall gap H/d of planar shear with gravity "
                   "(section 4.1: 60). For planar_shear the gap is geometry.sizes.", min=4.0, max=1e5,
                   applies_to=("planar_gravity",)),
@@ -284,11 +288,12 @@ SECTIONS: tuple[Section, ...] = (
     ),
     Section(
         "sweep",
-        "What is varied at each size: the wall speed (boundary-driven flows, sections 2.2, 4.1, 4.2) "
-        "or the gravity that sets mu_wall (vertical chute, section 4.3).",
+        "What is varied at each size: the wall speed (boundary-driven flows, sections 2.2, 4.1, 4.2), "
+        "the gravity that sets mu_wall (vertical chute, section 4.3) or the tilt of gravity "
+        "(inclined plane, section 3).",
         (
             Field("mode", "str", ByConfig(SWEEP_MODE), doc="wall_speed for planar_shear, planar_gravity and "
-                  "annular; gravity for chute (must match experiment.config).", choices=("wall_speed", "gravity")),
+                  "annular; gravity for chute and inclined (must match experiment.config).", choices=("wall_speed", "gravity")),
             Field("v_tilde", "float_list", REQUIRED, "-", "Dimensionless wall speeds "
                   "v_tilde = (v_wall / ell) sqrt(m / P_wall) (section 4.1) with ell -> R for annular "
                   "(section 4.2) and ell -> H for planar_shear, where v_tilde is then the nominal inertial "
@@ -297,9 +302,15 @@ SECTIONS: tuple[Section, ...] = (
             Field("mu_wall", "float_list", REQUIRED, "-", "Target wall stress ratios "
                   "mu_wall = phi rho_s G W / (2 P_wall) of the chute; G is set from these and the measured "
                   "phi (section 4.3).", min=0.0, max=2.0, min_inclusive=False, increasing=True,
+                  applies_to=("chute",)),
+            Field("tan_theta", "float_list", REQUIRED, "-", "Inclined plane: the tilts tan(theta) (the "
+                  "stress ratio of the whole layer, section 3); gravity is G cos(theta) (tan(theta), -1) with "
+                  "phi rho_s G cos(theta) H = P_wall at the base (docs/inclined.md). Below 1 (45 degrees): "
+                  "dense steady flows exist only up to tan(theta) ~ 0.5.", min=0.0, max=1.0,
+                  min_inclusive=False, max_inclusive=False, increasing=True, applies_to=("inclined",)),
+            Field("refine_bounds", "bool", True, doc="Bisect between flowing and arrested targets (mu_wall, "
+                  "tan_theta) to refine the upper and lower flow-threshold bounds (section 4.3).",
                   applies_to=_GR),
-            Field("refine_bounds", "bool", True, doc="Bisect between flowing and arrested mu_wall targets to "
-                  "refine the chute's upper and lower flow-threshold bounds (section 4.3).", applies_to=_GR),
         ),
     ),
     Section(
@@ -319,17 +330,17 @@ SECTIONS: tuple[Section, ...] = (
                   ByConfig({"planar_shear": 15000.0, "planar_gravity": 5500.0, "annular": 48.0}), "d",
                   "Wall displacement over which snapshots are averaged: 250 H (section 2.2), 5500 d (4.1), "
                   "48 d (4.2).", min=0.0, max=1e9, min_inclusive=False, applies_to=_WS),
-            Field("steady_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute: time to reach steady state after "
-                  "G is lowered to its target (section 4.3: 19470).", min=0.0, max=1e9, applies_to=_GR),
-            Field("average_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute: time over which E_kin(t) is "
-                  "sampled (section 4.3: 19470).", min=0.0, max=1e9, min_inclusive=False, applies_to=_GR),
+            Field("steady_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute, inclined plane: time to reach "
+                  "steady state after G (the tilt) is lowered to its target (section 4.3: 19470).", min=0.0, max=1e9, applies_to=_GR),
+            Field("average_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute, inclined plane: time over which "
+                  "E_kin(t) is sampled (section 4.3: 19470).", min=0.0, max=1e9, min_inclusive=False, applies_to=_GR),
             Field("snapshots", "int", ByConfig({"planar_shear": 1000, "planar_gravity": 2000, "annular": 1000,
-                  "chute": 5000}), doc="Snapshots, evenly spaced over the averaging window: 1000 (sections "
-                  "2.2, 4.2), 2000 (4.1), 5000 (4.3).", min=1, max=10**7),
-            Field("ekin_flow", "float", 1e-2, "P_wall d^2", "Chute upper bound: flow is continuous while the mean "
+                  "chute": 5000, "inclined": 5000}), doc="Snapshots, evenly spaced over the averaging window: "
+                  "1000 (sections 2.2, 4.2), 2000 (4.1), 5000 (4.3 and the inclined plane).", min=1, max=10**7),
+            Field("ekin_flow", "float", 1e-2, "P_wall d^2", "Chute, inclined plane upper bound: flow is continuous while the mean "
                   "kinetic energy per grain exceeds this (section 4.3: 1e-2).", min=0.0, max=1e3,
                   min_inclusive=False, applies_to=_GR),
-            Field("ekin_arrest", "float", 1e-7, "P_wall d^2", "Chute lower bound: flow has ceased when the "
+            Field("ekin_arrest", "float", 1e-7, "P_wall d^2", "Chute, inclined plane lower bound: flow has ceased when the "
                   "median-filtered mean kinetic energy per grain falls below this (section 4.3: 1e-7; tied to "
                   "k_n / P = 1e4, footnote ††).", min=0.0, max=1e3, min_inclusive=False, applies_to=_GR),
             Field("median_filter_width", "int", 51, "snapshots", "Width of the median filter applied to E_kin(t) "
@@ -464,6 +475,24 @@ def _rule_planar_gap(v):
     return out
 
 
+#: thinnest layer and shortest base of the inclined plane (a few grain layers; the engine's
+#: periodic cell needs >= 3 neighbour cells and the base >= 6 touching grains)
+INCLINED_MIN_H = 4.0
+INCLINED_MIN_L = 6.0
+
+
+def _rule_inclined_layer(v):
+    g = v["geometry"]
+    if v["experiment"]["config"] != "inclined":
+        return []
+    out = [("geometry.sizes", f"geometry.sizes entry H/d = {_fmt(h)} is too thin a layer: allowed "
+            f"H/d >= {_fmt(INCLINED_MIN_H)} for the inclined plane") for h in g["sizes"] if h < INCLINED_MIN_H]
+    if g["length_over_d"] < INCLINED_MIN_L:
+        out.append(("geometry.length_over_d", f"geometry.length_over_d = {_fmt(g['length_over_d'])} is too "
+                    f"short a base: allowed L/d >= {_fmt(INCLINED_MIN_L)} for the inclined plane"))
+    return out
+
+
 def _rule_locus(v):
     n = v["ngf"]
     if n["locus_size_min"] >= n["locus_size_max"]:
@@ -491,16 +520,17 @@ def _rule_median(v):
 
 RULES: tuple[Rule, ...] = (
     Rule('sweep.mode must be "wall_speed" for planar_shear, planar_gravity and annular, and "gravity" '
-         "for chute.", _rule_mode),
+         "for chute and inclined.", _rule_mode),
     Rule("geometry.outer_radius_over_R, when a list, has exactly one entry per geometry.sizes entry.",
          _rule_outer_radius),
     Rule("annular: every R/d exceeds geometry.wall_grain_diameter, and the gap (R_o - R)/d is at least "
          "2 wall grain diameters.", _rule_annulus_gap),
     Rule("planar and chute cells: the wall gap (sizes, or height_over_d for planar_gravity) is at least "
          "2 wall grain diameters.", _rule_planar_gap),
+    Rule("inclined: every layer thickness H/d >= 4 and the base length L/d >= 6.", _rule_inclined_layer),
     Rule("ngf.locus_size_min < ngf.locus_size_max.", _rule_locus),
-    Rule("chute: run.ekin_arrest < run.ekin_flow.", _rule_ekin),
-    Rule("chute: run.median_filter_width <= run.snapshots.", _rule_median),
+    Rule("chute, inclined: run.ekin_arrest < run.ekin_flow.", _rule_ekin),
+    Rule("chute, inclined: run.median_filter_width <= run.snapshots.", _rule_median),
 )
 
 
@@ -561,11 +591,13 @@ class Loading:
 
 @dataclass(frozen=True)
 class Sweep:
-    """``[sweep]``: wall speeds (sections 2.2, 4.1, 4.2) or chute mu_wall targets (section 4.3)."""
+    """``[sweep]``: wall speeds (sections 2.2, 4.1, 4.2), chute mu_wall targets (section 4.3) or
+    inclined-plane tilts tan(theta) (section 3)."""
 
     mode: str
     v_tilde: tuple[float, ...] | None
     mu_wall: tuple[float, ...] | None
+    tan_theta: tuple[float, ...] | None
     refine_bounds: bool | None
 
 
