@@ -34,6 +34,26 @@ def _tiny_task(tmp_path, name, overrides=TINY):
     return task, store
 
 
+def run_interrupted(task, monkeypatch, at_report: int = 0, at_fraction: float = 2.0) -> None:
+    """Run ``task`` and Ctrl-C it at its ``at_report``-th progress report, or at the first
+    past ``at_fraction`` of its steps (it checkpoints)."""
+    import granflow.runner.progress as progress
+
+    calls = {"n": 0}
+    real = progress.report
+
+    def interrupt(fraction, message=""):
+        calls["n"] += 1
+        if calls["n"] == at_report or fraction >= at_fraction:
+            raise KeyboardInterrupt
+        real(fraction, message)
+
+    monkeypatch.setattr(progress, "report", interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        run_task(task)
+    monkeypatch.setattr(progress, "report", real)
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     """`granflow run experiments/planar_shear.toml --profile quick` (about a minute)."""
@@ -119,21 +139,7 @@ def test_interrupted_point_resumes_bitwise(tmp_path, monkeypatch):
 
     task, store = _tiny_task(tmp_path, "cut")
     task["slice_seconds"] = 0.05
-    import granflow.runner.progress as progress
-
-    calls = {"n": 0}
-    real = progress.report
-
-    def interrupt(fraction, message=""):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        real(fraction, message)
-
-    monkeypatch.setattr(progress, "report", interrupt)
-    with pytest.raises(KeyboardInterrupt):
-        run_task(task)
-    monkeypatch.setattr(progress, "report", real)
+    run_interrupted(task, monkeypatch, at_report=3)
     pt = RunStore.open(str(store)).point(task["id"])
     assert not pt.is_done
     ck = pt.read_checkpoint()

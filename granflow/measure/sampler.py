@@ -9,6 +9,16 @@ the contact points, :func:`grain_stress`), and accumulates on evenly spaced line
 * velocity          v = sum_i L_i v_i / sum_i L_i       (v_x, v_y), or (v_r, v_theta) on circles
 * stress            sigma = sum_i L_i sigma_i / L_line  (xx, xy, yx, yy), or (rr, rt, tt)
 
+and, for the fields of the NGF model (:mod:`granflow.measure.fields`), weighted means
+<q> = sum_i L_i q_i / sum_i L_i of
+
+* velocity second moments  vv_ab = <v_a v_b>  (xx, xy, yy, or rr, rt, tt)
+* grain offsets from the line, zeta_i = z_i - z (or D_i - rho):  zeta = <zeta>,
+  zeta2 = <zeta^2>, zeta_v_a = <zeta v_a>  -- what removing the mean-flow gradient across a
+  grain needs (the velocity fluctuation delta_v, :func:`granflow.measure.fields.fluctuation`)
+* contacts per grain  Z = <Z_i>  and sliding contacts per grain  Z_slide = <Z_slide,i>
+  (:mod:`granflow.measure.contacts`; wall contacts included, rattlers counted)
+
 Each snapshot's profile is kept (a few hundred lines by a few thousand snapshots), so the time
 average comes with a block-averaged error bar per line (:func:`granflow.measure.stats`).
 """
@@ -20,10 +30,16 @@ import math
 import numpy as np
 
 from granflow.measure.averaging import grain_stress, polar_components, profile_sums
+from granflow.measure.contacts import contact_table
 from granflow.measure.stats import block_error
 
-CART_COMPONENTS = ("phi", "v_x", "v_y", "s_xx", "s_xy", "s_yx", "s_yy")
-POLAR_COMPONENTS = ("phi", "v_r", "v_t", "s_rr", "s_rt", "s_tt")
+#: weighted-mean components after the stresses (fields of the NGF model); "{a}" is x, y / r, t
+_MOMENTS = ("vv_{a}{a}", "vv_{a}{b}", "vv_{b}{b}", "zeta", "zeta2", "zeta_v_{a}", "zeta_v_{b}",
+            "Z", "Z_slide")
+CART_COMPONENTS = ("phi", "v_x", "v_y", "s_xx", "s_xy", "s_yx", "s_yy") + tuple(
+    m.format(a="x", b="y") for m in _MOMENTS)
+POLAR_COMPONENTS = ("phi", "v_r", "v_t", "s_rr", "s_rt", "s_tt") + tuple(
+    m.format(a="r", b="t") for m in _MOMENTS)
 
 
 class ProfileSampler:
@@ -54,7 +70,9 @@ class ProfileSampler:
         pf = eng.pair_forces()
         stress = grain_stress(eng.N, pf["pairs"], pf["force"], x, r, box=self.box)[:nf]
         v = eng.v.to_numpy().astype(float)[:nf]
-        return {"x": x[:nf], "r": r[:nf], "v": v, "stress": stress}
+        con = contact_table(nf, pf["pairs"], pf["force"], x, eng.material.mu_surf, box=self.box)
+        return {"x": x[:nf], "r": r[:nf], "v": v, "stress": stress, "Z": con.pop("Z"),
+                "Z_slide": con.pop("Z_slide"), "contacts": con}
 
     def profile(self, snap: dict) -> np.ndarray:
         """(n_lines, n_components) profile of one snapshot."""
@@ -67,13 +85,24 @@ class ProfileSampler:
         else:
             coord = x[:, 1]
             vel, st = v, s.reshape(-1, 4)
+        nv, ns = vel.shape[1], st.shape[1]
+        # weighted means of the grains' coordinate c_i (for zeta = c_i - z) and moments
+        extra = np.stack([vel[:, 0] ** 2, vel[:, 0] * vel[:, 1], vel[:, 1] ** 2, coord,
+                          coord ** 2, coord * vel[:, 0], coord * vel[:, 1],
+                          np.asarray(snap["Z"], float), np.asarray(snap["Z_slide"], float)],
+                         axis=1)
         w, q = profile_sums(self.z0, self.dz, self.n, coord, r,
-                            np.concatenate([vel, st], axis=1), circles=self.circles)
-        nv = vel.shape[1]
+                            np.concatenate([vel, st, extra], axis=1), circles=self.circles)
         with np.errstate(invalid="ignore", divide="ignore"):
-            vavg = np.where(w[:, None] > 0, q[:, :nv] / np.where(w > 0, w, 1.0)[:, None], np.nan)
-        out = np.concatenate([(w / self.line_length)[:, None], vavg,
-                              q[:, nv:] / self.line_length[:, None]], axis=1)
+            mean = np.where(w[:, None] > 0, q / np.where(w > 0, w, 1.0)[:, None], np.nan)
+        m = mean[:, nv + ns:]
+        z = self.coords
+        c1, c2 = m[:, 3], m[:, 4]
+        zeta = np.stack([c1 - z, c2 - 2.0 * z * c1 + z * z, m[:, 5] - z * mean[:, 0],
+                         m[:, 6] - z * mean[:, 1]], axis=1)   # <zeta>, <zeta^2>, <zeta v_a>
+        out = np.concatenate([(w / self.line_length)[:, None], mean[:, :nv],
+                              q[:, nv:nv + ns] / self.line_length[:, None], m[:, :3], zeta,
+                              m[:, 7:]], axis=1)
         return out
 
     def sample(self, eng, t: float) -> dict:
@@ -104,5 +133,11 @@ class ProfileSampler:
         return {"frames": self.arrays(), "times": np.asarray(self.times, dtype=float)}
 
     def restore(self, st: dict) -> None:
-        self.frames = [np.asarray(f) for f in st["frames"]]
+        frames = np.asarray(st["frames"])
+        if frames.size and frames.shape[-1] != len(self.components):
+            raise ValueError(f"checkpoint profiles have {frames.shape[-1]} components, this "
+                             f"granflow samples {len(self.components)} ({', '.join(self.components)})"
+                             f": the checkpoint is from another version; rerun the point "
+                             f"without --resume")
+        self.frames = [np.asarray(f) for f in frames]
         self.times = [float(t) for t in st["times"]]

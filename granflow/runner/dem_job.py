@@ -145,6 +145,9 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
                 p["ngf_x"] = (x - x[0]).tolist() if cfg == "annular" else n["x"]
                 p["ngf_v"] = n["v_over_v_wall"]
         figs.append(("dem_profiles.png", lambda p, prof=prof: P.plot_dem_profiles(cfg, prof, p)))
+    from granflow.runner.fields_job import figures as fields_figures
+
+    figs += fields_figures(spec, dem)
     if cfg == "chute":
         figs.append(("chute_ekin.png",
                      lambda p: P.plot_chute_energy(dem["points"], p, spec.run.ekin_flow,

@@ -212,6 +212,9 @@ class PointRun:
         summary = SUMMARIES.get(scene.config)
         if summary is not None:
             out.update(summary(scene, prof, out, self.sampler.arrays()))
+        from granflow.runner.fields_job import point_fields  # the NGF fields (section 3)
+
+        out.update(point_fields(scene, prof, out))
         return out
 
 

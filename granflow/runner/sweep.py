@@ -159,6 +159,7 @@ def run_task(task: dict) -> dict:
     from granflow.runner.dem_point import PointRun
     from granflow.runner.progress import report
     from granflow.scenes.build import build_scene
+    from granflow.store.contacts import append_contacts, sync_contacts
 
     spec = load_task_spec(task["spec_ref"])
     store = None
@@ -185,6 +186,8 @@ def run_task(task: dict) -> dict:
                 st = np.zeros((frame["x"].shape[0], 2, 2))
                 st[: snap["stress"].shape[0]] = snap["stress"]
                 frame["stress"] = st
+            if spec.output.snapshot_contacts:
+                frame["contacts_end"] = np.int64(append_contacts(point, snap["contacts"]))
             point.append_snapshot(frame)
         counters["snapshots"] += 1
 
@@ -198,6 +201,7 @@ def run_task(task: dict) -> dict:
             point.truncate(n_snapshots=counters["snapshots"])
         elif point.n_snapshots:
             point.truncate(n_snapshots=0)
+        sync_contacts(point)
         pk = scene.packing
         point.write_grains(pk.radius, pk.kind)
         b = np.asarray(pr.eng.bounds, dtype=float)
@@ -262,7 +266,8 @@ def reduce_results(spec, results: list[dict]) -> dict:
     from granflow.runner.thresholds import boundary_thresholds, chute_bounds
 
     cfg = spec.experiment.config
-    out: dict = {"points": [{k: v for k, v in r.items() if k != "profiles"} for r in results]}
+    out: dict = {"points": [{k: v for k, v in r.items() if k not in ("profiles", "fields")}
+                            for r in results]}
     if cfg == "planar_shear":
         out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
                         "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],
@@ -281,6 +286,9 @@ def reduce_results(spec, results: list[dict]) -> dict:
         out["thresholds"] = chute_bounds(spec, results)
     if cfg != "planar_shear":
         out["profiles"] = steady_profiles(cfg, spec, results)
+    from granflow.runner.fields_job import run_fields
+
+    out["fields"] = run_fields(spec, results)
     return out
 
 

@@ -375,6 +375,10 @@ SECTIONS: tuple[Section, ...] = (
             Field("figures", "bool", True, doc="Draw the paper's figures after the run."),
             Field("snapshot_stresses", "bool", False, doc="Also store per-snapshot stress fields "
                   "(large); the averaged fields are always stored (Appendix A)."),
+            Field("snapshot_contacts", "bool", False, doc="Also store per-snapshot contact forces: "
+                  "the pairs (i, j) in contact and the normal and tangential components F_n, F_t "
+                  "of the force on i from j (section 2.1), in the point's series \"contacts\" "
+                  "(docs/fields.md)."),
         ),
     ),
 )
@@ -608,6 +612,7 @@ class Output:
     dir: str
     figures: bool
     snapshot_stresses: bool
+    snapshot_contacts: bool
 
 
 SECTION_CLASSES: dict[str, type] = {
