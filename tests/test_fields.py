@@ -286,3 +286,31 @@ def test_snapshot_contacts_of_a_resumed_point_equal_an_uninterrupted_one(tmp_pat
     assert len(a["i"]) > 0
     for k in ("i", "j", "f_n", "f_t"):
         np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_ngf_fluidity_is_matched_to_the_dem_wall_speed():
+    """Planar shear with gravity: the NGF solution attached to a DEM point has the point's
+    v_tilde: integral of g mu(z) (eqs. 2, 9) over the cell, over ell, is v_tilde."""
+    from granflow.runner.fields_job import ngf_fluidity
+
+    path = SHEAR.parent / "planar_gravity.toml"
+    spec = load_spec(path, overrides={"geometry.sizes": [11.75], "geometry.height_over_d": 20.0})
+    point = {"index": 0, "size": 11.75, "v_tilde": 0.01}
+    x, g, mw = ngf_fluidity(spec, point, np.linspace(0, 20, 5))
+    assert x[0] == 0 and x[-1] == pytest.approx(20.0)
+    assert spec.ngf.mu_s < mw < 0.6
+    v_wall = np.trapezoid(g * mw / (1 + x / 11.75), x)
+    assert v_wall / 11.75 == pytest.approx(0.01, rel=1e-3)
+    assert np.all(np.diff(g) < 0)                    # the flow decays away from the moving wall
+
+
+def test_bins_beyond_the_measured_lines_are_left_out():
+    z = np.linspace(1.0, 15.0, 29)                         # lines end at 15, the wall at 19.5
+    one = np.ones_like(z)
+    prof = {k: 0 * z for k in ("v_y", "vv_xy", "vv_yy", "zeta", "zeta2", "zeta_v_x",
+                                "zeta_v_y")}
+    prof.update(coord=z, phi=0.8 * one, v_x=0.1 * z, s_xx=-one, s_xy=0.3 * one,
+                s_yx=0.3 * one, s_yy=-one, vv_xx=(0.1 * z) ** 2, Z=3 * one, Z_slide=one)
+    f = local_fields(prof, 0.5, 19.5, 2.0)
+    assert np.all(np.isfinite(f["coord"])) and f["coord"].max() <= 15.0 and f["coord"].size == 8
+    np.testing.assert_allclose(f["gamma_dot"], 0.1)

@@ -4,6 +4,9 @@
   exact intersection-length weights L_i, per-grain stresses
 * :mod:`~granflow.measure.sampler`   -- in-situ profiles from a running engine
 * :mod:`~granflow.measure.stats`     -- block-averaged error bars and steady-state detection
+* :mod:`~granflow.measure.contacts`  -- normal/tangential contact forces, coordination, sliding
+* :mod:`~granflow.measure.fields`    -- the NGF model's fields (gamma_dot, delta_v, mu, I,
+  g = gamma_dot / mu, F(phi) = g d / delta_v) from time-averaged profiles (docs/fields.md)
 """
 
 from granflow.measure.averaging import (

@@ -121,7 +121,7 @@ def local_fields(prof: dict, lo: float, hi: float, width: float = 2.0) -> dict:
     ``prof``: time-averaged profiles (:meth:`ProfileSampler.averages`: ``coord`` and the
     components).  Returns arrays per bin: coord (mean line coordinate), phi, v (tangential
     velocity), gamma_dot, P, tau (signed), mu, I, g, delta_v, F (= g d / delta_v), Z, chi
-    (sliding fraction), P_kinetic (kinetic part of P).
+    (sliding fraction), P_kinetic (kinetic part of P).  Bins that hold no line are left out.
     """
     a, b = _axes(prof)
     polar = a == "r"
@@ -161,8 +161,10 @@ def local_fields(prof: dict, lo: float, hi: float, width: float = 2.0) -> dict:
         F = g / dv
         Z = bin_means(c, _arr(prof, "Z"), edges)
         chi = bin_means(c, _arr(prof, "Z_slide"), edges) / Z
-    return {"coord": xc, "phi": phi, "v": v, "gamma_dot": gd, "P": P, "tau": tau, "mu": mu,
-            "I": I, "g": g, "delta_v": dv, "F": F, "Z": Z, "chi": chi, "P_kinetic": P_kin}
+    out = {"coord": xc, "phi": phi, "v": v, "gamma_dot": gd, "P": P, "tau": tau, "mu": mu,
+           "I": I, "g": g, "delta_v": dv, "F": F, "Z": Z, "chi": chi, "P_kinetic": P_kin}
+    # bins without lines (a wall the servo moved past the prepared packing's lines) are dropped
+    return {k: val[ok] for k, val in out.items()}
 
 
 def g_local(mu, P, mu_s: float, b: float, m: float = units.GRAIN_MASS) -> np.ndarray:

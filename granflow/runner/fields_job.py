@@ -72,8 +72,9 @@ def paper_coordinate(config: str, coord, r: dict) -> np.ndarray:
     return c
 
 
-def ngf_fluidity(spec, r: dict, x) -> tuple[np.ndarray, np.ndarray] | None:
-    """(x, g~) of the steady NGF solution for DEM point ``r`` (None if it does not flow).
+def ngf_fluidity(spec, r: dict, x) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(x, g~, mu_wall) of the steady NGF solution for DEM point ``r`` (None if it does not
+    flow); mu_wall is the NGF wall stress ratio at that speed.
 
     g~ = g sqrt(m/P_wall) (the solver's unit).  Same wall speed: v_tilde of the solution
     equals the point's (planar shear with gravity, annulus); the chute at the point's
@@ -88,7 +89,8 @@ def ngf_fluidity(spec, r: dict, x) -> tuple[np.ndarray, np.ndarray] | None:
     x = np.asarray(x, float)
     if cfg is None:
         I = float(r["v_tilde"])
-        return x, np.full(x.shape, I / (ngf.mu_s + ngf.b * I))
+        mu = ngf.mu_s + ngf.b * I
+        return x, np.full(x.shape, I / mu), mu
     problem = _cell(spec, cfg, int(r["index"]), float(r["size"]))
     kw = dict(mu_s=ngf.mu_s, b=ngf.b, A=ngf.A, grid_spacing=ngf.grid_spacing)
     mu_c = cell_threshold(problem, ngf.mu_s, ngf.A, ngf.grid_spacing)
@@ -112,7 +114,7 @@ def ngf_fluidity(spec, r: dict, x) -> tuple[np.ndarray, np.ndarray] | None:
     s = solve_steady(problem, mw, **kw)
     if not s.flowing:
         return None
-    return np.asarray(s.x, float), np.asarray(s.g, float)
+    return np.asarray(s.x, float), np.asarray(s.g, float), float(mw)
 
 
 def run_fields(spec, results: list[dict]) -> dict:
@@ -143,7 +145,7 @@ def run_fields(spec, results: list[dict]) -> dict:
             row["g_kin_tilde"] = (f["delta_v"] * F_of_phi(fit, f["phi"]) * scale).tolist()
         ngf = ngf_fluidity(spec, r, x)
         if ngf is not None:
-            xs, gs = ngf
+            xs, gs, row["ngf_mu_wall"] = ngf
             idx = np.unique(np.r_[np.arange(0, xs.size, max(1, xs.size // 200)), xs.size - 1])
             row["ngf_x"], row["ngf_g_tilde"] = xs[idx].tolist(), gs[idx].tolist()
         out_pts.append(row)
