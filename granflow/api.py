@@ -8,6 +8,7 @@
     point.result["mu_wall"], point.series, point.profiles  # dict, xarray Datasets
     run = gf.run(spec, "runs/my-sweep", workers=2)        # the whole sweep, stored
     run.results["mu_I"], run.point("s0-0.1").series      # results.json, stored data
+    gf.export_point("runs/my-sweep", "s0-0.1", "lammps", out="lmp/")   # docs/interop.md
 
 Datasets carry the paper's names: series over ``t`` (mu_wall, tau_wall, P_meas, ekin, gap),
 profiles over ``z`` (channel scenes) or ``r`` (annulus) with error bars as ``<name>_err``.
@@ -154,3 +155,13 @@ def run(spec, out, *, workers: int = 1, scheduler: str | None = None, resume: bo
     _cmd_run_spec(spec, ref, Path(out), resume=resume, workers=workers, scheduler=scheduler,
                   ngf_only=False, say=say or (lambda m: None))
     return Run(Path(out))
+
+
+def export_point(run_dir, point: str, fmt: str = "dump", *, frame: int | None = None,
+                 all_frames: bool = False, out=".", pair: str = "hooke") -> list[Path]:
+    """Write a stored point as ``fmt`` ("lammps": data file + input deck; "dump", "xyz":
+    snapshots for OVITO) into the folder ``out``, as ``granflow export``; returns the paths
+    (:func:`granflow.interop.export_point`, docs/interop.md)."""
+    from granflow.interop import export_point as _export
+
+    return _export(run_dir, point, fmt, frame=frame, all_frames=all_frames, out=out, pair=pair)

@@ -6,6 +6,7 @@
     granflow accuracy STUDY.toml [--out DIR]
     granflow info STORE
     granflow render STORE [--point P] [--frame N] [--movie] [--out PATH]
+    granflow export RUN_DIR --point ID --format lammps|dump|xyz [--frame K|--all] --out DIR
     granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
     granflow ngf flowcurve CONFIG --size S --mu-wall M [M ...] [--json]
     granflow ngf plot --out DIR
@@ -148,6 +149,21 @@ def _cmd_render(args) -> int:
         render_snapshot(f["x"], f["radius"], f["kind"], f["v"], title=f"{pid}, t = {t:.1f}",
                         path=out, **{k2: kw[k2] for k2 in ("box", "periodic")})
     print(out)
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from granflow.interop import ExportError, export_point
+
+    if not Path(args.run_dir).exists():
+        raise UsageError(f"no such run folder: {args.run_dir}")
+    try:
+        paths = export_point(args.run_dir, args.point, args.format, frame=args.frame,
+                             all_frames=args.all, out=args.out, pair=args.pair)
+    except ExportError as exc:
+        raise UsageError(str(exc)) from None
+    for p in paths:
+        print(p)
     return 0
 
 
@@ -348,6 +364,21 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--fps", type=float, default=10.0)
     rd.add_argument("--out", default=None, help="PNG, or GIF/MP4 with --movie")
     rd.set_defaults(func=_cmd_render)
+
+    ex = sub.add_parser("export", help="a point's state as LAMMPS input, LAMMPS dump or "
+                                       "extended XYZ (OVITO); docs/interop.md")
+    ex.add_argument("run_dir", metavar="RUN_DIR", help="run folder (or its store.zarr)")
+    ex.add_argument("--point", required=True, help="point id, e.g. s0-0.1")
+    ex.add_argument("--format", required=True, choices=("lammps", "dump", "xyz"),
+                    help="lammps: data file + input deck; dump, xyz: snapshots for OVITO")
+    exf = ex.add_mutually_exclusive_group()
+    exf.add_argument("--frame", type=int, default=None, help="snapshot index (default: last)")
+    exf.add_argument("--all", action="store_true", help="every snapshot, one file (dump, xyz)")
+    ex.add_argument("--out", required=True, help="folder for the files")
+    ex.add_argument("--pair", choices=("hooke", "tsuji"), default="hooke",
+                    help="lammps: gran/hooke/history (default) or pair granular with Tsuji "
+                         "damping (granflow's per-pair damping exactly)")
+    ex.set_defaults(func=_cmd_export)
 
     ac = sub.add_parser("accuracy", help="DEM accuracy against time for a grid of settings")
     ac.add_argument("study", help="study TOML (e.g. experiments/accuracy_planar.toml)")

@@ -50,28 +50,9 @@ ROOT = Path(__file__).resolve().parent.parent
 DECK = ROOT / "tools" / "lammps" / "in.chute"
 sys.path.insert(0, str(ROOT / "tools" / "lammps"))
 
+from granflow.interop.lammps import pair_coefficients  # noqa: E402  (the deck's gamma_n)
+
 START_MU = 0.7
-
-
-def tsuji_alpha(e: float) -> float:
-    """LAMMPS pair granular's Tsuji polynomial alpha(e)."""
-    return (1.2728 - 4.2783 * e + 11.087 * e**2 - 22.348 * e**3 + 27.467 * e**4
-            - 18.022 * e**5 + 4.8218 * e**6)
-
-
-def tsuji_e_for(alpha: float) -> float:
-    """The e whose Tsuji alpha is ``alpha`` (bisection on [0, 1], alpha decreasing)."""
-    lo, hi = 0.0, 1.0
-    if not tsuji_alpha(hi) <= alpha <= tsuji_alpha(lo):
-        raise ValueError(f"alpha {alpha} outside the Tsuji range "
-                         f"[{tsuji_alpha(1.0):.4f}, {tsuji_alpha(0.0):.4f}]")
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if tsuji_alpha(mid) > alpha:
-            lo = mid
-        else:
-            hi = mid
-    return 0.5 * (lo + hi)
 
 
 def build_scene(a):
@@ -170,17 +151,13 @@ def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=F
 
 
 def run_lammps(scene, mu, n_warm, n_every, n_blocks, a, workdir, data):
-    from granflow.dem.contacts import damping_ratio
-    from granflow import units
-
     mat = scene.material
-    m = units.GRAIN_MASS
     G0 = -scene.drive(START_MU)["gravity"][0]
     G1 = -scene.drive(mu)["gravity"][0]
-    c = damping_ratio(mat.e)
+    co = pair_coefficients(mat.kn, mat.kt, mat.e, mat.mu_surf)
     var = {"data": str(data), "kn": mat.kn, "kt": mat.kt, "mu": mat.mu_surf,
            "pairflag": 0 if a.pair == "hooke" else 1,
-           "gamman": c * math.sqrt(mat.kn / (m / 2.0)), "tsuji_e": tsuji_e_for(c),
+           "gamman": co["gamma_n"], "tsuji_e": co["tsuji_e"],
            "dt": scene.dt, "skin": 0.2, "P": scene.p_wall, "L": scene.L, "gp": scene.g_p,
            "servo": {"servo": 1, "fixed": 0, "frozen": 2}[a.walls], "G0": G0, "G1": G1,
            "warmup": n_warm,
@@ -220,17 +197,13 @@ def second_half_median(rows, n_blocks):
 
 # ---------------------------------------------------------------------- binary collision
 def _lammps_collision(work, data, dt, nsteps, mat, pair):
-    from granflow import units
-    from granflow.dem.contacts import damping_ratio
-
-    c = damping_ratio(mat.e)
-    m = units.GRAIN_MASS
+    co = pair_coefficients(mat.kn, mat.kt, mat.e, mat.mu_surf)
     if pair == "hooke":
         pline = (f"pair_style gran/hooke/history {mat.kn} {mat.kt} "
-                 f"{c * math.sqrt(mat.kn / (m / 2.0)):.17g} 0.0 {mat.mu_surf} 1\npair_coeff * *")
+                 f"{co['gamma_n']:.17g} 0.0 {mat.mu_surf} 1\npair_coeff * *")
     else:
         pline = ("pair_style granular\npair_coeff * * hooke "
-                 f"{mat.kn} {tsuji_e_for(c):.17g} tangential linear_history {mat.kt} "
+                 f"{mat.kn} {co['tsuji_e']:.17g} tangential linear_history {mat.kt} "
                  f"0.0 {mat.mu_surf} damping tsuji")
     deck = work / "in.coll"
     deck.write_text(f"""dimension 2
