@@ -133,3 +133,17 @@ def test_steady_start_skips_a_transient_only():
     s = steady_start(x)
     assert 500 < s < 2000
     assert steady_start(rng.normal(0, 1, 4000)) < 400
+
+
+def test_steady_window_tells_a_transient_from_a_spike():
+    """The averaging window is unsteady only when MSER's cut into it changes its mean."""
+    from granflow.runner.dem_point import steady_window
+
+    rng = np.random.default_rng(7)
+    flat = rng.normal(0.3, 0.05, 90)
+    flat[36] = 0.75                      # one burst: MSER may cut there, the mean barely moves
+    s = steady_start(flat)
+    assert steady_window(flat, 40, 60) and steady_window(flat, s, 60)
+    trend = 0.3 + 0.4 * np.exp(-np.arange(90) / 40.0) + rng.normal(0, 0.01, 90)
+    assert not steady_window(trend, steady_start(trend), 60)
+    assert steady_window(trend, 10, 60)

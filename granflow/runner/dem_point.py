@@ -204,11 +204,12 @@ class PointRun:
         out["ekin_fluct"] = float(np.std(ek))
         out["ekin_filtered"] = float(np.mean(median_filter(ek, self.plan.get("median_filter", 1))))
         # steady state: where the stationary part of mu_wall starts (MSER) in the whole run
-        start = steady_start(np.nan_to_num(s["mu_wall"], nan=0.0))
+        mu_series = np.nan_to_num(s["mu_wall"], nan=0.0)
+        start = steady_start(mu_series)
         # (time since the point's start: a warm-started or reused engine's clock runs on)
         t0 = s["t"][0] - self.plan["every"] * scene.dt if len(s["t"]) else 0.0
         out["steady_start_t"] = float(s["t"][start] - t0) if len(s["t"]) else 0.0
-        out["steady"] = bool(start <= len(s["t"]) - n_avg_rows)
+        out["steady"] = steady_window(mu_series, start, n_avg_rows)
         prof = self.sampler.averages()
         out["profiles"] = {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
                            for k, v in prof.items()}
@@ -219,6 +220,20 @@ class PointRun:
 
         out.update(point_fields(scene, prof, out))
         return out
+
+
+def steady_window(series, start: int, n_avg: int) -> bool:
+    """Is the averaging window (the last ``n_avg`` rows) steady?  Yes if the MSER transient
+    ends before it; if MSER cuts into it, yes as long as the cut does not matter: the window's
+    mean and the mean after the cut agree within two block errors of the (stationary) part
+    after the cut (on a stationary but spiky series MSER cuts at a spike anywhere in the first
+    half, which is noise, not a transient)."""
+    x = np.asarray(series, dtype=float)
+    n0 = len(x) - n_avg
+    if start <= n0:
+        return True
+    tail = x[start:]
+    return bool(abs(x[n0:].mean() - tail.mean()) <= 2.0 * block_error(tail))
 
 
 def inertial_fit(z, vx, lo: float, hi: float) -> float:
