@@ -87,6 +87,10 @@ def ngf_fluidity(spec, r: dict, x) -> tuple[np.ndarray, np.ndarray, float] | Non
     ngf = spec.ngf
     cfg = NGF_CONFIG[spec.experiment.config]
     x = np.asarray(x, float)
+    if cfg == "inclined":
+        # the steady solver is written for wall-bounded cells, not a free surface
+        # (docs/inclined.md): no NGF overlay
+        return None
     if cfg is None:
         I = float(r["v_tilde"])
         mu = ngf.mu_s + ngf.b * I
