@@ -64,9 +64,12 @@ def test_ramp_down_flows_above_and_arrests_below_the_yield_stress():
     # flowing: the grains carry the applied stress on average (mu_meas uses the measured P)
     assert abs(hi["mu_meas"] * hi["P_meas"] - 0.35) < 4 * hi["mu_meas_err"] + 0.02
     assert hi["v_tilde"] > 0.02 and hi["ekin"] > 1e-2
-    # arrested: static force balance, the traction is the applied one (up to a last creep)
-    assert lo["mu_meas"] * lo["P_meas"] == pytest.approx(0.12, rel=1e-2)
-    assert abs(lo["travel"]) < 0.1 and lo["ekin"] < 1e-4
+    # arrested: at rest at the end of the hold, where the grains carry exactly the applied
+    # traction (static force balance of the wall)
+    tail = {k: v[-5:] for k, v in rr.series().items()}
+    assert np.ptp(tail["travel"]) < 1e-3
+    assert tail["tau_wall"].mean() == pytest.approx(0.12, rel=1e-3)
+    assert tail["ekin"][-1] < 1e-6
     assert (res["bound_lo"], res["bound_hi"]) == (0.12, 0.35)
 
 

@@ -141,7 +141,10 @@ class RampRun:
         tau, P = meas[:, 3], meas[:, 4]
         mu = float(np.mean(tau) / np.mean(P)) if np.mean(P) > 0 else math.nan
         err = float(block_error((tau - mu * P) / np.mean(P))) if np.mean(P) > 0 else math.nan
-        flowing = travel > self.flow_displacement
+        # judged on the last quarter (same speed threshold): a flow that stops inside the
+        # measurement window did not sustain itself, one that started late in it does flow
+        last = a[-(SAMPLES_PER_HOLD // 4) - 1:]
+        flowing = float(last[-1, 5] - last[0, 5]) > 0.5 * self.flow_displacement
         self.records.append([self.values[self.k], float(flowing), travel,
                              float(self.scene.v_tilde(v_wall)), mu, err, float(np.mean(P)),
                              float(np.mean(meas[:, 6]))])

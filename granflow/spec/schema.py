@@ -379,8 +379,8 @@ SECTIONS: tuple[Section, ...] = (
             Field("hold_time", "float", 1000.0, "sqrt(m/P_wall)", "Time each ramp step is held; the second "
                   "half is the measurement window.", min=0.0, max=1e9, min_inclusive=False, applies_to=_WS),
             Field("flow_displacement_over_d", "float", 1.0, "d", "A step counts as flowing when the wall "
-                  "travels more than this (along the drive; arc length at R for the ring) in the second "
-                  "half of its hold.", min=0.0, max=1e6, min_inclusive=False, applies_to=_WS),
+                  "still moves at this distance per half hold (along the drive; arc length at R for the "
+                  "ring) in the last quarter of its hold, i.e. travels more than half of it there.", min=0.0, max=1e6, min_inclusive=False, applies_to=_WS),
             Field("start_v_tilde", "float", 0.0, "-", "Wall speed v_tilde of the flowing start of the down "
                   "ramp (grains and wall set moving, then the load takes over); 0 = the smallest "
                   "sweep.v_tilde (a slow start: a fast flow carries momentum that a small stress "
