@@ -40,18 +40,24 @@ def damping_ratio(e: float) -> float:
 
 
 @ti.func
-def hooke_history(n, vrel, vrel_t, wsum, overlap, meff, kn, kt, cdamp, mu, hist, dt,
+def pair_damping(meff, kn, cdamp):
+    """g_n = c sqrt(m_eff k_n) of a pair (constant while it stays listed: the engine stores it)."""
+    return cdamp * ti.sqrt(meff * kn)
+
+
+@ti.func
+def hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu, hist, dt,
                   friction: ti.template()):
     """Force on grain i from grain j and the updated tangential history.
 
     n: unit vector from i to j; vrel = v_i - v_j (predicted, for the dashpot); vrel_t and
     wsum = r_i omega_i + r_j omega_j (half-step, for the tangential increment);
-    overlap = r_i + r_j - |x_j - x_i| > 0.  Returns (f_i, F_t, hist_new): the force on i
-    (j gets -f_i), the signed tangential force along t (torque on both grains is r F_t), and
-    the new history.
+    overlap = r_i + r_j - |x_j - x_i| > 0; gn the pair's dashpot (:func:`pair_damping`).
+    Returns (f_i, F_t, hist_new): the force on i (j gets -f_i), the signed tangential force
+    along t (torque on both grains is r F_t), and the new history.
     """
     vn = vrel.dot(n)                       # d(delta_n)/dt (> 0 approaching)
-    fn = kn * overlap + cdamp * ti.sqrt(meff * kn) * vn
+    fn = kn * overlap + gn * vn
     f = -fn * n
     ft = 0.0 * fn
     hnew = hist
@@ -61,8 +67,11 @@ def hooke_history(n, vrel, vrel_t, wsum, overlap, meff, kn, kt, cdamp, mu, hist,
         hnew = hist + vt * dt
         ft = -kt * hnew
         cap = mu * ti.abs(fn)
-        if ti.abs(ft) > cap:
-            ft = ti.math.sign(ft) * cap
-            hnew = -ft / kt
+        # sliding: the force at the cap and the history rescaled to it (selects, not a
+        # branch: whether a contact slides is close to random from one contact to the next)
+        slide = ti.abs(ft) > cap
+        fcap = ti.math.sign(ft) * cap
+        hnew = ti.select(slide, -fcap / kt, hnew)
+        ft = ti.select(slide, fcap, ft)
         f += ft * t
     return f, ft, hnew

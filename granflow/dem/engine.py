@@ -35,7 +35,7 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem import backend, limits
-from granflow.dem.contacts import damping_ratio, hooke_history
+from granflow.dem.contacts import damping_ratio, hooke_history, pair_damping
 from granflow.dem.effects import Effects, WallMode
 from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grain
 
@@ -52,6 +52,11 @@ ERR_TEXT = {
 
 #: compiled engines by shape, for :meth:`Engine.acquire`
 _POOL: dict = {}
+
+
+def _inverse(length: float) -> float:
+    """1 / length of a box side (0 for an empty side, which no periodic axis has)."""
+    return 1.0 / length if length else 0.0
 
 
 class EngineError(RuntimeError):
@@ -148,6 +153,7 @@ class Engine:
         self.gravity = ti.Vector.field(2, R, ())
         self.dt = ti.field(R, ())
         self.box = ti.Vector.field(2, R, ())
+        self.ibox = ti.Vector.field(2, R, ())   # 1 / box: the minimum image multiplies
         self.lo = ti.Vector.field(2, R, ())
         self.hi = ti.Vector.field(2, R, ())
         self.err = ti.field(ti.i32, ())
@@ -165,6 +171,10 @@ class Engine:
         self.opj = ti.field(ti.i32, self.cap)
         self.row = ti.field(ti.i32, N + 1)
         self.orow = ti.field(ti.i32, N + 1)
+        # the listed pairs in contact this step (their index and separation), see _forces
+        self.cl = ti.field(ti.i32, self.cap)
+        self.cd = ti.Vector.field(2, R, self.cap)
+        self.gn = ti.field(ti.f64, self.cap)     # each listed pair's dashpot g_n, set at build
         if effects.friction:
             self.hist = ti.field(R, self.cap)
             self.ohist = ti.field(R, self.cap)
@@ -187,6 +197,7 @@ class Engine:
         self._mu = material.mu_surf
         self.dt[None] = self.dt_value
         self.box[None] = [xhi - xlo, yhi - ylo]
+        self.ibox[None] = [_inverse(xhi - xlo), _inverse(yhi - ylo)]
         self.lo[None] = [xlo, ylo]
         self.hi[None] = [xhi, yhi]
         for w, wall in enumerate(effects.walls):
@@ -251,6 +262,7 @@ class Engine:
         self.set_dt(dt)
         self.bounds = b
         self.box[None] = [b[0][1] - b[0][0], b[1][1] - b[1][0]]
+        self.ibox[None] = [_inverse(b[0][1] - b[0][0]), _inverse(b[1][1] - b[1][0])]
         self.lo[None] = [b[0][0], b[1][0]]
         self.hi[None] = [b[0][1], b[1][1]]
         self.step = 0
@@ -407,7 +419,7 @@ class Engine:
         self._check()
 
     def _rebuild(self):
-        self._build(self.step)
+        self._build(self.step, self._kn, self._cdamp)
         self.n_rebuilds += 1
 
     def _check(self):
@@ -470,6 +482,7 @@ class Engine:
         self.pi.from_numpy(pi)
         self.pj.from_numpy(pj)
         self.np[None] = n
+        self._set_pair_damping(self._kn, self._cdamp)
         self.pending[None] = 0
         self.row.from_numpy(np.asarray(st["row"], dtype=np.int32))
         if self.hist is not None:
@@ -558,12 +571,14 @@ class Engine:
     # ------------------------------------------------------------------ kernels
     @ti.func
     def _min_image(self, d):
+        # (times 1/L, not / L: a division costs as much as the rest of a pair's distance;
+        # the rounded quotient differs only where d is within round-off of L/2)
         if ti.static(self.effects.periodic[0]):
             L = self.box[None][0]
-            d[0] -= L * ti.round(d[0] / L)
+            d[0] -= L * ti.round(d[0] * self.ibox[None][0])
         if ti.static(self.effects.periodic[1]):
             L = self.box[None][1]
-            d[1] -= L * ti.round(d[1] / L)
+            d[1] -= L * ti.round(d[1] * self.ibox[None][1])
         return d
 
     @ti.func
@@ -694,44 +709,57 @@ class Engine:
                 self.w_torque[w] = 0.0
                 self.w_fn[w] = 0.0
                 self.w_G[w] = 0.0
+        # Two passes over the pairs: the first, without branches, finds the pairs in contact
+        # (a listed pair is in contact or not about as often as not, and the mispredicted
+        # branch on it cost more than its force), the second computes their forces in list
+        # order, so the sums are bitwise those of a single loop.
+        nc = 0
         ti.loop_config(serialize=True)
         for p in range(self.np[None]):
             i = self.pi[p]
             j = self.pj[p]
             d = self._min_image(self.x[j] - self.x[i])
             rsum = self.rad[i] + self.rad[j]
+            touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
+            self.cl[nc] = p
+            self.cd[nc] = d
+            if ti.static(self.effects.friction):
+                # a pair that separated forgets its history
+                self.hist[p] = ti.select(touch != 0, self.hist[p], 0.0)
+            nc += touch
+        ti.loop_config(serialize=True)
+        for k in range(nc):
+            p = self.cl[k]
+            i = self.pi[p]
+            j = self.pj[p]
+            d = self.cd[k]
+            rsum = self.rad[i] + self.rad[j]
             r2 = d.dot(d)
-            if r2 < rsum * rsum:
-                r = ti.sqrt(r2)
-                n = d / r
-                overlap = rsum - r
-                if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
-                    self._fail(ERR_OVERLAP, i, step)
-                meff = 1.0 / (self.inv_m[i] + self.inv_m[j])
-                vrel = self.vp[i] - self.vp[j]
-                # half-step velocities for the tangential increment (see contacts.py)
-                vrel_t = self.v[i] - self.v[j]
-                wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
-                h = ti.cast(0.0, self.real)
-                if ti.static(self.effects.friction):
-                    h = self.hist[p]
-                fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, meff, kn, kt,
-                                             cdamp, mu, h, hdt, self.effects.friction)
-                if ti.static(self.effects.friction):
-                    self.hist[p] = hnew
-                self.f[i] += fi
-                self.f[j] -= fi
-                self.tq[i] += self.rad[i] * ft
-                self.tq[j] += self.rad[j] * ft
-                if ti.static(self.effects.n_walls > 0):
-                    gd = cdamp * ti.sqrt(meff * kn)
-                    if self.kind[j] > 0:
-                        self._on_wall(j, -fi, self.rad[j] * ft, n, gd)
-                    if self.kind[i] > 0:
-                        self._on_wall(i, fi, self.rad[i] * ft, n, gd)
-            else:
-                if ti.static(self.effects.friction):
-                    self.hist[p] = 0.0
+            r = ti.sqrt(r2)
+            n = d / r
+            overlap = rsum - r
+            if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
+                self._fail(ERR_OVERLAP, i, step)
+            gn = self.gn[p]
+            vrel = self.vp[i] - self.vp[j]
+            # half-step velocities for the tangential increment (see contacts.py)
+            vrel_t = self.v[i] - self.v[j]
+            wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
+            h = ti.cast(0.0, self.real)
+            if ti.static(self.effects.friction):
+                h = self.hist[p]
+            fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu, h,
+                                         hdt, self.effects.friction)
+            if ti.static(self.effects.friction):
+                self.hist[p] = hnew
+            self.f[i] += fi
+            self.f[j] -= fi
+            self.tq[i] += self.rad[i] * ft
+            self.tq[j] += self.rad[j] * ft
+            if ti.static(self.effects.n_walls > 0):
+                # (j > i and wall grains come last: of a listed pair only j can be a wall's)
+                if self.kind[j] > 0:
+                    self._on_wall(j, -fi, self.rad[j] * ft, n, gn)
         if ti.static(self.effects.n_walls > 0):
             # (fix: step -1 is set_state's force evaluation, not a step: it used to add one
             # term more to the sums than wall_sums()["steps"] counts)
@@ -819,6 +847,12 @@ class Engine:
             self._forces(kn, kt, cdamp, mu, 0.0, -1)
 
     @ti.kernel
+    def _set_pair_damping(self, kn: ti.f64, cdamp: ti.f64):
+        for p in range(self.np[None]):
+            self.gn[p] = pair_damping(1.0 / (self.inv_m[self.pi[p]] + self.inv_m[self.pj[p]]),
+                                      kn, cdamp)
+
+    @ti.kernel
     def _count_contacts(self) -> ti.i32:
         c = 0
         for p in range(self.np[None]):
@@ -831,7 +865,7 @@ class Engine:
         return c
 
     @ti.kernel
-    def _build(self, step: ti.i64):
+    def _build(self, step: ti.i64, kn: ti.f64, cdamp: ti.f64):
         for _ in range(1):
             n_old = self.np[None]
             for p in range(n_old):
@@ -933,6 +967,9 @@ class Engine:
                                             if npairs < self.cap:
                                                 self.pi[npairs] = i
                                                 self.pj[npairs] = j
+                                                self.gn[npairs] = pair_damping(
+                                                    1.0 / (self.inv_m[i] + self.inv_m[j]), kn,
+                                                    cdamp)
                                                 if ti.static(self.effects.friction):
                                                     h = ti.cast(0.0, self.real)
                                                     if i < self.N:
