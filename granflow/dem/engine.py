@@ -165,9 +165,10 @@ class Engine:
         self.pending = ti.field(ti.i32, ())   # a step drifted, waiting for a rebuild
         # contacts
         self.np = ti.field(ti.i32, ())
-        self.pi = ti.field(ti.i32, self.cap)
-        self.pj = ti.field(ti.i32, self.cap)
-        self.opi = ti.field(ti.i32, self.cap)
+        # (one slot more than the capacity: the build writes every candidate pair and counts
+        # only those within the cut-off, so a pair past the capacity needs somewhere to go)
+        self.pi = ti.field(ti.i32, self.cap + 1)
+        self.pj = ti.field(ti.i32, self.cap + 1)
         self.opj = ti.field(ti.i32, self.cap)
         self.row = ti.field(ti.i32, N + 1)
         self.orow = ti.field(ti.i32, N + 1)
@@ -476,8 +477,8 @@ class Engine:
         n = pairs.shape[0]
         if n > self.cap:
             raise ValueError("checkpoint has more pairs than this engine's capacity")
-        pi = np.zeros(self.cap, np.int32)
-        pj = np.zeros(self.cap, np.int32)
+        pi = np.zeros(self.cap + 1, np.int32)
+        pj = np.zeros(self.cap + 1, np.int32)
         pi[:n], pj[:n] = pairs[:, 0], pairs[:, 1]
         self.pi.from_numpy(pi)
         self.pj.from_numpy(pj)
@@ -583,14 +584,17 @@ class Engine:
 
     @ti.func
     def _wrap_pos(self, p):
-        if ti.static(self.effects.periodic[0]):
-            L = self.box[None][0]
-            lo = self.lo[None][0]
-            p[0] = lo + (p[0] - lo) - L * ti.floor((p[0] - lo) / L)
-        if ti.static(self.effects.periodic[1]):
-            L = self.box[None][1]
-            lo = self.lo[None][1]
-            p[1] = lo + (p[1] - lo) - L * ti.floor((p[1] - lo) / L)
+        # (the division only for a grain outside the box, i.e. one that just crossed a
+        # periodic side: it costs more than the rest of a grain's drift)
+        for a in ti.static(range(2)):
+            if ti.static(self.effects.periodic[a]):
+                L = self.box[None][a]
+                lo = self.lo[None][a]
+                q = p[a] - lo
+                k = 0.0 * q
+                if q < 0.0 or q >= L:
+                    k = ti.floor(q / L)
+                p[a] = lo + q - L * k
         return p
 
     @ti.func
@@ -846,6 +850,19 @@ class Engine:
         for _ in range(1):
             self._forces(kn, kt, cdamp, mu, 0.0, -1)
 
+    @ti.func
+    def _list_pair(self, p, kn, cdamp):
+        """Pair p of the new list: its dashpot, and its history from the old list."""
+        i = self.pi[p]
+        j = self.pj[p]
+        self.gn[p] = pair_damping(1.0 / (self.inv_m[i] + self.inv_m[j]), kn, cdamp)
+        if ti.static(self.effects.friction):
+            h = ti.cast(0.0, self.real)
+            for q in range(self.orow[i], self.orow[i + 1]):
+                if self.opj[q] == j:
+                    h = self.ohist[q]
+            self.hist[p] = h
+
     @ti.kernel
     def _set_pair_damping(self, kn: ti.f64, cdamp: ti.f64):
         for p in range(self.np[None]):
@@ -869,7 +886,6 @@ class Engine:
         for _ in range(1):
             n_old = self.np[None]
             for p in range(n_old):
-                self.opi[p] = self.pi[p]
                 self.opj[p] = self.pj[p]
                 if ti.static(self.effects.friction):
                     self.ohist[p] = self.hist[p]
@@ -939,51 +955,53 @@ class Engine:
                     c = self.grain_cell[i]
                     cx = c % nc[0]
                     cy = c // nc[0]
-                    for dy in ti.static(range(-1, 2)):
-                        for dx in ti.static(range(-1, 2)):
-                            ux = cx + dx
+                    # Wall grains come last and wall-wall pairs are not listed, so a wall
+                    # grain's row (partners j > i) is empty.  The three cells of a cell row
+                    # are contiguous in cell_grains (cells are numbered row by row), so they
+                    # are scanned as one range -- the same grains in the same order as cell
+                    # by cell -- except across a periodic x edge, where they are not.
+                    if i < self.n_free[None]:
+                        for dy in range(-1, 2):
                             uy = cy + dy
                             valid = 1
-                            if ti.static(self.effects.periodic[0]):
-                                ux = (ux + nc[0]) % nc[0]
-                            else:
-                                if ux < 0 or ux >= nc[0]:
-                                    valid = 0
                             if ti.static(self.effects.periodic[1]):
                                 uy = (uy + nc[1]) % nc[1]
                             else:
                                 if uy < 0 or uy >= nc[1]:
                                     valid = 0
+                            nseg = 1
+                            if ti.static(self.effects.periodic[0]):
+                                if cx == 0 or cx == nc[0] - 1:
+                                    nseg = 3
                             if valid == 1:
-                                u = uy * nc[0] + ux
-                                for k in range(self.cell_start[u], self.cell_start[u + 1]):
-                                    j = self.cell_grains[k]
-                                    if j > i and not (self.kind[i] > 0 and self.kind[j] > 0):
+                                for sg in range(nseg):
+                                    ua = ti.max(cx - 1, 0)
+                                    ub = ti.min(cx + 1, nc[0] - 1)
+                                    if nseg == 3:
+                                        ua = (cx + sg - 1 + nc[0]) % nc[0]
+                                        ub = ua
+                                    k0 = self.cell_start[uy * nc[0] + ua]
+                                    k1 = self.cell_start[uy * nc[0] + ub + 1]
+                                    # (no branch per candidate: about half have j < i,
+                                    # and which half is close to random)
+                                    for k in range(k0, k1):
+                                        j = self.cell_grains[k]
                                         d = self._min_image(self.x[j] - self.x[i])
                                         rc = self.rad[i] + self.rad[j] + skin
-                                        if d.dot(d) < rc * rc:
-                                            if npairs == self.cap:
-                                                ovf = ti.min(ovf, i)  # fix: name the grain
-                                            if npairs < self.cap:
-                                                self.pi[npairs] = i
-                                                self.pj[npairs] = j
-                                                self.gn[npairs] = pair_damping(
-                                                    1.0 / (self.inv_m[i] + self.inv_m[j]), kn,
-                                                    cdamp)
-                                                if ti.static(self.effects.friction):
-                                                    h = ti.cast(0.0, self.real)
-                                                    if i < self.N:
-                                                        for q in range(self.orow[i],
-                                                                       self.orow[i + 1]):
-                                                            if self.opj[q] == j:
-                                                                h = self.ohist[q]
-                                                    self.hist[npairs] = h
-                                            npairs += 1
+                                        near = ti.cast(j > i and d.dot(d) < rc * rc, ti.i32)
+                                        slot = ti.min(npairs, self.cap)
+                                        self.pi[slot] = i
+                                        self.pj[slot] = j
+                                        npairs += near
+                    if npairs > self.cap:
+                        ovf = ti.min(ovf, i)  # fix: name the grain
                 self.row[self.N] = ti.min(npairs, self.cap)
                 if npairs > self.cap:
                     self._fail(ERR_OVERFLOW, ovf, step)
                     npairs = self.cap
                 self.np[None] = npairs
+                for p in range(npairs):
+                    self._list_pair(p, kn, cdamp)
                 for i in range(self.N):
                     self.dsp[i] = ti.Vector([0.0, 0.0], dt=self.real)
             self.maxd2[None] = 0.0
