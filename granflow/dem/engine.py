@@ -14,6 +14,10 @@ Design (see shared/notes/prior-art.md for the measurements behind it):
   Sweeps use the cores by running one engine per sweep point.
 * Half neighbour list (j > i), built by a counting sort into cells; the tangential history
   is carried across rebuilds by looking the partner up in the old row.
+* The serial step is written for a CPU core's branch predictor: forces in two passes (a
+  branch-free pass that finds the listed pairs in contact, then their forces in list order),
+  per-pair constants (the dashpot) stored at the build, selects instead of branches where
+  the outcome is close to random (docs/performance.md, "Where the time went").
 * Effects (friction, gravity, periodic axes, each wall's motion and servo) are compile-time
   constants: an absent effect is not in the kernel, and a frictionless scene allocates no
   history.
