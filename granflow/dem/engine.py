@@ -14,6 +14,10 @@ Design (see shared/notes/prior-art.md for the measurements behind it):
   Sweeps use the cores by running one engine per sweep point.
 * Half neighbour list (j > i), built by a counting sort into cells; the tangential history
   is carried across rebuilds by looking the partner up in the old row.
+* The serial step is written for a CPU core's branch predictor: forces in two passes (a
+  branch-free pass that finds the listed pairs in contact, then their forces in list order),
+  per-pair constants (the dashpot) stored at the build, selects instead of branches where
+  the outcome is close to random (docs/performance.md, "Where the time went").
 * Effects (friction, gravity, periodic axes, each wall's motion and servo) are compile-time
   constants: an absent effect is not in the kernel, and a frictionless scene allocates no
   history.
@@ -35,7 +39,7 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem import backend, limits
-from granflow.dem.contacts import damping_ratio, hooke_history
+from granflow.dem.contacts import damping_ratio, hooke_history, pair_damping
 from granflow.dem.effects import Effects, WallMode
 from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grain
 
@@ -52,6 +56,11 @@ ERR_TEXT = {
 
 #: compiled engines by shape, for :meth:`Engine.acquire`
 _POOL: dict = {}
+
+
+def _inverse(length: float) -> float:
+    """1 / length of a box side (0 for an empty side, which no periodic axis has)."""
+    return 1.0 / length if length else 0.0
 
 
 class EngineError(RuntimeError):
@@ -148,6 +157,7 @@ class Engine:
         self.gravity = ti.Vector.field(2, R, ())
         self.dt = ti.field(R, ())
         self.box = ti.Vector.field(2, R, ())
+        self.ibox = ti.Vector.field(2, R, ())   # 1 / box: the minimum image multiplies
         self.lo = ti.Vector.field(2, R, ())
         self.hi = ti.Vector.field(2, R, ())
         self.err = ti.field(ti.i32, ())
@@ -159,12 +169,17 @@ class Engine:
         self.pending = ti.field(ti.i32, ())   # a step drifted, waiting for a rebuild
         # contacts
         self.np = ti.field(ti.i32, ())
-        self.pi = ti.field(ti.i32, self.cap)
-        self.pj = ti.field(ti.i32, self.cap)
-        self.opi = ti.field(ti.i32, self.cap)
+        # (one slot more than the capacity: the build writes every candidate pair and counts
+        # only those within the cut-off, so a pair past the capacity needs somewhere to go)
+        self.pi = ti.field(ti.i32, self.cap + 1)
+        self.pj = ti.field(ti.i32, self.cap + 1)
         self.opj = ti.field(ti.i32, self.cap)
         self.row = ti.field(ti.i32, N + 1)
         self.orow = ti.field(ti.i32, N + 1)
+        # the listed pairs in contact this step (their index and separation), see _forces
+        self.cl = ti.field(ti.i32, self.cap)
+        self.cd = ti.Vector.field(2, R, self.cap)
+        self.gn = ti.field(ti.f64, self.cap)     # each listed pair's dashpot g_n, set at build
         if effects.friction:
             self.hist = ti.field(R, self.cap)
             self.ohist = ti.field(R, self.cap)
@@ -187,6 +202,7 @@ class Engine:
         self._mu = material.mu_surf
         self.dt[None] = self.dt_value
         self.box[None] = [xhi - xlo, yhi - ylo]
+        self.ibox[None] = [_inverse(xhi - xlo), _inverse(yhi - ylo)]
         self.lo[None] = [xlo, ylo]
         self.hi[None] = [xhi, yhi]
         for w, wall in enumerate(effects.walls):
@@ -251,6 +267,7 @@ class Engine:
         self.set_dt(dt)
         self.bounds = b
         self.box[None] = [b[0][1] - b[0][0], b[1][1] - b[1][0]]
+        self.ibox[None] = [_inverse(b[0][1] - b[0][0]), _inverse(b[1][1] - b[1][0])]
         self.lo[None] = [b[0][0], b[1][0]]
         self.hi[None] = [b[0][1], b[1][1]]
         self.step = 0
@@ -407,7 +424,7 @@ class Engine:
         self._check()
 
     def _rebuild(self):
-        self._build(self.step)
+        self._build(self.step, self._kn, self._cdamp)
         self.n_rebuilds += 1
 
     def _check(self):
@@ -464,12 +481,13 @@ class Engine:
         n = pairs.shape[0]
         if n > self.cap:
             raise ValueError("checkpoint has more pairs than this engine's capacity")
-        pi = np.zeros(self.cap, np.int32)
-        pj = np.zeros(self.cap, np.int32)
+        pi = np.zeros(self.cap + 1, np.int32)
+        pj = np.zeros(self.cap + 1, np.int32)
         pi[:n], pj[:n] = pairs[:, 0], pairs[:, 1]
         self.pi.from_numpy(pi)
         self.pj.from_numpy(pj)
         self.np[None] = n
+        self._set_pair_damping(self._kn, self._cdamp)
         self.pending[None] = 0
         self.row.from_numpy(np.asarray(st["row"], dtype=np.int32))
         if self.hist is not None:
@@ -558,24 +576,29 @@ class Engine:
     # ------------------------------------------------------------------ kernels
     @ti.func
     def _min_image(self, d):
+        # (times 1/L, not / L: a division costs as much as the rest of a pair's distance;
+        # the rounded quotient differs only where d is within round-off of L/2)
         if ti.static(self.effects.periodic[0]):
             L = self.box[None][0]
-            d[0] -= L * ti.round(d[0] / L)
+            d[0] -= L * ti.round(d[0] * self.ibox[None][0])
         if ti.static(self.effects.periodic[1]):
             L = self.box[None][1]
-            d[1] -= L * ti.round(d[1] / L)
+            d[1] -= L * ti.round(d[1] * self.ibox[None][1])
         return d
 
     @ti.func
     def _wrap_pos(self, p):
-        if ti.static(self.effects.periodic[0]):
-            L = self.box[None][0]
-            lo = self.lo[None][0]
-            p[0] = lo + (p[0] - lo) - L * ti.floor((p[0] - lo) / L)
-        if ti.static(self.effects.periodic[1]):
-            L = self.box[None][1]
-            lo = self.lo[None][1]
-            p[1] = lo + (p[1] - lo) - L * ti.floor((p[1] - lo) / L)
+        # (the division only for a grain outside the box, i.e. one that just crossed a
+        # periodic side: it costs more than the rest of a grain's drift)
+        for a in ti.static(range(2)):
+            if ti.static(self.effects.periodic[a]):
+                L = self.box[None][a]
+                lo = self.lo[None][a]
+                q = p[a] - lo
+                k = 0.0 * q
+                if q < 0.0 or q >= L:
+                    k = ti.floor(q / L)
+                p[a] = lo + q - L * k
         return p
 
     @ti.func
@@ -694,44 +717,57 @@ class Engine:
                 self.w_torque[w] = 0.0
                 self.w_fn[w] = 0.0
                 self.w_G[w] = 0.0
+        # Two passes over the pairs: the first, without branches, finds the pairs in contact
+        # (a listed pair is in contact or not about as often as not, and the mispredicted
+        # branch on it cost more than its force), the second computes their forces in list
+        # order, so the sums are bitwise those of a single loop.
+        nc = 0
         ti.loop_config(serialize=True)
         for p in range(self.np[None]):
             i = self.pi[p]
             j = self.pj[p]
             d = self._min_image(self.x[j] - self.x[i])
             rsum = self.rad[i] + self.rad[j]
+            touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
+            self.cl[nc] = p
+            self.cd[nc] = d
+            if ti.static(self.effects.friction):
+                # a pair that separated forgets its history
+                self.hist[p] = ti.select(touch != 0, self.hist[p], 0.0)
+            nc += touch
+        ti.loop_config(serialize=True)
+        for k in range(nc):
+            p = self.cl[k]
+            i = self.pi[p]
+            j = self.pj[p]
+            d = self.cd[k]
+            rsum = self.rad[i] + self.rad[j]
             r2 = d.dot(d)
-            if r2 < rsum * rsum:
-                r = ti.sqrt(r2)
-                n = d / r
-                overlap = rsum - r
-                if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
-                    self._fail(ERR_OVERLAP, i, step)
-                meff = 1.0 / (self.inv_m[i] + self.inv_m[j])
-                vrel = self.vp[i] - self.vp[j]
-                # half-step velocities for the tangential increment (see contacts.py)
-                vrel_t = self.v[i] - self.v[j]
-                wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
-                h = ti.cast(0.0, self.real)
-                if ti.static(self.effects.friction):
-                    h = self.hist[p]
-                fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, meff, kn, kt,
-                                             cdamp, mu, h, hdt, self.effects.friction)
-                if ti.static(self.effects.friction):
-                    self.hist[p] = hnew
-                self.f[i] += fi
-                self.f[j] -= fi
-                self.tq[i] += self.rad[i] * ft
-                self.tq[j] += self.rad[j] * ft
-                if ti.static(self.effects.n_walls > 0):
-                    gd = cdamp * ti.sqrt(meff * kn)
-                    if self.kind[j] > 0:
-                        self._on_wall(j, -fi, self.rad[j] * ft, n, gd)
-                    if self.kind[i] > 0:
-                        self._on_wall(i, fi, self.rad[i] * ft, n, gd)
-            else:
-                if ti.static(self.effects.friction):
-                    self.hist[p] = 0.0
+            r = ti.sqrt(r2)
+            n = d / r
+            overlap = rsum - r
+            if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
+                self._fail(ERR_OVERLAP, i, step)
+            gn = self.gn[p]
+            vrel = self.vp[i] - self.vp[j]
+            # half-step velocities for the tangential increment (see contacts.py)
+            vrel_t = self.v[i] - self.v[j]
+            wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
+            h = ti.cast(0.0, self.real)
+            if ti.static(self.effects.friction):
+                h = self.hist[p]
+            fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu, h,
+                                         hdt, self.effects.friction)
+            if ti.static(self.effects.friction):
+                self.hist[p] = hnew
+            self.f[i] += fi
+            self.f[j] -= fi
+            self.tq[i] += self.rad[i] * ft
+            self.tq[j] += self.rad[j] * ft
+            if ti.static(self.effects.n_walls > 0):
+                # (j > i and wall grains come last: of a listed pair only j can be a wall's)
+                if self.kind[j] > 0:
+                    self._on_wall(j, -fi, self.rad[j] * ft, n, gn)
         if ti.static(self.effects.n_walls > 0):
             # (fix: step -1 is set_state's force evaluation, not a step: it used to add one
             # term more to the sums than wall_sums()["steps"] counts)
@@ -818,6 +854,25 @@ class Engine:
         for _ in range(1):
             self._forces(kn, kt, cdamp, mu, 0.0, -1)
 
+    @ti.func
+    def _list_pair(self, p, kn, cdamp):
+        """Pair p of the new list: its dashpot, and its history from the old list."""
+        i = self.pi[p]
+        j = self.pj[p]
+        self.gn[p] = pair_damping(1.0 / (self.inv_m[i] + self.inv_m[j]), kn, cdamp)
+        if ti.static(self.effects.friction):
+            h = ti.cast(0.0, self.real)
+            for q in range(self.orow[i], self.orow[i + 1]):
+                if self.opj[q] == j:
+                    h = self.ohist[q]
+            self.hist[p] = h
+
+    @ti.kernel
+    def _set_pair_damping(self, kn: ti.f64, cdamp: ti.f64):
+        for p in range(self.np[None]):
+            self.gn[p] = pair_damping(1.0 / (self.inv_m[self.pi[p]] + self.inv_m[self.pj[p]]),
+                                      kn, cdamp)
+
     @ti.kernel
     def _count_contacts(self) -> ti.i32:
         c = 0
@@ -831,11 +886,10 @@ class Engine:
         return c
 
     @ti.kernel
-    def _build(self, step: ti.i64):
+    def _build(self, step: ti.i64, kn: ti.f64, cdamp: ti.f64):
         for _ in range(1):
             n_old = self.np[None]
             for p in range(n_old):
-                self.opi[p] = self.pi[p]
                 self.opj[p] = self.pj[p]
                 if ti.static(self.effects.friction):
                     self.ohist[p] = self.hist[p]
@@ -905,48 +959,53 @@ class Engine:
                     c = self.grain_cell[i]
                     cx = c % nc[0]
                     cy = c // nc[0]
-                    for dy in ti.static(range(-1, 2)):
-                        for dx in ti.static(range(-1, 2)):
-                            ux = cx + dx
+                    # Wall grains come last and wall-wall pairs are not listed, so a wall
+                    # grain's row (partners j > i) is empty.  The three cells of a cell row
+                    # are contiguous in cell_grains (cells are numbered row by row), so they
+                    # are scanned as one range -- the same grains in the same order as cell
+                    # by cell -- except across a periodic x edge, where they are not.
+                    if i < self.n_free[None]:
+                        for dy in range(-1, 2):
                             uy = cy + dy
                             valid = 1
-                            if ti.static(self.effects.periodic[0]):
-                                ux = (ux + nc[0]) % nc[0]
-                            else:
-                                if ux < 0 or ux >= nc[0]:
-                                    valid = 0
                             if ti.static(self.effects.periodic[1]):
                                 uy = (uy + nc[1]) % nc[1]
                             else:
                                 if uy < 0 or uy >= nc[1]:
                                     valid = 0
+                            nseg = 1
+                            if ti.static(self.effects.periodic[0]):
+                                if cx == 0 or cx == nc[0] - 1:
+                                    nseg = 3
                             if valid == 1:
-                                u = uy * nc[0] + ux
-                                for k in range(self.cell_start[u], self.cell_start[u + 1]):
-                                    j = self.cell_grains[k]
-                                    if j > i and not (self.kind[i] > 0 and self.kind[j] > 0):
+                                for sg in range(nseg):
+                                    ua = ti.max(cx - 1, 0)
+                                    ub = ti.min(cx + 1, nc[0] - 1)
+                                    if nseg == 3:
+                                        ua = (cx + sg - 1 + nc[0]) % nc[0]
+                                        ub = ua
+                                    k0 = self.cell_start[uy * nc[0] + ua]
+                                    k1 = self.cell_start[uy * nc[0] + ub + 1]
+                                    # (no branch per candidate: about half have j < i,
+                                    # and which half is close to random)
+                                    for k in range(k0, k1):
+                                        j = self.cell_grains[k]
                                         d = self._min_image(self.x[j] - self.x[i])
                                         rc = self.rad[i] + self.rad[j] + skin
-                                        if d.dot(d) < rc * rc:
-                                            if npairs == self.cap:
-                                                ovf = ti.min(ovf, i)  # fix: name the grain
-                                            if npairs < self.cap:
-                                                self.pi[npairs] = i
-                                                self.pj[npairs] = j
-                                                if ti.static(self.effects.friction):
-                                                    h = ti.cast(0.0, self.real)
-                                                    if i < self.N:
-                                                        for q in range(self.orow[i],
-                                                                       self.orow[i + 1]):
-                                                            if self.opj[q] == j:
-                                                                h = self.ohist[q]
-                                                    self.hist[npairs] = h
-                                            npairs += 1
+                                        near = ti.cast(j > i and d.dot(d) < rc * rc, ti.i32)
+                                        slot = ti.min(npairs, self.cap)
+                                        self.pi[slot] = i
+                                        self.pj[slot] = j
+                                        npairs += near
+                    if npairs > self.cap:
+                        ovf = ti.min(ovf, i)  # fix: name the grain
                 self.row[self.N] = ti.min(npairs, self.cap)
                 if npairs > self.cap:
                     self._fail(ERR_OVERFLOW, ovf, step)
                     npairs = self.cap
                 self.np[None] = npairs
+                for p in range(npairs):
+                    self._list_pair(p, kn, cdamp)
                 for i in range(self.N):
                     self.dsp[i] = ti.Vector([0.0, 0.0], dt=self.real)
             self.maxd2[None] = 0.0
