@@ -20,10 +20,11 @@ import numpy as np
 
 from granflow import units
 from granflow.scenes.annulus import AnnularPacking, annular_engine, annular_packing
+from granflow.scenes.prepared import SceneGrains
 
 
 @dataclass
-class AnnularScene:
+class AnnularScene(SceneGrains):
     config: str
     size: float                        # R/d
     packing: AnnularPacking
@@ -46,14 +47,6 @@ class AnnularScene:
     @property
     def R_o(self) -> float:
         return float(self.packing.R_o)
-
-    @property
-    def n_free(self) -> int:
-        return self.packing.n_free
-
-    @property
-    def phi(self) -> float:
-        return float(self.packing.phi)
 
     def drive(self, value: float) -> dict:
         return {"v_wall": value * self.R * math.sqrt(self.p_wall / units.GRAIN_MASS),

@@ -80,12 +80,12 @@ import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from granflow import units
 from granflow.scenes.packing import cache_dir
+from granflow.scenes.prepared import PreparedGrains
 
 #: bump when the preparation changes, so that cached packings are not reused
 ANNULUS_VERSION = 2   # 2: prepared under the semi-implicit servo
@@ -169,7 +169,7 @@ class AnnularParams:
 
 
 @dataclass
-class AnnularPacking:
+class AnnularPacking(PreparedGrains):
     """A prepared annular packing, arrays in the engine's order: free grains (kind 0), the
     inner ring (kind 1), the outer ring (kind 2); centre of the cell at the origin."""
 
@@ -183,13 +183,9 @@ class AnnularPacking:
     params: AnnularParams
     info: dict = field(default_factory=dict)
 
-    @property
-    def n_free(self) -> int:
-        return int(np.sum(self.kind == 0))
-
-    @property
-    def n_total(self) -> int:
-        return int(self.kind.size)
+    SCALARS = ("R", "R_o")
+    PARAMS = AnnularParams
+    VERSION = ANNULUS_VERSION
 
     @property
     def wall_radius(self) -> float:
@@ -212,13 +208,6 @@ class AnnularPacking:
     def effects(self, friction: bool = True):
         return annular_effects(friction)
 
-    def material(self, mu_surf: float | None = None):
-        from granflow.dem import Material
-
-        p = self.params
-        return Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e,
-                        mu_surf=p.mu_surf if mu_surf is None else mu_surf)
-
     def bounds(self, margin: float | None = None):
         """Square box about the origin around the outer ring, ``margin`` (default
         max(4, 0.1 R_o)) beyond its grains so that the ring can dilate."""
@@ -226,26 +215,6 @@ class AnnularPacking:
             margin = max(4.0, 0.1 * self.R_o)
         h = self.R_o + 2.0 * self.wall_radius + float(margin)
         return ((-h, h), (-h, h))
-
-    # ----------------------------------------------------------------- persistence
-    def save(self, path) -> None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, x=self.x, radius=self.radius, kind=self.kind, v=self.v,
-                     omega=self.omega, R=self.R, R_o=self.R_o,
-                     params=json.dumps(asdict(self.params)), info=json.dumps(self.info),
-                     version=ANNULUS_VERSION)
-        os.replace(tmp, path)  # atomic: a concurrent reader never sees half a file
-
-    @classmethod
-    def load(cls, path) -> "AnnularPacking":
-        with np.load(path) as z:
-            params = AnnularParams(**json.loads(str(z["params"])))
-            return cls(x=z["x"], radius=z["radius"], kind=z["kind"], v=z["v"],
-                       omega=z["omega"], R=float(z["R"]), R_o=float(z["R_o"]),
-                       params=params, info=json.loads(str(z["info"])))
 
 
 # --------------------------------------------------------------------- small helpers

@@ -41,6 +41,7 @@ import numpy as np
 
 from granflow import units
 from granflow.scenes.packing import Packing, planar_packing
+from granflow.scenes.prepared import SceneGrains
 
 #: flowing grains per unit area of the paper's 60 d x 60 d planar cell (section 2.2)
 PAPER_DENSITY = 3806.0 / 3600.0
@@ -57,7 +58,7 @@ def channel_grains(L: float, H: float) -> int:
 
 
 @dataclass
-class ChannelScene:
+class ChannelScene(SceneGrains):
     """One size of a channel configuration: its packing, material and drive conversions."""
 
     config: str
@@ -84,19 +85,6 @@ class ChannelScene:
     def H(self) -> float:
         """Current-packing gap between the walls' centre lines."""
         return float(self.packing.H)
-
-    @property
-    def n_free(self) -> int:
-        return self.packing.n_free
-
-    @property
-    def free_mass(self) -> float:
-        r = self.packing.radius[self.packing.kind == 0]
-        return float(np.sum(np.pi * r * r))
-
-    @property
-    def phi(self) -> float:
-        return float(self.packing.phi)
 
     @property
     def gravity(self) -> bool:

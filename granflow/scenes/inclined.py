@@ -48,6 +48,7 @@ import numpy as np
 from granflow import units
 from granflow.scenes.channel import channel_grains
 from granflow.scenes.packing import Packing, bulk_packing_fraction, cache_dir, planar_packing
+from granflow.scenes.prepared import SceneGrains
 
 #: bump when the layer preparation changes, so that cached layers are not reused
 LAYER_VERSION = 1
@@ -104,7 +105,7 @@ def bagnold_velocity(y, surface: float, tan_theta: float, G_n: float, phi: float
 
 
 @dataclass
-class InclinedScene:
+class InclinedScene(SceneGrains):
     """One thickness of the inclined plane: its settled layer, material and tilt conversions."""
 
     size: float                       # nominal H/d (the spec's geometry.sizes entry)
@@ -132,24 +133,10 @@ class InclinedScene:
         return self.surface - 0.5
 
     @property
-    def n_free(self) -> int:
-        return self.packing.n_free
-
-    @property
-    def free_mass(self) -> float:
-        r = self.packing.radius[self.packing.kind == 0]
-        return float(np.sum(np.pi * r * r))
-
-    @property
     def top(self) -> float:
         """Height of the highest grain top of the settled layer."""
         free = self.packing.kind == 0
         return float(np.max(self.packing.x[free, 1] + self.packing.radius[free]))
-
-    @property
-    def phi(self) -> float:
-        """Bulk packing fraction of the settled layer (3 d clear of the base and the surface)."""
-        return float(self.packing.phi)
 
     @property
     def G_n(self) -> float:

@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from granflow import units
+from granflow.scenes.prepared import PreparedGrains
 
 #: bump when the preparation changes, so that cached packings are not reused
 PACKING_VERSION = 3   # 2: polydisperse wall rows; 3: prepared under the semi-implicit servo
@@ -104,7 +105,7 @@ class PackingParams:
 
 
 @dataclass
-class Packing:
+class Packing(PreparedGrains):
     """A prepared packing: arrays in the engine's order (free grains, bottom wall, top wall)."""
 
     x: np.ndarray          # (n, 2) positions, x wrapped into [0, L)
@@ -117,13 +118,9 @@ class Packing:
     params: PackingParams
     info: dict = field(default_factory=dict)
 
-    @property
-    def n_free(self) -> int:
-        return int(np.sum(self.kind == 0))
-
-    @property
-    def n_total(self) -> int:
-        return int(self.kind.size)
+    SCALARS = ("L", "y_top")
+    PARAMS = PackingParams
+    VERSION = PACKING_VERSION
 
     @property
     def H(self) -> float:
@@ -154,13 +151,6 @@ class Packing:
 
         return Effects(friction=friction, gravity=gravity, periodic=(True, False),
                        walls=self.walls())
-
-    def material(self, mu_surf: float | None = None):
-        from granflow.dem import Material
-
-        p = self.params
-        return Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e,
-                        mu_surf=p.mu_surf if mu_surf is None else mu_surf)
 
     def shear_velocity(self, inertial: float) -> float:
         """v_wall giving a nominal inertial number I = (v_wall / H) sqrt(m / P_wall)."""
@@ -220,26 +210,6 @@ class Packing:
         out = {k: np.concatenate(v) for k, v in parts.items()}
         return Packing(L=self.L * copies, y_top=self.y_top, params=self.params,
                        info={**self.info, "tiled_x": copies}, **out)
-
-    # ----------------------------------------------------------------- persistence
-    def save(self, path) -> None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-        with open(tmp, "wb") as fh:
-            np.savez(fh, x=self.x, radius=self.radius, kind=self.kind, v=self.v,
-                     omega=self.omega, L=self.L, y_top=self.y_top,
-                     params=json.dumps(asdict(self.params)), info=json.dumps(self.info),
-                     version=PACKING_VERSION)
-        os.replace(tmp, path)
-
-    @classmethod
-    def load(cls, path) -> "Packing":
-        with np.load(path) as z:
-            params = PackingParams(**json.loads(str(z["params"])))
-            return cls(x=z["x"], radius=z["radius"], kind=z["kind"], v=z["v"],
-                       omega=z["omega"], L=float(z["L"]), y_top=float(z["y_top"]),
-                       params=params, info=json.loads(str(z["info"])))
 
 
 def cache_dir() -> Path:
