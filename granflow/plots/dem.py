@@ -108,7 +108,9 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
     ax.set_ylabel(r"$v/v_{\max}$" if config in ("chute", "inclined") else r"$v/v_{\rm wall}$")
     ins.set_ylabel(r"$\mu/\mu_{\rm wall}$", fontsize=7)
     ins.tick_params(labelsize=7)
-    ax.set_title(f"{config}: steady profiles, DEM (symbols), NGF (lines)", fontsize=9)
+    lines = "NGF (lines)" if any(pr.get("ngf_x") is not None for pr in profiles) else \
+        "no NGF solution for this cell"
+    ax.set_title(f"{config}: steady profiles, DEM (symbols), {lines}", fontsize=9)
     ax.legend(fontsize=8, loc="lower left")
     _save(fig, path)
 

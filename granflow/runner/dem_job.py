@@ -217,7 +217,30 @@ def report(spec, dem: dict, seconds: float) -> str:
         lines += ["", "![ramps](stress_ramps.png)", ""]
     if cfg == "inclined":
         lines += _inclined_report(spec, dem)
+    if dem.get("fields", {}).get("points"):
+        lines += _fields_report(dem)
     return "\n".join(lines) + "\n"
+
+
+def _fields_report(dem: dict) -> list[str]:
+    """Per point: coordination, sliding fraction, delta_v and local I, mu (docs/fields.md)."""
+    def f(x, spec=".3g"):
+        return "n/a" if x is None or (isinstance(x, float) and not np.isfinite(x)) \
+            else format(x, spec)
+
+    lines = ["Fields of the NGF model (docs/fields.md): coordination Z (contacts per free "
+             "grain, rattlers counted), fraction of contacts at the Coulomb limit, velocity "
+             "fluctuation delta_v (sqrt(P/rho_s)), local I and mu of the central bins.", "",
+             "| point | Z | sliding | delta_v | I_local | mu_local |", "|---|---|---|---|---|---|"]
+    for p in sorted(dem["points"], key=lambda p: (p["size"], p["value"])):
+        lines.append(f"| {p.get('id', '')} | {f(p.get('coordination'))} | "
+                     f"{f(p.get('sliding_fraction'))} | {f(p.get('delta_v'))} | "
+                     f"{f(p.get('I_local'))} | {f(p.get('mu_local'))} |")
+    F = dem["fields"].get("F_phi") or {}
+    if F.get("F0") is not None and np.isfinite(F.get("F0", np.nan)):
+        lines += ["", f"Kinematic fluidity ratio F(phi) = g d / delta_v ~ {F['F0']:.3g} "
+                  f"{F['F1']:+.3g} phi (rms scatter {F.get('rel_rms', np.nan):.0%})."]
+    return lines + ["", "![g](fields_g.png) ![F](fields_F_phi.png) ![mu(I)](fields_mu_I.png)", ""]
 
 
 def _bracket(b) -> str:
