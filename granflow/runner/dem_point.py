@@ -35,8 +35,8 @@ STARTUP_GP_FACTOR = 0.1
 SERIES = ("t", "step", "mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap")
 
 #: engine cost used for the up-front estimate (float64, 1 thread, this machine's bench:
-#: 41-65 ns per grain-step, docs/performance.md)
-SECONDS_PER_GRAIN_STEP = 55e-9
+#: 29-36 ns per grain-step, docs/performance.md)
+SECONDS_PER_GRAIN_STEP = 33e-9
 
 
 def plan_steps(scene, value: float, run) -> dict:
