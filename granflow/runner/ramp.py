@@ -218,7 +218,7 @@ def ramp_directions(spec) -> tuple[str, ...]:
 
 
 def start_value(spec) -> float:
-    return float(spec.stress.start_v_tilde) or min(float(v) for v in spec.sweep.v_tilde)
+    return float(spec.stress.start_v_tilde) or max(float(v) for v in spec.sweep.v_tilde)
 
 
 def plan_ramps(spec, spec_ref: dict, store_path: str | None) -> list[dict]:

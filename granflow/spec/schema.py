@@ -382,9 +382,9 @@ SECTIONS: tuple[Section, ...] = (
                   "still moves at this distance per half hold (along the drive; arc length at R for the "
                   "ring) in the last quarter of its hold, i.e. travels more than half of it there.", min=0.0, max=1e6, min_inclusive=False, applies_to=_WS),
             Field("start_v_tilde", "float", 0.0, "-", "Wall speed v_tilde of the flowing start of the down "
-                  "ramp (grains and wall set moving, then the load takes over); 0 = the smallest "
-                  "sweep.v_tilde (a slow start: a fast flow carries momentum that a small stress "
-                  "deficit takes long to remove).", min=0.0, max=1.0, applies_to=_WS),
+                  "ramp (grains and wall set moving, then the load takes over); 0 = the largest "
+                  "sweep.v_tilde (a start too slow to fluidize the packing stops at once: "
+                  "docs/stress.md).", min=0.0, max=1.0, applies_to=_WS),
             Field("wall_inertia_factor", "float", 1.0, doc="Mass (moment of inertia) of the load-driven "
                   "wall over that of its glued grains.", min=1e-3, max=1e6, applies_to=_WS),
             Field("servo_factor", "float", 0.1, doc="Servo damping in the measurement half of each hold, "
