@@ -64,15 +64,19 @@ class PointResult:
     profiles: object      # xarray.Dataset over z or r
 
 
+def _check_size(spec, size: int) -> None:
+    if not 0 <= size < len(spec.geometry.sizes):
+        raise ValueError(f"size index {size} out of range: geometry.sizes has "
+                         f"{len(spec.geometry.sizes)} entries")
+
+
 def run_point(spec, size: int = 0, value: float | None = None, *, progress=None) -> PointResult:
     """Run one point of ``spec`` (size index, sweep value; default: the first) in memory."""
     from granflow.runner.dem_point import PointRun
     from granflow.runner.sweep import point_plan, sweep_values
     from granflow.scenes.build import build_scene
 
-    if not 0 <= size < len(spec.geometry.sizes):
-        raise ValueError(f"size index {size} out of range: geometry.sizes has "
-                         f"{len(spec.geometry.sizes)} entries")
+    _check_size(spec, size)
     value = sweep_values(spec)[0] if value is None else float(value)
     scene = build_scene(spec, size)
     pr = PointRun(scene, value, point_plan(scene, value, spec))
@@ -99,9 +103,7 @@ def run_ramp(spec, size: int = 0, direction: str = "down", mu_applied=None, *,
     values = spec.stress.mu_applied if mu_applied is None else [float(m) for m in mu_applied]
     if not len(values):
         raise ValueError("no applied stress ratios: give mu_applied or set stress.mu_applied")
-    if not 0 <= size < len(spec.geometry.sizes):
-        raise ValueError(f"size index {size} out of range: geometry.sizes has "
-                         f"{len(spec.geometry.sizes)} entries")
+    _check_size(spec, size)
     rr = ramp_for(build_scene(spec, size), spec, direction, values)
     while not rr.finished:
         rr.advance(max_chunks=10)

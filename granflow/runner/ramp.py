@@ -37,7 +37,7 @@ import time
 import numpy as np
 
 from granflow.measure import block_error
-from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP, STARTUP_GP_FACTOR
+from granflow.runner.dem_point import STARTUP_GP_FACTOR
 
 #: samples (rows of the series) per held step
 SAMPLES_PER_HOLD = 20
@@ -101,10 +101,6 @@ class RampRun:
         if self.finished:
             return 1.0
         return (self.k + self.in_hold / self.hold_steps) / len(self.values)
-
-    @property
-    def total_steps(self) -> int:
-        return self.hold_steps * len(self.values)
 
     def advance(self, max_chunks: int | None = None, deadline: float | None = None) -> None:
         n = 0
@@ -193,7 +189,7 @@ class RampRun:
                 "direction": self.direction, "steps_held": recs, "bound_lo": lo, "bound_hi": hi,
                 "mu_threshold": mid, "mu_threshold_err": None if mid is None else 0.5 * (hi - lo),
                 "n_grains": int(self.scene.n_free), "hold_steps": self.hold_steps,
-                "steps": int(sum(self.hold_steps for _ in recs)), "dt": float(self.scene.dt),
+                "steps": self.hold_steps * len(recs), "dt": float(self.scene.dt),
                 "seconds": round(self.wall_seconds, 3)}
 
 
@@ -202,13 +198,8 @@ def ramp_bounds(direction: str, records: list[dict]):
     one (None where the ramp saw no such step)."""
     flow = [r["mu_applied"] for r in records if r["flowing"]]
     still = [r["mu_applied"] for r in records if not r["flowing"]]
-    hi = min(flow) if flow else None
-    lo = max(still) if still else None
-    if lo is not None and hi is not None and lo > hi:
-        # (not monotone: a ramp down that flowed below a value where it had stopped cannot
-        # happen since it stops at the first arrest; keep the bracket honest anyway)
-        lo, hi = hi, lo
-    return lo, hi
+    # (monotone by construction: a ramp stops at its first change of state)
+    return (max(still) if still else None), (min(flow) if flow else None)
 
 
 # ---------------------------------------------------------------------- planning
@@ -316,6 +307,3 @@ def stress_summary(spec, ramps: list[dict], reduced: dict) -> list[dict]:
         out.append(row)
     return out
 
-
-def estimate_seconds(tasks: list[dict]) -> float:
-    return sum(t["cost"] for t in tasks) * SECONDS_PER_GRAIN_STEP
