@@ -48,12 +48,14 @@ def engine_source_hash() -> str:
 def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "float64",
               threads: int = 1, repeats: int = 3, warmup: int | None = None,
               inertial: float = 0.02, dt_over_tauc: float = 0.05, seed: int = 0,
-              kn: float = 1e4, tile: int = 1, friction: bool = True,
+              kn: float = 1e4, tile: int = 1, friction: bool = True, loop: str = "auto",
               progress=None) -> dict:
     """Run the benchmark and return its figures as a dict (see the module docstring).
 
     ``tile`` > 1 prepares a packing of ``grains / tile`` grains and lays ``tile`` periodic
     copies side by side along x (a wide cell, cheap to prepare at large N).
+    ``loop`` picks the engine's time loop (``auto``: serial on cpu, parallel on a GPU; see
+    :func:`granflow.dem.engine.resolve_loop`).
     ``friction=False`` builds the frictionless scene (no tangential history compiled or
     allocated): what the specialisation saves.
     """
@@ -82,7 +84,7 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
 
     t0 = time.perf_counter()
     eng = pk.shear_engine(v_wall, dt_over_tauc=dt_over_tauc, precision=precision, arch=arch,
-                          threads=threads, friction=friction)
+                          threads=threads, friction=friction, loop=loop)
     eng.run(1)  # compiles the time loop
     t_compile = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -127,6 +129,7 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
         "arch": arch,
         "precision": precision,
         "threads": int(threads),
+        "loop": eng.loop,
         "dt_over_tauc": dt_over_tauc,
         "inertial": inertial,
         "v_wall": v_wall,
@@ -150,7 +153,7 @@ def format_bench(res: dict) -> str:
     rows = [
         f"granflow bench: {res['grains']} grains (+{res['wall_grains']} wall), "
         f"{res['steps']} steps x {res['repeats']}, {res['arch']} {res['precision']}, "
-        f"{res['threads']} thread(s)",
+        f"{res['threads']} thread(s), {res['loop']} loop",
         f"  grain-steps/s  {res['grain_steps_per_s']:.4g}   (median; runs: "
         + ", ".join(f"{x:.3g}" for x in res["grain_steps_per_s_all"]) + ")",
         f"  steps/s        {res['steps_per_s']:.4g}",

@@ -10,7 +10,8 @@
     granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
     granflow ngf flowcurve CONFIG --size S --mu-wall M [M ...] [--json]
     granflow ngf plot --out DIR
-    granflow bench --grains N --steps K [--arch A] [--precision f64|f32] [--threads T] [--json]
+    granflow bench --grains N --steps K [--arch A] [--precision f64|f32] [--threads T]
+                   [--loop auto|serial|parallel] [--json]
 """
 
 from __future__ import annotations
@@ -319,7 +320,7 @@ def _cmd_bench(args) -> int:
     res = run_bench(args.grains, args.steps, arch=args.arch, precision=args.precision,
                     threads=args.threads, repeats=args.repeats, warmup=args.warmup,
                     inertial=args.inertial, dt_over_tauc=args.dt, seed=args.seed,
-                    tile=args.tile, friction=not args.no_friction,
+                    tile=args.tile, friction=not args.no_friction, loop=args.loop,
                     progress=None if args.json else _progress)
     print(json.dumps(res) if args.json else format_bench(res))
     return 0
@@ -435,6 +436,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
     bn.add_argument("--precision", choices=("f64", "f32"), default="f64")
     bn.add_argument("--threads", type=int, default=1, help="CPU threads (default 1)")
+    bn.add_argument("--loop", choices=("auto", "serial", "parallel"), default="auto",
+                    help="time loop (default auto: serial on cpu, parallel on a GPU)")
     bn.add_argument("--repeats", type=int, default=3, help="timed runs; the median is reported")
     bn.add_argument("--warmup", type=int, default=None,
                     help="warm-up steps after compilation (default max(200, steps/2))")

@@ -111,3 +111,21 @@ def test_params_key_changes_with_parameters():
     assert a.key() == PackingParams(n_grains=300).key()
     assert a.key() != PackingParams(n_grains=300, seed=1).key()
     assert a.key() != PackingParams(n_grains=300, kn=1e5).key()
+
+
+def test_bench_parallel_loop_on_two_threads_follows_the_serial_run(cli_run):
+    """`granflow bench --loop parallel --threads 2` (the GPU design, its loops split between
+    two CPU threads) reports its loop and measures the same scene: the same trajectory to
+    round-off, so the same wall pressure and kinetic energy as the serial run."""
+    r, cache = cli_run
+    env = dict(os.environ, GRANFLOW_CACHE=str(cache))
+    p = subprocess.run([sys.executable, "-m", "granflow.cli", "bench", "--grains", str(N),
+                        "--steps", "200", "--json", "--loop", "parallel", "--threads", "2"],
+                       capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    par = json.loads([ln for ln in p.stdout.splitlines() if ln.strip()][-1])
+    ser = json.loads([ln for ln in r.stdout.splitlines() if ln.strip()][-1])
+    assert (par["loop"], par["threads"], ser["loop"]) == ("parallel", 2, "serial")
+    assert par["rebuilds_all"] == ser["rebuilds_all"]
+    for key in ("wall_pressure", "kinetic_energy_per_grain"):
+        assert par[key] == pytest.approx(ser[key], rel=1e-8), key

@@ -146,11 +146,14 @@ def place_disk(eng, gvec, omega0=0.0):
 
 
 def sample(eng, n_samples, t_every):
+    """(times since the disk was placed: set_state does not reset the engine's step count,
+    and the engine is shared by the tests of this module)"""
     k = max(1, int(round(t_every / eng.dt_value)))
     ts, vs, ws = [], [], []
+    step0 = eng.step
     for _ in range(n_samples):
         eng.run(k)
-        ts.append(eng.step * eng.dt_value)
+        ts.append((eng.step - step0) * eng.dt_value)
         vs.append(eng.v.to_numpy()[0, 0])
         ws.append(eng.om.to_numpy()[0])
     return np.array(ts), np.array(vs), np.array(ws)

@@ -154,8 +154,9 @@ def test_history_continuous_across_periodic_wrap():
     for _ in range(400):
         a.run(2)
         b.run(2)
-        ha.append(a.contacts()["hist"][0] if a.np[None] else 0.0)
-        hb.append(b.contacts()["hist"][0] if b.np[None] else 0.0)
+        for eng, hs in ((a, ha), (b, hb)):
+            c = eng.contacts()
+            hs.append(c["hist"][0] if len(c["pairs"]) else 0.0)
         xa = a.x.to_numpy()
         if a.n_contacts() and np.any(np.abs(xa[1] - xa[0]) > L / 2):
             straddle += 1

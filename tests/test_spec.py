@@ -227,6 +227,16 @@ def test_unsorted_and_empty_lists():
 def test_choice_did_you_mean():
     msg = error_of(ANNULAR, overrides={"run.backend": "cdua"})
     assert "run.backend" in msg and '"cdua"' in msg and 'did you mean "cuda"?' in msg
+    msg = error_of(ANNULAR, overrides={"run.loop": "paralel"})
+    assert "run.loop" in msg and 'did you mean "parallel"?' in msg
+
+
+def test_run_loop_reaches_the_engine_options():
+    from granflow.scenes.build import engine_options
+
+    assert engine_options(load_spec(ANNULAR))["loop"] == "auto"
+    spec = load_spec(ANNULAR, overrides={"run.loop": "parallel"})
+    assert engine_options(spec)["loop"] == "parallel"
 
 
 def test_several_problems_are_all_reported(tmp_path):

@@ -1,9 +1,14 @@
 """The DEM engine on another backend (CUDA), checked against the CPU in the same run.
 
 For a session that is lent a GPU (issue 3: "run the same benchmark and the physics tests with
---arch cuda once and record the result"), one short script for the device tool:
+--arch cuda once and record the result"), one short script for the device tool (the whole
+call, with the Taichi wheel and the parallel-loop tests on CUDA, is tools/device_run.sh):
 
     python tools/device_check.py --arch cuda --json $OUT/device_check.json
+
+On a GPU the engine runs its parallel time loop (``loop = "auto"``, granflow/dem/parallel.py);
+the CPU reference runs the serial loop, and the CPU also benchmarks the parallel loop on all
+its cores (``--cpu-threads``), the figure for one large system on a many-core node.
 
 Per backend (``cpu`` always, then ``--arch``): the measured restitution of head-on binary
 collisions for e = 0.1, 0.5, 0.9 (within 1 % of e, as tests/test_dem_contacts.py asks), the
@@ -82,16 +87,27 @@ def shear_trajectory(arch: str, steps: int = 4000) -> list:
     return eng.state()["x"][: pk.n_free].tolist()
 
 
-def one_backend(arch: str, grains: list[int]) -> dict:
+def tile_for(n: int) -> int:
+    """Large benchmarks tile a 16000-grain packing (cheap to prepare, cached)."""
+    return n // 16000 if n > 16000 and n % 16000 == 0 else 1
+
+
+def one_backend(arch: str, grains: list[int], threads: int = 1) -> dict:
     from granflow.bench import run_bench
 
-    out = {"arch": arch, "restitution": {str(e): restitution(arch, e) for e in (0.1, 0.5, 0.9)},
+    out = {"arch": arch, "threads": threads,
+           "restitution": {str(e): restitution(arch, e) for e in (0.1, 0.5, 0.9)},
            "energy_drift": energy_drift(arch), "shear_x": shear_trajectory(arch), "bench": []}
-    for n in grains:
-        b = run_bench(n, 1000, arch=arch, repeats=3, warmup=500)
-        out["bench"].append({k: b[k] for k in ("grains", "steps", "seconds",
-                                                 "grain_steps_per_s", "compile_seconds")
-                             if k in b})
+    loops = ("serial", "parallel") if arch == "cpu" else ("parallel",)
+    for loop in loops:
+        if loop == "parallel" and arch == "cpu" and threads == 1:
+            continue
+        for n in grains:
+            b = run_bench(n, 1000, arch=arch, repeats=3, warmup=500, tile=tile_for(n),
+                          loop=loop, threads=threads if loop == "parallel" else 1)
+            out["bench"].append({k: b[k] for k in ("grains", "steps", "seconds", "loop",
+                                                     "threads", "grain_steps_per_s",
+                                                     "compile_seconds") if k in b})
     return out
 
 
@@ -100,16 +116,23 @@ def main(argv=None) -> int:
     ap.add_argument("--arch", default="cuda", choices=("cpu", "cuda", "vulkan"))
     ap.add_argument("--grains", type=int, nargs="+", default=[4000, 16000])
     ap.add_argument("--json", default=None)
+    ap.add_argument("--cpu-threads", type=int, default=0,
+                    help="threads of the CPU's parallel-loop benchmark (default: all cores; "
+                         "1 skips it)")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
         sys.path.insert(0, str(ROOT))
-        json.dump(one_backend(a.worker, a.grains), sys.stdout)
+        json.dump(one_backend(a.worker, a.grains, a.cpu_threads or 1), sys.stdout)
         return 0
     res = {}
+    import os
+
+    cpu_threads = a.cpu_threads or os.cpu_count() or 1
     for arch in dict.fromkeys(("cpu", a.arch)):
         p = subprocess.run([sys.executable, __file__, "--worker", arch, "--grains",
-                            *map(str, a.grains)], capture_output=True, text=True)
+                            *map(str, a.grains), "--cpu-threads", str(cpu_threads)],
+                           capture_output=True, text=True)
         if p.returncode != 0:
             res[arch] = {"error": p.stderr[-3000:]}
             continue
@@ -127,7 +150,8 @@ def main(argv=None) -> int:
         print(f"{arch}: restitution {rest}; elastic energy drift {r['energy_drift']:.2e}; "
               f"shear trajectory vs cpu after 4000 steps: max |dx| = {dx:.3g} d")
         for b in r["bench"]:
-            print(f"  bench N = {b['grains']}: {b['grain_steps_per_s']:.3g} grain-steps/s "
+            print(f"  bench N = {b['grains']}, {b.get('loop', '?')} loop, "
+                  f"{b.get('threads', 1)} thread(s): {b['grain_steps_per_s']:.3g} grain-steps/s "
                   f"(compile {b.get('compile_seconds', math.nan):.1f} s)")
         r["shear_max_dx_vs_cpu"] = dx
         r.pop("shear_x")

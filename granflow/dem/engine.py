@@ -5,7 +5,11 @@ Design (see shared/notes/prior-art.md for the measurements behind it):
 * One kernel launch advances many steps: every step until the Verlet list must be rebuilt
   (largest displacement since the build > skin/2) or the requested count is reached.  Per-step
   launches cost 70-100 us each on this CPU backend, more than the work of a small system.
-* The time loop runs serially (one worker thread): the kernel's top level is a ``while`` over
+* Two time loops.  This class is the serial one (below); ``loop="parallel"`` (the default on a
+  GPU) gives :class:`granflow.dem.parallel.ParallelEngine`, the same physics with every loop
+  over grains parallel (full sorted neighbour rows, per-grain gathers, a few launches per
+  step), for a GPU or one large system on many CPU cores.
+* The serial time loop runs on one worker thread: the kernel's top level is a ``while`` over
   steps and every loop inside is ``ti.loop_config(serialize=True)``.  (Wrapping the loop in
   ``for _ in range(1):`` instead made every nested loop 10-20x slower in Taichi 1.7.4 on the
   CPU: 59 ns per grain-step for integration alone; see docs/performance.md.)  Forces are accumulated in a fixed pair
@@ -63,6 +67,21 @@ def _inverse(length: float) -> float:
     return 1.0 / length if length else 0.0
 
 
+LOOPS = ("auto", "serial", "parallel")
+
+
+def resolve_loop(loop: str, arch: str = "cpu") -> str:
+    """The time loop an engine runs: ``serial`` (one kernel launch for many steps, one thread:
+    the CPU design) or ``parallel`` (a few launches per step, every loop over grains in
+    parallel: the GPU design, and many CPU cores for one large system); ``auto`` is serial on
+    the CPU and parallel on a GPU."""
+    if loop not in LOOPS:
+        raise ValueError(f"unknown time loop {loop!r}; allowed: {', '.join(LOOPS)}")
+    if loop == "auto":
+        return "serial" if arch == "cpu" else "parallel"
+    return loop
+
+
 class EngineError(RuntimeError):
     """A run stopped by a physical or numerical failure (which grain, which step)."""
 
@@ -89,18 +108,31 @@ class Material:
 class Engine:
     """A DEM system of ``n_grains`` disks (free grains first, then wall grains)."""
 
+    def __new__(cls, *args, loop: str = "auto", arch: str = "cpu", **kw):
+        # ``loop`` picks the time loop: the serial one below, or the parallel one of
+        # granflow.dem.parallel (a subclass), so every caller of Engine(...) can ask for either
+        if cls is Engine and resolve_loop(loop, arch) == "parallel":
+            from granflow.dem.parallel import ParallelEngine
+
+            cls = ParallelEngine
+        return super().__new__(cls)
+
     def __init__(self, effects: Effects, material: Material, n_grains: int, *, dt: float,
                  bounds, skin: float = 0.2, max_pairs_per_grain: int = 12,
                  precision: str = "float64", arch: str = "cpu", threads: int = 1,
-                 max_radius: float = 0.6):
+                 max_radius: float = 0.6, loop: str = "auto"):
         # before Taichi is (re)initialised: a refused float32 must not reset other engines
         limits.emit(limits.check_precision(precision, material, bounds))
         self.gen = backend.ensure(arch, precision, threads)
+        self.threads = int(backend.current()[2])   # (0 asked for: all the cores)
         self.effects = effects
         self.material = material
         self.precision = precision
         self.real = ti.f64 if precision == "float64" else ti.f32
         self.N = int(n_grains)
+        self.arch = arch
+        self.loop = resolve_loop(loop, arch)
+        self.max_pairs_per_grain = float(max_pairs_per_grain)
         self.W = max(1, effects.n_walls)
         self.dt_value = float(dt)
         self.skin_value = float(skin)
@@ -167,25 +199,7 @@ class Engine:
         self.steps_done = ti.field(ti.i32, ())
         self.maxd2 = ti.field(R, ())
         self.pending = ti.field(ti.i32, ())   # a step drifted, waiting for a rebuild
-        # contacts
-        self.np = ti.field(ti.i32, ())
-        # (one slot more than the capacity: the build writes every candidate pair and counts
-        # only those within the cut-off, so a pair past the capacity needs somewhere to go)
-        self.pi = ti.field(ti.i32, self.cap + 1)
-        self.pj = ti.field(ti.i32, self.cap + 1)
-        self.opj = ti.field(ti.i32, self.cap)
-        self.row = ti.field(ti.i32, N + 1)
-        self.orow = ti.field(ti.i32, N + 1)
-        # the listed pairs in contact this step (their index and separation), see _forces
-        self.cl = ti.field(ti.i32, self.cap)
-        self.cd = ti.Vector.field(2, R, self.cap)
-        self.gn = ti.field(ti.f64, self.cap)     # each listed pair's dashpot g_n, set at build
-        if effects.friction:
-            self.hist = ti.field(R, self.cap)
-            self.ohist = ti.field(R, self.cap)
-        else:
-            self.hist = None
-            self.ohist = None
+        self._alloc_contacts()
         # cells
         self.cell_count = ti.field(ti.i32, self.max_cells)
         self.cell_start = ti.field(ti.i32, self.max_cells + 1)
@@ -215,31 +229,56 @@ class Engine:
         self._load = tuple(w.drive == "load" for w in effects.walls)
         self._walls_move = effects.any_servo or any(m != 0 for m in self._mode)
 
+    def _alloc_contacts(self):
+        """The half neighbour list of the serial loop (the parallel loop has its own rows)."""
+        R, N = self.real, self.N
+        self.np = ti.field(ti.i32, ())
+        # (one slot more than the capacity: the build writes every candidate pair and counts
+        # only those within the cut-off, so a pair past the capacity needs somewhere to go)
+        self.pi = ti.field(ti.i32, self.cap + 1)
+        self.pj = ti.field(ti.i32, self.cap + 1)
+        self.opj = ti.field(ti.i32, self.cap)
+        self.row = ti.field(ti.i32, N + 1)
+        self.orow = ti.field(ti.i32, N + 1)
+        # the listed pairs in contact this step (their index and separation), see _forces
+        self.cl = ti.field(ti.i32, self.cap)
+        self.cd = ti.Vector.field(2, R, self.cap)
+        self.gn = ti.field(ti.f64, self.cap)     # each listed pair's dashpot g_n, set at build
+        if self.effects.friction:
+            self.hist = ti.field(R, self.cap)
+            self.ohist = ti.field(R, self.cap)
+        else:
+            self.hist = None
+            self.ohist = None
+
     # ------------------------------------------------------------------ reuse
     @classmethod
     def acquire(cls, effects: Effects, material: Material, n_grains: int, *, dt: float, bounds,
                 skin: float = 0.2, max_pairs_per_grain: int = 12, precision: str = "float64",
-                arch: str = "cpu", threads: int = 1, max_radius: float = 0.6) -> "Engine":
+                arch: str = "cpu", threads: int = 1, max_radius: float = 0.6,
+                loop: str = "auto") -> "Engine":
         """An engine for this scene, reusing an already compiled one of the same shape.
 
         Taichi compiles a data-oriented kernel per instance (2-5 s here), so a sweep that
         builds a new Engine per point would recompile every time.  Engines are pooled by
         everything that is baked into their kernels or allocations (effects, grain count,
         pair capacity, skin, maximum radius, precision, backend); material, dt and domain
-        bounds are runtime values, reset here.  The caller then calls ``set_state``; the
+        bounds are runtime values, reset here (the time loop, ``loop``, is part of the
+        shape).  The caller then calls ``set_state``; the
         reused engine's trajectory is bitwise that of a fresh one (tests/test_dem_engine.py).
         """
         limits.emit(limits.check_precision(precision, material, bounds))
         gen = backend.ensure(arch, precision, threads)
+        loop = resolve_loop(loop, arch)
         key = (effects, int(n_grains), int(max_pairs_per_grain), float(skin), float(max_radius),
-               precision, arch, int(threads))
+               precision, arch, int(threads), loop)
         eng = _POOL.get(key)
         if eng is not None and eng.gen == gen and eng._cells_for(bounds) <= eng.max_cells:
             eng.reconfigure(material, dt=dt, bounds=bounds)
             return eng
         eng = cls(effects, material, n_grains, dt=dt, bounds=bounds, skin=skin,
                   max_pairs_per_grain=max_pairs_per_grain, precision=precision, arch=arch,
-                  threads=threads, max_radius=max_radius)
+                  threads=threads, max_radius=max_radius, loop=loop)
         _POOL[key] = eng
         return eng
 
@@ -313,10 +352,7 @@ class Engine:
         self.sum_steps = 0
         self.n_free[None] = n_free
         self.pending[None] = 0
-        self.np[None] = 0
-        self.row.fill(0)
-        if self.hist is not None:
-            self.hist.fill(0)
+        self._clear_contacts()
         self._have_state = True
         # A new state starts without gravity (call set_gravity after set_state, which adds it
         # to these forces): a pooled engine used to keep the previous run's gravity in the
@@ -324,6 +360,12 @@ class Engine:
         # (chaotic) trajectory depend on which point its worker process had run before.
         self.gravity[None] = [0.0, 0.0]
         self._rebuild_and_forces()
+
+    def _clear_contacts(self):
+        self.np[None] = 0
+        self.row.fill(0)
+        if self.hist is not None:
+            self.hist.fill(0)
 
     def _wrap(self, x):
         x = np.array(x, dtype=float)
@@ -445,12 +487,21 @@ class Engine:
         out = {k: getattr(self, k).to_numpy() for k in
                ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
                 "w_G", "w_force", "w_torque", "w_vel", "w_omega")}
-        n = int(self.np[None])
-        out["pairs"] = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
-        out["row"] = self.row.to_numpy()
-        if self.hist is not None:
-            out["hist"] = self.hist.to_numpy()[:n]
+        out.update(self._pair_state())
         out["step"] = np.int64(self.step)
+        return out
+
+    def _pair_list(self):
+        """The listed pairs (i < j) as numpy (pairs (n, 2), histories (n,) or None)."""
+        n = int(self.np[None])
+        pairs = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
+        return pairs, (self.hist.to_numpy()[:n] if self.hist is not None else None)
+
+    def _pair_state(self) -> dict:
+        pairs, hist = self._pair_list()
+        out = {"pairs": pairs, "row": self.row.to_numpy()}
+        if hist is not None:
+            out["hist"] = hist
         return out
 
     def restore(self, st: dict):
@@ -477,6 +528,10 @@ class Engine:
         for k in ("w_vel", "w_omega"):
             if k in st:
                 getattr(self, k).from_numpy(np.asarray(st[k]))
+        self._restore_contacts(st)
+        self.step = int(st["step"])
+
+    def _restore_contacts(self, st: dict):
         pairs = np.asarray(st["pairs"], dtype=np.int32)
         n = pairs.shape[0]
         if n > self.cap:
@@ -494,7 +549,6 @@ class Engine:
             h = np.zeros(self.cap)
             h[:n] = st["hist"]
             self.hist.from_numpy(h.astype(self.hist.to_numpy().dtype))
-        self.step = int(st["step"])
 
     def kinetic_energy(self) -> np.ndarray:
         """Translational + rotational kinetic energy of each free grain."""
@@ -527,11 +581,10 @@ class Engine:
 
     def contacts(self) -> dict:
         """Current pair list (i, j) with overlap > 0 and their tangential histories."""
-        n = int(self.np[None])
-        pairs = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
+        pairs, hist = self._pair_list()
         out = {"pairs": pairs}
-        if self.hist is not None:
-            out["hist"] = self.hist.to_numpy()[:n]
+        if hist is not None:
+            out["hist"] = hist
         return out
 
     def pair_forces(self) -> dict:
@@ -545,9 +598,8 @@ class Engine:
         force of :func:`~granflow.dem.contacts.hooke_history` to round-off
         (tests/test_measure_scene.py compares the sums per grain with the engine's forces).
         """
-        n = int(self.np[None])
-        pi = self.pi.to_numpy()[:n]
-        pj = self.pj.to_numpy()[:n]
+        pairs, hist = self._pair_list()
+        pi, pj = pairs[:, 0], pairs[:, 1]
         x = self.x.to_numpy().astype(float)
         vp = self.vp.to_numpy().astype(float)
         rad = self.rad.to_numpy().astype(float)
@@ -568,7 +620,7 @@ class Engine:
         fn = self._kn * overlap + self._cdamp * np.sqrt(meff * self._kn) * vn
         f = -fn[:, None] * nrm
         if self.hist is not None:
-            h = self.hist.to_numpy()[:n][touch].astype(float)
+            h = hist[touch].astype(float)
             t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
             f += (-self._kt * h)[:, None] * t
         return {"pairs": np.stack([pi, pj], axis=1), "force": f}
@@ -633,6 +685,26 @@ class Engine:
     def _move_walls(self, dt):
         m2 = 0.0 * dt
         if ti.static(self.effects.n_walls > 0):
+            self._wall_bodies(dt)
+            if ti.static(self._walls_move):
+                ti.loop_config(serialize=True)
+                for i in range(self.n_free[None], self.N):
+                    w = self.kind[i] - 1
+                    old = self.x[i]
+                    p, vel, spin = self._wall_grain(i, w)
+                    self.x[i] = self._wrap_pos(p)
+                    self.v[i] = vel
+                    self.om[i] = spin
+                    self.vp[i] = vel
+                    d = self._min_image(self.x[i] - old)
+                    self.dsp[i] += d
+                    m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
+        return m2
+
+    @ti.func
+    def _wall_bodies(self, dt):
+        """Each wall's servo, rigid-body (load) and kinematic state, advanced by dt."""
+        if ti.static(self.effects.n_walls > 0):
             for w in ti.static(range(self.effects.n_walls)):
                 # Servo law (section 2.2), semi-implicit in the wall contacts' dashpots: the
                 # force F_n that sets the wall speed itself depends on that speed through the
@@ -662,20 +734,6 @@ class Engine:
                     self.w_disp[w] += self.w_vel[w] * dt
                 if ti.static(self._mode[w] == 2):
                     self.w_phi[w] += self.w_omega[w] * dt
-            if ti.static(self._walls_move):
-                ti.loop_config(serialize=True)
-                for i in range(self.n_free[None], self.N):
-                    w = self.kind[i] - 1
-                    old = self.x[i]
-                    p, vel, spin = self._wall_grain(i, w)
-                    self.x[i] = self._wrap_pos(p)
-                    self.v[i] = vel
-                    self.om[i] = spin
-                    self.vp[i] = vel
-                    d = self._min_image(self.x[i] - old)
-                    self.dsp[i] += d
-                    m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
-        return m2
 
     @ti.func
     def _wall_grain(self, i, w):

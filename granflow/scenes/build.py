@@ -19,15 +19,16 @@ def material_from_spec(spec):
 
 
 def engine_options(spec) -> dict:
-    """Engine keywords from [material] and [run]: precision, backend, threads, skin.
+    """Engine keywords from [material] and [run]: precision, backend, threads, skin, loop.
 
     ``run.threads = 0`` means automatic: ``$GRANFLOW_THREADS`` (set by the runner's worker
-    processes so that parallel points do not oversubscribe the cores), else 1 -- the engine's
-    time loop is serial, more threads only help its neighbour-list rebuilds.
+    processes so that parallel points do not oversubscribe the cores), else 1 -- the serial
+    time loop uses one thread whatever the count; the parallel loop (``run.loop``) uses them.
     """
     threads = int(spec.run.threads) or int(os.environ.get("GRANFLOW_THREADS", "1") or 1)
     return {"precision": spec.material.precision, "arch": spec.run.backend,
-            "threads": max(1, threads), "skin": float(spec.run.neighbour_skin)}
+            "threads": max(1, threads), "skin": float(spec.run.neighbour_skin),
+            "loop": spec.run.loop}
 
 
 def build_scene(spec, index: int, *, progress=None, cache: bool = True):

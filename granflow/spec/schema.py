@@ -359,6 +359,12 @@ SECTIONS: tuple[Section, ...] = (
                   "has moved skin/2; changes the cost, not the physics (docs/accuracy.md).", min=0.02, max=2.0),
             Field("backend", "str", "cpu", doc="Compute backend of the DEM engine.",
                   choices=("cpu", "cuda", "vulkan")),
+            Field("loop", "str", "auto", doc="Time loop of the DEM engine: serial (one kernel "
+                  "launch for many steps on one thread, the fastest on a CPU core; sweeps use the "
+                  "cores by running points side by side), parallel (every loop over grains "
+                  "parallel, a few launches per step: a GPU, or one large system on many CPU "
+                  "cores), auto = serial on cpu, parallel on cuda / vulkan (docs/performance.md).",
+                  choices=("auto", "serial", "parallel")),
         ),
     ),
     Section(
@@ -663,6 +669,7 @@ class Run:
     threads: int
     neighbour_skin: float
     backend: str
+    loop: str
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,612 @@
+"""The parallel time loop of the DEM engine: every loop over grains runs in parallel (GPU design).
+
+:class:`granflow.dem.engine.Engine`'s serial loop is the CPU design: one kernel launch for
+many steps on one thread, which beats per-step launches on a CPU core (shared/notes/prior-art.md)
+but would run on a single GPU thread.  This subclass is the same physics (section 2.1: the
+contact law of :func:`granflow.dem.contacts.hooke_history`, velocity Verlet, the glued-grain
+walls and their servo / load laws of :meth:`Engine._wall_bodies`) with the loops laid out for
+many threads:
+
+* Full neighbour rows of fixed capacity (``2 max_pairs_per_grain`` per grain: a row holds
+  both directions of its pairs), sorted by partner index.  Each grain computes the force of
+  every contact in its own row and sums them itself -- a gather, no floating-point atomics --
+  so a trajectory is bitwise identical whatever the thread count.  A pair's force is computed
+  twice (once from each side), both times oriented from the lower to the higher index, so the
+  two tangential histories stay bitwise equal and f_ij = -f_ji exactly (momentum is conserved
+  to round-off).
+* Because a row is sorted and only touching pairs add, the forces do not depend on when the
+  list was built: a restart rebuilds its rows and continues bitwise.
+* The build is parallel too: cells filled with integer atomics (their order is then
+  arbitrary, which the sorted rows make irrelevant), a serial prefix sum over the cells.
+* A wall's force, torque and servo sums (which feed back through the servo and the load-driven
+  walls) are gathered per wall grain in parallel, then added over the wall grains in index
+  order on one thread: deterministic.
+* Each step is two kernel launches (drift, then forces and kick) and the host reads the
+  status (steps done, a rebuild pending, an error) once per batch of steps: a step whose drift
+  took a grain past skin/2 sets ``pending`` and the rest of the batch does nothing; the host
+  rebuilds and finishes that step -- the serial loop's rule, so the list is never stale.
+
+On a CPU each parallel loop costs tens of microseconds to hand to the thread pool, so this
+loop pays only for large systems on many cores; ``loop = "auto"`` picks it on a GPU
+(docs/performance.md has the measured trade-off).
+"""
+
+import numpy as np
+import taichi as ti
+
+from granflow.dem.contacts import hooke_history, pair_damping
+from granflow.dem.engine import ERR_CELLS, ERR_LOST, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP
+from granflow.dem.engine import Engine, EngineError
+from granflow.dem.walls import radial_unit
+
+#: most steps launched before the host reads the status
+MAX_BATCH = 64
+
+
+@ti.data_oriented
+class ParallelEngine(Engine):
+    """The DEM engine with the parallel time loop (see the module docstring)."""
+
+    def _alloc_contacts(self):
+        R, N = self.real, self.N
+        # row capacity: a row holds both directions of its pairs
+        self.M = max(1, int(2 * self.max_pairs_per_grain))
+        self.cap = self.M                         # (what an overflow message names)
+        # slot of (grain k, row entry s): row by row on a CPU (a grain's row in one cache
+        # line), entry by entry on a GPU (neighbouring threads read neighbouring words)
+        self._by_entry = self.arch != "cpu"
+        S = N * self.M
+        self.nb = ti.field(ti.i32, S)
+        self.gns = ti.field(ti.f64, S)      # each entry's dashpot g_n, set at the build
+        self._compact = self.arch == "cpu"
+        # one CPU thread: every loop serial (a parallel loop's hand-over to the thread pool
+        # costs tens of microseconds even with one thread, more than a small system's step)
+        self._one_thread = self.arch == "cpu" and self.threads == 1
+        if self._compact:
+            self.tsl = ti.field(ti.i32, S)  # the row's entries in contact this step
+        self.onb = ti.field(ti.i32, S)
+        self.cnt = ti.field(ti.i32, N)
+        self.ocnt = ti.field(ti.i32, N)
+        if self.effects.friction:
+            self.hist = ti.field(R, S)
+            self.ohist = ti.field(R, S)
+        else:
+            self.hist = None
+            self.ohist = None
+        if self.effects.n_walls > 0:
+            # per wall grain: force, r F_t sum and servo dashpot sum of its contacts
+            self.wg_f = ti.Vector.field(2, R, N)
+            self.wg_t = ti.field(R, N)
+            self.wg_G = ti.field(R, N)
+        self.go = ti.field(ti.i32, ())
+        self.kick_due = ti.field(ti.i32, ())  # the last step's second half-kick is deferred
+        self.ok = ti.field(ti.i32, ())
+        self.n_go = ti.field(ti.i32, ())      # loop bounds: 0 when the step does not run
+        self.w_go = ti.field(ti.i32, ())
+        self.ovf = ti.field(ti.i32, ())
+        self.nc = ti.Vector.field(2, ti.i32, ())
+        self.csz = ti.Vector.field(2, R, ())
+        self._since = 0          # steps since the last rebuild, and the last interval
+        self._interval = 8
+
+    # ------------------------------------------------------------------ host side
+    def _slots(self):
+        """Index arrays (N, M) of every row slot, for numpy readout."""
+        k = np.arange(self.N)[:, None]
+        s = np.arange(self.M)[None, :]
+        return s * self.N + k if self._by_entry else k * self.M + s
+
+    def _clear_contacts(self):
+        self.kick_due[None] = 0
+        self.cnt.fill(0)
+        if self.hist is not None:
+            self.hist.fill(0)
+
+    def _pair_list(self):
+        cnt = self.cnt.to_numpy()
+        slots = self._slots()
+        nb = self.nb.to_numpy()[slots]
+        used = np.arange(self.M)[None, :] < cnt[:, None]
+        k = np.broadcast_to(np.arange(self.N)[:, None], nb.shape)
+        half = used & (nb > k)              # each pair once, i < j, by i then j
+        pairs = np.stack([k[half], nb[half]], axis=1).astype(np.int32)
+        hist = self.hist.to_numpy()[slots][half] if self.hist is not None else None
+        return pairs, hist
+
+    def _pair_state(self) -> dict:
+        pairs, hist = self._pair_list()
+        row = np.searchsorted(pairs[:, 0], np.arange(self.N + 1)).astype(np.int32)
+        out = {"pairs": pairs, "row": row}
+        if hist is not None:
+            out["hist"] = hist
+        return out
+
+    def _restore_contacts(self, st: dict):
+        # The checkpoint's half list becomes the current rows (both directions), then a
+        # rebuild makes new rows from the positions, carrying the histories over.
+        pairs = np.asarray(st["pairs"], dtype=np.int64).reshape(-1, 2)
+        h = np.asarray(st["hist"], float) if self.hist is not None else np.zeros(len(pairs))
+        a = np.concatenate([pairs[:, 0], pairs[:, 1]])
+        b = np.concatenate([pairs[:, 1], pairs[:, 0]])
+        hh = np.concatenate([h, h])
+        order = np.lexsort((b, a))
+        a, b, hh = a[order], b[order], hh[order]
+        cnt = np.bincount(a, minlength=self.N)
+        if cnt.size and cnt.max() > self.M:
+            g = int(np.argmax(cnt))
+            raise ValueError(f"checkpoint lists {cnt[g]} partners of grain {g}, more than this "
+                             f"engine's row capacity {self.M}")
+        first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        s = np.arange(a.size) - first[a]
+        slots = self._slots()
+        nb = np.zeros(self.N * self.M, np.int32)
+        nb[slots[a, s]] = b
+        self.nb.from_numpy(nb)
+        self.cnt.from_numpy(cnt.astype(np.int32))
+        if self.hist is not None:
+            hist = np.zeros(self.N * self.M)
+            hist[slots[a, s]] = hh
+            self.hist.from_numpy(hist.astype(self.hist.to_numpy().dtype))
+        self.pending[None] = 0
+        self.kick_due[None] = 0
+        self._rebuild()
+        self._check()
+
+    def n_contacts(self) -> int:
+        return int(self._p_count_contacts())
+
+    def _rebuild(self, step=None):
+        self._p_build(self.step if step is None else step, self._kn, self._cdamp)
+        self.n_rebuilds += 1
+        if self._since:
+            self._interval = self._since
+        self._since = 0
+
+    def _rebuild_and_forces(self):
+        self._rebuild()
+        self._check()
+        self._p_forces_kernel(self._kn, self._kt, self._cdamp, self._mu)
+        self._check()
+
+    def run(self, nsteps: int, callback=None, every: int = 0):
+        """Advance ``nsteps`` steps (rebuilding neighbour lists as needed)."""
+        if not self._have_state:
+            raise RuntimeError("set_state() first")
+        from granflow.dem import backend
+
+        if backend.generation() != self.gen:
+            raise RuntimeError("Taichi was re-initialised; this engine's fields are gone")
+        left = int(nsteps)
+        while left > 0:
+            chunk = left if not every else min(left, every - self.step % every)
+            k = self._steps(chunk)
+            self.step += k
+            self.sum_steps += k
+            left -= k
+            self._check()
+            if callback is not None and every and self.step % every == 0:
+                callback(self)
+
+    def _steps(self, n: int) -> int:
+        """Run n steps in batches; returns n (or fewer when an error stopped them)."""
+        done = 0
+        kn, kt, cd, mu = self._kn, self._kt, self._cdamp, self._mu
+        while done < n:
+            # (a batch stops at the expected rebuild: launches after it would do nothing)
+            b = max(1, min(MAX_BATCH, n - done, self._interval - self._since))
+            step0 = self.step + done
+            for s in range(b):
+                self._p_drift()
+                self._p_finish(step0, kn, kt, cd, mu, int(done + s == n - 1))
+            status = int(self._p_status())
+            k, pending, err = status >> 2, (status >> 1) & 1, status & 1
+            done += k
+            self._since += k
+            if err:
+                return done
+            if pending:
+                self._rebuild(self.step + done)
+                if self.err[None] != 0:
+                    return done        # (run() counts the steps done, then raises)
+                self.pending[None] = 0
+                self._p_finish(self.step + done, kn, kt, cd, mu, int(done == n - 1))
+                status = int(self._p_status())
+                done += status >> 2
+                self._since += status >> 2
+                if status & 1:
+                    return done
+        return done
+
+    # ------------------------------------------------------------------ kernels
+    @ti.func
+    def _slot(self, k, s):
+        r = 0
+        if ti.static(self._by_entry):
+            r = s * self.N + k
+        else:
+            r = k * self.M + s
+        return r
+
+    @ti.kernel
+    def _p_status(self) -> ti.i32:
+        s = self.steps_done[None] * 4 + self.pending[None] * 2 + ti.cast(self.err[None] != 0,
+                                                                         ti.i32)
+        self.steps_done[None] = 0
+        return s
+
+    @ti.kernel
+    def _p_drift(self):
+        """The previous step's second half-kick (when it was deferred), this step's first
+        half-kick and drift of the free grains, the walls' motion (section 2.1)."""
+        dt = self.dt[None]
+        self.go[None] = ti.cast(self.pending[None] == 0 and self.err[None] == 0, ti.i32)
+        self.n_go[None] = self.go[None] * self.n_free[None]
+        if ti.static(self._walls_move):
+            self.n_go[None] = self.go[None] * self.N
+        if self.go[None] == 1:
+            self.maxd2[None] = 0.0
+            # (before the grain loop: a wall's motion uses the last force evaluation only)
+            self._wall_bodies(dt)
+        # one loop over free and wall grains: on a CPU each parallel loop costs a hand-over
+        # to the thread pool, more than the work of a small system
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for i in range(self.n_go[None]):
+            m = ti.cast(0.0, self.real)
+            if i < self.n_free[None]:
+                if self.kick_due[None] == 1:
+                    self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
+                    self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
+                self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
+                self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
+                self.vp[i] = self.v[i] + 0.5 * dt * self.inv_m[i] * self.f[i]
+                step = self.v[i] * dt
+                self.x[i] = self._wrap_pos(self.x[i] + step)
+                self.dsp[i] += step
+                m = self.dsp[i].dot(self.dsp[i])
+                # (a non-finite grain forces the rebuild whose checks name it)
+                if ti.math.isnan(m) or ti.math.isinf(m):
+                    m = ti.cast(1e30, self.real)
+            else:
+                if ti.static(self.effects.n_walls > 0 and self._walls_move):
+                    w = self.kind[i] - 1
+                    old = self.x[i]
+                    p, vel, spin = self._wall_grain(i, w)
+                    self.x[i] = self._wrap_pos(p)
+                    self.v[i] = vel
+                    self.om[i] = spin
+                    self.vp[i] = vel
+                    self.dsp[i] += self._min_image(self.x[i] - old)
+                    m = self.dsp[i].dot(self.dsp[i])
+            ti.atomic_max(self.maxd2[None], m)
+        if self.go[None] == 1:
+            self.kick_due[None] = 0
+            if self.maxd2[None] > (0.5 * self.skin_value) ** 2:
+                self.pending[None] = 1
+
+    @ti.kernel
+    def _p_finish(self, step0: ti.i64, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64,
+                  kick: ti.i32):
+        """Forces of the drifted state and the second half-kick; counts the step.  The kick is
+        deferred to the next drift (the same arithmetic, one loop fewer) unless ``kick``: the
+        last step of a run, whose velocities the caller reads."""
+        dt = self.dt[None]
+        self.go[None] = ti.cast(self.pending[None] == 0 and self.err[None] == 0, ti.i32)
+        self.n_go[None] = self.go[None] * self.N
+        step = step0 + self.steps_done[None]
+        self._p_forces(kn, kt, cdamp, mu, dt, step)
+        self.n_go[None] = self.go[None] * kick * self.n_free[None]
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for i in range(self.n_go[None]):
+            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
+            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
+        if self.go[None] == 1:
+            self.steps_done[None] += 1
+            self.kick_due[None] = 1 - kick
+
+    @ti.kernel
+    def _p_forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
+        self.go[None] = 1
+        self.n_go[None] = self.N
+        self._p_forces(kn, kt, cdamp, mu, 0.0, -1)
+
+    @ti.func
+    def _p_forces(self, kn, kt, cdamp, mu, hdt, step):
+        """Every grain gathers the forces of the touching pairs of its row (n_go grains)."""
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for k in range(self.n_go[None]):
+            fk = ti.Vector([0.0, 0.0], dt=self.real)
+            if ti.static(self.effects.gravity):
+                if self.kind[k] == 0:
+                    fk = self.gravity[None] / self.inv_m[k]
+            tk = ti.cast(0.0, self.real)
+            wf = ti.Vector([0.0, 0.0], dt=self.real)
+            wt = ti.cast(0.0, self.real)
+            wG = ti.cast(0.0, self.real)
+            # Two passes over k's row on a CPU, as the serial loop does over its list: a
+            # branch-free one that finds the entries in contact (about half are, close to at
+            # random, and the mispredicted branch cost more than a force), then their forces.
+            # On a GPU one pass with the branch (a warp diverges either way; memory is dear).
+            nt = self.cnt[k]
+            if ti.static(self._compact):
+                nt = 0
+                for s in range(self.cnt[k]):
+                    q = self._slot(k, s)
+                    p = self.nb[q]
+                    d = self._min_image(self.x[ti.max(k, p)] - self.x[ti.min(k, p)])
+                    rsum = self.rad[k] + self.rad[p]
+                    touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
+                    self.tsl[self._slot(k, nt)] = q
+                    if ti.static(self.effects.friction):
+                        # a pair that separated forgets its history
+                        self.hist[q] = ti.select(touch != 0, self.hist[q], 0.0)
+                    nt += touch
+            for c in range(nt):
+                q = self._slot(k, c)
+                if ti.static(self._compact):
+                    q = self.tsl[q]
+                p = self.nb[q]
+                # The pair is evaluated as (i, j) = (lower, higher) index from both sides, by
+                # the same instructions on the same numbers, so both rows' histories stay
+                # bitwise equal and f_ji = -f_ij exactly.  (With k's own orientation the
+                # compiler's fused multiply-adds, as in r_i w_i + r_j w_j, round differently
+                # from the two sides.)
+                i = ti.min(k, p)
+                j = ti.max(k, p)
+                d = self._min_image(self.x[j] - self.x[i])
+                rsum = self.rad[i] + self.rad[j]
+                r2 = d.dot(d)
+                if ti.static(self._compact) or r2 < rsum * rsum:
+                    r = ti.sqrt(r2)
+                    n = d / r
+                    overlap = rsum - r
+                    if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
+                        self._fail(ERR_OVERLAP, i, step)
+                    gn = self.gns[q]
+                    vrel = self.vp[i] - self.vp[j]
+                    vrel_t = self.v[i] - self.v[j]
+                    wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
+                    h = ti.cast(0.0, self.real)
+                    if ti.static(self.effects.friction):
+                        h = self.hist[q]
+                    fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu,
+                                                 h, hdt, self.effects.friction)
+                    if ti.static(self.effects.friction):
+                        self.hist[q] = hnew
+                    fown = ti.select(k == i, fi, -fi)     # the force on k
+                    fk += fown
+                    tk += self.rad[k] * ft
+                    if ti.static(self.effects.n_walls > 0):
+                        if self.kind[k] > 0:
+                            wf += fown
+                            wt += self.rad[k] * ft
+                            wG += gn * self._servo_weight(k, n)
+                else:
+                    if ti.static(self.effects.friction):
+                        self.hist[q] = 0.0   # a pair that separated forgets its history
+            self.f[k] = fk
+            self.tq[k] = tk
+            if ti.static(self.effects.n_walls > 0):
+                self.wg_f[k] = wf
+                self.wg_t[k] = wt
+                self.wg_G[k] = wG
+        if ti.static(self.effects.n_walls > 0):
+            if self.go[None] == 1:
+                for w in ti.static(range(self.effects.n_walls)):
+                    self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
+                    self.w_torque[w] = 0.0
+                    self.w_fn[w] = 0.0
+                    self.w_G[w] = 0.0
+            # the walls' sums over their grains in index order, on one thread
+            ti.loop_config(serialize=True)
+            for i in range(self.n_free[None], self.n_go[None]):
+                self._wall_sum(i)
+            if self.go[None] == 1 and step >= 0:
+                for w in ti.static(range(self.effects.n_walls)):
+                    self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
+                    self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
+                    self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
+
+    @ti.func
+    def _servo_weight(self, k, n):
+        """(n . e)^2 for the servo direction e of wall grain k's wall (0 for other grains)."""
+        c2 = ti.cast(0.0, self.real)
+        w = self.kind[k] - 1
+        for m in ti.static(range(self.effects.n_walls)):
+            if w == m:
+                if ti.static(self._servo[m] == 1):
+                    c = n.dot(self.w_dir[m])
+                    c2 = c * c
+                if ti.static(self._servo[m] == 2):
+                    c = n.dot(radial_unit(self.x0[k], self.w_centre[m]))
+                    c2 = c * c
+        return c2
+
+    @ti.func
+    def _wall_sum(self, i):
+        """Add wall grain i's gathered force to its wall: force, torque about the centre and
+        the servo's normal force and dashpot (as :meth:`Engine._on_wall` per contact)."""
+        w = self.kind[i] - 1
+        F = self.wg_f[i]
+        self.w_force[w] += F
+        rel = self._min_image(self.x[i] - self.w_centre[w])
+        self.w_torque[w] += rel[0] * F[1] - rel[1] * F[0] + self.wg_t[i]
+        for m in ti.static(range(self.effects.n_walls)):
+            if w == m:
+                if ti.static(self._servo[m] == 1):
+                    self.w_fn[m] += F.dot(self.w_dir[m])
+                    self.w_G[m] += self.wg_G[i]
+                if ti.static(self._servo[m] == 2):
+                    self.w_fn[m] += F.dot(radial_unit(self.x0[i], self.w_centre[m]))
+                    self.w_G[m] += self.wg_G[i]
+
+    @ti.kernel
+    def _p_count_contacts(self) -> ti.i32:
+        c = 0
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for k in range(self.N):
+            for s in range(self.cnt[k]):
+                j = self.nb[self._slot(k, s)]
+                d = self._min_image(self.x[j] - self.x[k])
+                rs = self.rad[k] + self.rad[j]
+                if j > k and d.dot(d) < rs * rs:
+                    c += 1
+        return c
+
+    @ti.kernel
+    def _p_build(self, step: ti.i64, kn: ti.f64, cdamp: ti.f64):
+        """New sorted rows from the positions; histories carried over from the old rows."""
+        N = self.N
+        # keep the old rows (their histories)
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for k in range(N):
+            self.ocnt[k] = self.cnt[k]
+            for s in range(self.cnt[k]):
+                q = self._slot(k, s)
+                self.onb[q] = self.nb[q]
+                if ti.static(self.effects.friction):
+                    self.ohist[q] = self.hist[q]
+        # the cell grid over the bounds (periodic axes: exactly the box), as Engine._build
+        cs = ti.cast(self.cell_size, self.real)
+        lo = self.lo[None]
+        hi = self.hi[None]
+        nc = ti.Vector([0, 0])
+        for a in ti.static(range(2)):
+            if ti.static(self.effects.periodic[a]):
+                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32)
+            else:
+                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32) + 1
+        csz = (hi - lo) / ti.cast(nc, self.real)
+        for a in ti.static(range(2)):
+            if ti.static(not self.effects.periodic[a]):
+                csz[a] = cs
+        self.nc[None] = nc
+        self.csz[None] = csz
+        self.ok[None] = 1
+        self.ovf[None] = N
+        if nc[0] * nc[1] > self.max_cells:
+            self._fail(ERR_CELLS, 0, step)
+            self.ok[None] = 0
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for i in range(N):
+            lo_ = self.lo[None]
+            hi_ = self.hi[None]
+            p = self.x[i]
+            vv = self.v[i]
+            w = self.om[i]
+            if ti.math.isinf(p[0]) or ti.math.isnan(p[0]) or ti.math.isinf(p[1]) \
+                    or ti.math.isnan(p[1]) or ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) \
+                    or ti.math.isinf(vv[0]) or ti.math.isinf(vv[1]) or ti.math.isnan(w) \
+                    or ti.math.isinf(w):
+                self._fail(ERR_NONFINITE, i, step)
+                self.ok[None] = 0
+            elif p[0] < lo_[0] or p[0] > hi_[0] or p[1] < lo_[1] or p[1] > hi_[1]:
+                self._fail(ERR_LOST, i, step)
+                self.ok[None] = 0
+        self.n_go[None] = self.ok[None] * N
+        ncells = self.ok[None] * self.nc[None][0] * self.nc[None][1]
+        self.w_go[None] = ncells
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for c in range(self.w_go[None]):
+            self.cell_count[c] = 0
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for i in range(self.n_go[None]):
+            q = (self.x[i] - self.lo[None]) / self.csz[None]
+            cx = ti.min(ti.max(ti.cast(ti.floor(q[0]), ti.i32), 0), self.nc[None][0] - 1)
+            cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), self.nc[None][1] - 1)
+            c = cy * self.nc[None][0] + cx
+            self.grain_cell[i] = c
+            ti.atomic_add(self.cell_count[c], 1)
+        self.cell_start[0] = 0
+        ti.loop_config(serialize=True)
+        for c in range(self.w_go[None]):      # (the prefix sum, on one thread)
+            self.cell_start[c + 1] = self.cell_start[c] + self.cell_count[c]
+            self.cell_count[c] = 0
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for i in range(self.n_go[None]):
+            c = self.grain_cell[i]
+            self.cell_grains[self.cell_start[c] + ti.atomic_add(self.cell_count[c], 1)] = i
+        if ti.static(self._one_thread):
+            ti.loop_config(serialize=True)
+        for k in range(self.n_go[None]):
+            self._build_row(k, step, kn, cdamp)
+        if self.ok[None] == 1:
+            self.maxd2[None] = 0.0
+            if self.ovf[None] < N:
+                self._fail(ERR_OVERFLOW, self.ovf[None], step)
+
+    @ti.func
+    def _build_row(self, k, step, kn, cdamp):
+        nc = self.nc[None]
+        skin = ti.cast(self.skin_value, self.real)
+        c = self.grain_cell[k]
+        cx = c % nc[0]
+        cy = c // nc[0]
+        n = 0
+        for dy in ti.static(range(-1, 2)):
+            for dx in ti.static(range(-1, 2)):
+                ux = cx + dx
+                uy = cy + dy
+                valid = 1
+                if ti.static(self.effects.periodic[0]):
+                    ux = (ux + nc[0]) % nc[0]
+                else:
+                    if ux < 0 or ux >= nc[0]:
+                        valid = 0
+                if ti.static(self.effects.periodic[1]):
+                    uy = (uy + nc[1]) % nc[1]
+                else:
+                    if uy < 0 or uy >= nc[1]:
+                        valid = 0
+                if valid == 1:
+                    u = uy * nc[0] + ux
+                    for m in range(self.cell_start[u], self.cell_start[u] + self.cell_count[u]):
+                        j = self.cell_grains[m]
+                        # (wall-wall pairs are not listed: wall grains do not move apart)
+                        if j != k and (self.kind[k] == 0 or self.kind[j] == 0):
+                            d = self._min_image(self.x[j] - self.x[k])
+                            rc = self.rad[k] + self.rad[j] + skin
+                            if d.dot(d) < rc * rc:
+                                if n < self.M:
+                                    self.nb[self._slot(k, n)] = j
+                                n += 1
+        if n > self.M:
+            ti.atomic_min(self.ovf[None], k)
+            n = self.M
+        # sort the row by partner (insertion sort: a row has a handful of entries)
+        for a in range(1, n):
+            key = self.nb[self._slot(k, a)]
+            b = a - 1
+            while b >= 0:
+                if self.nb[self._slot(k, b)] > key:
+                    self.nb[self._slot(k, b + 1)] = self.nb[self._slot(k, b)]
+                    b -= 1
+                else:
+                    break
+            self.nb[self._slot(k, b + 1)] = key
+        self.cnt[k] = n
+        for a in range(n):
+            j = self.nb[self._slot(k, a)]
+            self.gns[self._slot(k, a)] = pair_damping(
+                1.0 / (self.inv_m[ti.min(k, j)] + self.inv_m[ti.max(k, j)]), kn, cdamp)
+        if ti.static(self.effects.friction):
+            for a in range(n):
+                j = self.nb[self._slot(k, a)]
+                h = ti.cast(0.0, self.real)
+                for b in range(self.ocnt[k]):
+                    q = self._slot(k, b)
+                    if self.onb[q] == j:
+                        h = self.ohist[q]
+                self.hist[self._slot(k, a)] = h
+        self.dsp[k] = ti.Vector([0.0, 0.0], dt=self.real)
+
+
+__all__ = ["ParallelEngine", "EngineError"]

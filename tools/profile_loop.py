@@ -1,0 +1,70 @@
+"""Where a step of the parallel time loop spends its time, kernel by kernel.
+
+    python tools/profile_loop.py --grains 16000 [--threads 2] [--arch cuda] [--repeats 100]
+
+Builds the ``granflow bench`` scene (planar shear, N free grains) with the parallel loop,
+runs 300 steps, then times each kernel of a step on its own (``ti.sync()`` around a batch of
+calls; microseconds per call, median of 5 batches): the drift, the forces-and-kick kernel,
+the forces alone, the status read, and the neighbour-list build (which runs every ~40-80
+steps).  The figures of docs/performance.md, "The parallel time loop", come from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--grains", type=int, default=16000)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
+    ap.add_argument("--repeats", type=int, default=100, help="calls per timed batch")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+
+    import taichi as ti
+
+    from granflow.scenes import planar_packing
+
+    pk = planar_packing(a.grains, 0)
+    eng = pk.shear_engine(pk.shear_velocity(0.02), dt_over_tauc=0.05, arch=a.arch,
+                          threads=a.threads, loop="parallel")
+    eng.run(300)
+    kn, kt, cd, mu = eng._kn, eng._kt, eng._cdamp, eng._mu
+
+    def timed(f, n):
+        out = []
+        for _ in range(5):
+            ti.sync()
+            t0 = time.perf_counter()
+            for _ in range(n):
+                f()
+            ti.sync()
+            out.append((time.perf_counter() - t0) / n * 1e6)
+        return statistics.median(out)
+
+    n = a.repeats
+    res = {"grains": pk.n_free, "threads": eng.threads, "arch": a.arch,
+           "row_entries_per_grain": float(eng.cnt.to_numpy().mean()),
+           "contacts_per_grain": eng.n_contacts() / pk.n_free}
+    res["drift_us"] = timed(eng._p_drift, n)
+    eng.pending[None] = 0   # (the drifts above may have asked for a rebuild)
+    res["finish_us"] = timed(lambda: eng._p_finish(eng.step, kn, kt, cd, mu, 1), n)
+    res["forces_us"] = timed(lambda: eng._p_forces_kernel(kn, kt, cd, mu), n)
+    res["status_us"] = timed(eng._p_status, n)
+    res["build_us"] = timed(lambda: eng._p_build(eng.step, kn, cd), max(1, n // 5))
+    print(json.dumps(res) if a.json else "\n".join(f"{k:24s} {v:.4g}" if isinstance(v, float)
+                                                     else f"{k:24s} {v}" for k, v in res.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
