@@ -211,3 +211,20 @@ def test_row_overflow_names_the_grain():
                  max_pairs_per_grain=1.5)        # rows of 3: grain 0 has 4 partners
     with pytest.raises(EngineError, match=r"overflow at grain 0 \(more than 3 pairs\)"):
         eng.set_state(x, np.full(5, 0.5), np.zeros(5, int))
+
+
+def test_overfull_cell_stops_with_a_clear_error():
+    """Cells hold a fixed number of grains (no prefix sum on a GPU); glued wall grains
+    stacked closer than any packing allows overfill one, which stops the run, naming a
+    grain, instead of silently dropping neighbours."""
+    from granflow.dem.parallel import CELL_CAPACITY
+
+    n_wall = CELL_CAPACITY + 8
+    x = np.vstack([[[8.0, 8.0]], np.stack([1.0 + 0.01 * np.arange(n_wall),
+                                            np.full(n_wall, 1.0)], axis=1)])
+    kind = np.concatenate([[0], np.ones(n_wall, int)])
+    eng = Engine(Effects(walls=(Wall("w"),)), Material(), len(x), dt=1e-3,
+                 bounds=((0, 10), (0, 10)))
+    with pytest.raises(EngineError, match=r"cell of grain \d+ holds more grains than "
+                                          r"granflow.dem.parallel.CELL_CAPACITY"):
+        eng.set_state(x, np.full(len(x), 0.5), kind)

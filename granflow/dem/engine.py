@@ -47,7 +47,7 @@ from granflow.dem.contacts import damping_ratio, hooke_history, pair_damping
 from granflow.dem.effects import Effects, WallMode
 from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grain
 
-ERR_NONE, ERR_OVERFLOW, ERR_NONFINITE, ERR_LOST, ERR_OVERLAP, ERR_CELLS = range(6)
+ERR_NONE, ERR_OVERFLOW, ERR_NONFINITE, ERR_LOST, ERR_OVERLAP, ERR_CELLS, ERR_CELL_FULL = range(7)
 ERR_TEXT = {
     ERR_OVERFLOW: "neighbour list overflow at grain {grain} (more than {cap} pairs); "
                   "raise max_pairs_per_grain",
@@ -55,6 +55,8 @@ ERR_TEXT = {
     ERR_LOST: "grain {grain} left the domain bounds",
     ERR_OVERLAP: "overlap of grain {grain} exceeds half its radius (bad packing or dt too large)",
     ERR_CELLS: "cell grid too large for the domain bounds (grain {grain} far outside)",
+    ERR_CELL_FULL: "the neighbour-list cell of grain {grain} holds more grains than "
+                   "granflow.dem.parallel.CELL_CAPACITY (closely overlapping wall grains?)",
 }
 
 
@@ -689,17 +691,21 @@ class Engine:
             if ti.static(self._walls_move):
                 ti.loop_config(serialize=True)
                 for i in range(self.n_free[None], self.N):
-                    w = self.kind[i] - 1
-                    old = self.x[i]
-                    p, vel, spin = self._wall_grain(i, w)
-                    self.x[i] = self._wrap_pos(p)
-                    self.v[i] = vel
-                    self.om[i] = spin
-                    self.vp[i] = vel
-                    d = self._min_image(self.x[i] - old)
-                    self.dsp[i] += d
-                    m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
+                    m2 = ti.max(m2, self._place_wall_grain(i))
         return m2
+
+    @ti.func
+    def _place_wall_grain(self, i):
+        """Put wall grain i where its wall is now; returns its squared displacement since
+        the last list build."""
+        old = self.x[i]
+        p, vel, spin = self._wall_grain(i, self.kind[i] - 1)
+        self.x[i] = self._wrap_pos(p)
+        self.v[i] = vel
+        self.om[i] = spin
+        self.vp[i] = vel
+        self.dsp[i] += self._min_image(self.x[i] - old)
+        return self.dsp[i].dot(self.dsp[i])
 
     @ti.func
     def _wall_bodies(self, dt):
@@ -943,6 +949,25 @@ class Engine:
                 c += 1
         return c
 
+    @ti.func
+    def _cell_grid(self):
+        """The cell grid over the bounds (periodic axes: exactly the box): the number of
+        cells along each axis and their sizes."""
+        cs = ti.cast(self.cell_size, self.real)
+        lo = self.lo[None]
+        hi = self.hi[None]
+        nc = ti.Vector([0, 0])
+        for a in ti.static(range(2)):
+            if ti.static(self.effects.periodic[a]):
+                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32)
+            else:
+                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32) + 1
+        csz = (hi - lo) / ti.cast(nc, self.real)
+        for a in ti.static(range(2)):
+            if ti.static(not self.effects.periodic[a]):
+                csz[a] = cs
+        return nc, csz
+
     @ti.kernel
     def _build(self, step: ti.i64, kn: ti.f64, cdamp: ti.f64):
         for _ in range(1):
@@ -953,20 +978,9 @@ class Engine:
                     self.ohist[p] = self.hist[p]
             for i in range(self.N + 1):
                 self.orow[i] = self.row[i]
-            # cell grid over the bounds (periodic axes: exactly the box)
-            cs = ti.cast(self.cell_size, self.real)
             lo = self.lo[None]
             hi = self.hi[None]
-            nc = ti.Vector([0, 0])
-            for a in ti.static(range(2)):
-                if ti.static(self.effects.periodic[a]):
-                    nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32)
-                else:
-                    nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32) + 1
-            csz = (hi - lo) / ti.cast(nc, self.real)
-            for a in ti.static(range(2)):
-                if ti.static(not self.effects.periodic[a]):
-                    csz[a] = cs
+            nc, csz = self._cell_grid()
             ncells = nc[0] * nc[1]
             ok = 1
             if ncells > self.max_cells:

@@ -16,11 +16,11 @@ many threads:
   to round-off).
 * Because a row is sorted and only touching pairs add, the forces do not depend on when the
   list was built: a restart rebuilds its rows and continues bitwise.
-* The build is parallel too: cells filled with integer atomics (their order is then
-  arbitrary, which the sorted rows make irrelevant), a serial prefix sum over the cells.
+* The build is parallel too: cells of fixed capacity filled with integer atomics (their order
+  is then arbitrary, which the sorted rows make irrelevant).
 * A wall's force, torque and servo sums (which feed back through the servo and the load-driven
-  walls) are gathered per wall grain in parallel, then added over the wall grains in index
-  order on one thread: deterministic.
+  walls) are gathered per wall grain in parallel, summed per chunk of wall grains by one
+  thread each, then over the chunks in order: a fixed order, deterministic.
 * Each step is two kernel launches (drift, then forces and kick) and the host reads the
   status (steps done, a rebuild pending, an error) once per batch of steps: a step whose drift
   took a grain past skin/2 sets ``pending`` and the rest of the batch does nothing; the host
@@ -35,12 +35,18 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem.contacts import hooke_history, pair_damping
-from granflow.dem.engine import ERR_CELLS, ERR_LOST, ERR_NONFINITE, ERR_OVERFLOW, ERR_OVERLAP
+from granflow.dem.engine import (ERR_CELL_FULL, ERR_CELLS, ERR_LOST, ERR_NONFINITE,
+                                 ERR_OVERFLOW, ERR_OVERLAP)
 from granflow.dem.engine import Engine, EngineError
 from granflow.dem.walls import radial_unit
 
 #: most steps launched before the host reads the status
 MAX_BATCH = 64
+#: wall grains summed by one thread (the walls' sums, in a fixed order)
+WALL_CHUNK = 64
+#: grains a neighbour-list cell holds (a cell is ~1.4 d wide: ~4 grains in a dense packing;
+#: glued wall grains may overlap)
+CELL_CAPACITY = 32
 
 
 @ti.data_oriented
@@ -78,6 +84,15 @@ class ParallelEngine(Engine):
             self.wg_f = ti.Vector.field(2, R, N)
             self.wg_t = ti.field(R, N)
             self.wg_G = ti.field(R, N)
+            nch = (N + WALL_CHUNK - 1) // WALL_CHUNK
+            W = self.effects.n_walls
+            self.ch_f = ti.Vector.field(2, R, (nch, W))
+            self.ch_t = ti.field(R, (nch, W))
+            self.ch_fn = ti.field(R, (nch, W))
+            self.ch_G = ti.field(R, (nch, W))
+            self.n_ch = ti.field(ti.i32, ())
+        self.cgr = ti.field(ti.i32, self.max_cells * CELL_CAPACITY)   # each cell's grains
+        self.cfull = ti.field(ti.i32, ())
         self.go = ti.field(ti.i32, ())
         self.kick_due = ti.field(ti.i32, ())  # the last step's second half-kick is deferred
         self.ok = ti.field(ti.i32, ())
@@ -269,15 +284,7 @@ class ParallelEngine(Engine):
                     m = ti.cast(1e30, self.real)
             else:
                 if ti.static(self.effects.n_walls > 0 and self._walls_move):
-                    w = self.kind[i] - 1
-                    old = self.x[i]
-                    p, vel, spin = self._wall_grain(i, w)
-                    self.x[i] = self._wrap_pos(p)
-                    self.v[i] = vel
-                    self.om[i] = spin
-                    self.vp[i] = vel
-                    self.dsp[i] += self._min_image(self.x[i] - old)
-                    m = self.dsp[i].dot(self.dsp[i])
+                    m = self._place_wall_grain(i)
             ti.atomic_max(self.maxd2[None], m)
         if self.go[None] == 1:
             self.kick_due[None] = 0
@@ -399,10 +406,22 @@ class ParallelEngine(Engine):
                     self.w_torque[w] = 0.0
                     self.w_fn[w] = 0.0
                     self.w_G[w] = 0.0
-            # the walls' sums over their grains in index order, on one thread
+            # The walls' sums in a fixed order: each chunk of WALL_CHUNK wall grains summed by
+            # one thread, then the chunks on one thread.  (All of them on one thread costs a
+            # GPU a memory latency per wall grain: ~0.5 ms a step for a few hundred.)
+            self.n_ch[None] = self.go[None] * (
+                (self.N - self.n_free[None] + WALL_CHUNK - 1) // WALL_CHUNK)
+            if ti.static(self._one_thread):
+                ti.loop_config(serialize=True)
+            for c in range(self.n_ch[None]):
+                self._wall_chunk(c)
             ti.loop_config(serialize=True)
-            for i in range(self.n_free[None], self.n_go[None]):
-                self._wall_sum(i)
+            for c in range(self.n_ch[None]):
+                for w in ti.static(range(self.effects.n_walls)):
+                    self.w_force[w] += self.ch_f[c, w]
+                    self.w_torque[w] += self.ch_t[c, w]
+                    self.w_fn[w] += self.ch_fn[c, w]
+                    self.w_G[w] += self.ch_G[c, w]
             if self.go[None] == 1 and step >= 0:
                 for w in ti.static(range(self.effects.n_walls)):
                     self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
@@ -425,22 +444,35 @@ class ParallelEngine(Engine):
         return c2
 
     @ti.func
-    def _wall_sum(self, i):
-        """Add wall grain i's gathered force to its wall: force, torque about the centre and
-        the servo's normal force and dashpot (as :meth:`Engine._on_wall` per contact)."""
-        w = self.kind[i] - 1
-        F = self.wg_f[i]
-        self.w_force[w] += F
-        rel = self._min_image(self.x[i] - self.w_centre[w])
-        self.w_torque[w] += rel[0] * F[1] - rel[1] * F[0] + self.wg_t[i]
-        for m in ti.static(range(self.effects.n_walls)):
-            if w == m:
-                if ti.static(self._servo[m] == 1):
-                    self.w_fn[m] += F.dot(self.w_dir[m])
-                    self.w_G[m] += self.wg_G[i]
-                if ti.static(self._servo[m] == 2):
-                    self.w_fn[m] += F.dot(radial_unit(self.x0[i], self.w_centre[m]))
-                    self.w_G[m] += self.wg_G[i]
+    def _wall_chunk(self, c):
+        """Sum chunk c of the wall grains into each wall's force, torque about its centre and
+        servo normal force and dashpot (what :meth:`Engine._on_wall` adds per contact)."""
+        W = ti.static(self.effects.n_walls)
+        f = ti.Matrix.zero(self.real, W, 2)
+        t = ti.Vector.zero(self.real, W)
+        fn = ti.Vector.zero(self.real, W)
+        G = ti.Vector.zero(self.real, W)
+        i0 = self.n_free[None] + c * WALL_CHUNK
+        for i in range(i0, ti.min(i0 + WALL_CHUNK, self.N)):
+            w = self.kind[i] - 1
+            F = self.wg_f[i]
+            for m in ti.static(range(W)):
+                if w == m:
+                    rel = self._min_image(self.x[i] - self.w_centre[m])
+                    f[m, 0] += F[0]
+                    f[m, 1] += F[1]
+                    t[m] += rel[0] * F[1] - rel[1] * F[0] + self.wg_t[i]
+                    if ti.static(self._servo[m] == 1):
+                        fn[m] += F.dot(self.w_dir[m])
+                        G[m] += self.wg_G[i]
+                    if ti.static(self._servo[m] == 2):
+                        fn[m] += F.dot(radial_unit(self.x0[i], self.w_centre[m]))
+                        G[m] += self.wg_G[i]
+        for m in ti.static(range(W)):
+            self.ch_f[c, m] = ti.Vector([f[m, 0], f[m, 1]])
+            self.ch_t[c, m] = t[m]
+            self.ch_fn[c, m] = fn[m]
+            self.ch_G[c, m] = G[m]
 
     @ti.kernel
     def _p_count_contacts(self) -> ti.i32:
@@ -470,20 +502,7 @@ class ParallelEngine(Engine):
                 self.onb[q] = self.nb[q]
                 if ti.static(self.effects.friction):
                     self.ohist[q] = self.hist[q]
-        # the cell grid over the bounds (periodic axes: exactly the box), as Engine._build
-        cs = ti.cast(self.cell_size, self.real)
-        lo = self.lo[None]
-        hi = self.hi[None]
-        nc = ti.Vector([0, 0])
-        for a in ti.static(range(2)):
-            if ti.static(self.effects.periodic[a]):
-                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32)
-            else:
-                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32) + 1
-        csz = (hi - lo) / ti.cast(nc, self.real)
-        for a in ti.static(range(2)):
-            if ti.static(not self.effects.periodic[a]):
-                csz[a] = cs
+        nc, csz = self._cell_grid()
         self.nc[None] = nc
         self.csz[None] = csz
         self.ok[None] = 1
@@ -515,6 +534,10 @@ class ParallelEngine(Engine):
             ti.loop_config(serialize=True)
         for c in range(self.w_go[None]):
             self.cell_count[c] = 0
+        # cells of fixed capacity, filled with integer atomics (no prefix sum: on a GPU that
+        # is a serial pass or a library scan); the order inside a cell is arbitrary, the
+        # sorted rows make it irrelevant
+        self.cfull[None] = N
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for i in range(self.n_go[None]):
@@ -523,17 +546,15 @@ class ParallelEngine(Engine):
             cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), self.nc[None][1] - 1)
             c = cy * self.nc[None][0] + cx
             self.grain_cell[i] = c
-            ti.atomic_add(self.cell_count[c], 1)
-        self.cell_start[0] = 0
-        ti.loop_config(serialize=True)
-        for c in range(self.w_go[None]):      # (the prefix sum, on one thread)
-            self.cell_start[c + 1] = self.cell_start[c] + self.cell_count[c]
-            self.cell_count[c] = 0
-        if ti.static(self._one_thread):
-            ti.loop_config(serialize=True)
-        for i in range(self.n_go[None]):
-            c = self.grain_cell[i]
-            self.cell_grains[self.cell_start[c] + ti.atomic_add(self.cell_count[c], 1)] = i
+            slot = ti.atomic_add(self.cell_count[c], 1)
+            if slot < CELL_CAPACITY:
+                self.cgr[c * CELL_CAPACITY + slot] = i
+            else:
+                ti.atomic_min(self.cfull[None], i)
+        if self.cfull[None] < N:
+            self._fail(ERR_CELL_FULL, self.cfull[None], step)
+            self.ok[None] = 0
+            self.n_go[None] = 0
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for k in range(self.n_go[None]):
@@ -568,8 +589,8 @@ class ParallelEngine(Engine):
                         valid = 0
                 if valid == 1:
                     u = uy * nc[0] + ux
-                    for m in range(self.cell_start[u], self.cell_start[u] + self.cell_count[u]):
-                        j = self.cell_grains[m]
+                    for m in range(ti.min(self.cell_count[u], CELL_CAPACITY)):
+                        j = self.cgr[u * CELL_CAPACITY + m]
                         # (wall-wall pairs are not listed: wall grains do not move apart)
                         if j != k and (self.kind[k] == 0 or self.kind[j] == 0):
                             d = self._min_image(self.x[j] - self.x[k])
