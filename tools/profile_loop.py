@@ -27,16 +27,32 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--arch", default="cpu", choices=("cpu", "cuda", "vulkan"))
     ap.add_argument("--repeats", type=int, default=100, help="calls per timed batch")
+    ap.add_argument("--max-pairs-per-grain", type=float, default=12,
+                    help="engine option (a row holds twice that)")
+    ap.add_argument("--no-compact", action="store_true",
+                    help="one-pass force loop with the branch (the GPU's) on the CPU too")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
 
     import taichi as ti
 
+    from granflow.dem.parallel import ParallelEngine
     from granflow.scenes import planar_packing
+
+    if a.no_compact:
+        # (before the engine exists: the choice is compiled into its kernels)
+        alloc = ParallelEngine._alloc_contacts
+
+        def alloc_no_compact(self):
+            alloc(self)
+            self._compact = False
+
+        ParallelEngine._alloc_contacts = alloc_no_compact
 
     pk = planar_packing(a.grains, 0)
     eng = pk.shear_engine(pk.shear_velocity(0.02), dt_over_tauc=0.05, arch=a.arch,
-                          threads=a.threads, loop="parallel")
+                          threads=a.threads, loop="parallel",
+                          max_pairs_per_grain=a.max_pairs_per_grain)
     eng.run(300)
     kn, kt, cd, mu = eng._kn, eng._kt, eng._cdamp, eng._mu
 
@@ -53,7 +69,9 @@ def main(argv=None) -> int:
 
     n = a.repeats
     res = {"grains": pk.n_free, "threads": eng.threads, "arch": a.arch,
+           "row_capacity": eng.M, "compact": eng._compact,
            "row_entries_per_grain": float(eng.cnt.to_numpy().mean()),
+           "longest_row": int(eng.cnt.to_numpy().max()),
            "contacts_per_grain": eng.n_contacts() / pk.n_free}
     res["drift_us"] = timed(eng._p_drift, n)
     eng.pending[None] = 0   # (the drifts above may have asked for a rebuild)
