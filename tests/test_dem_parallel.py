@@ -228,3 +228,37 @@ def test_overfull_cell_stops_with_a_clear_error():
     with pytest.raises(EngineError, match=r"cell of grain \d+ holds more grains than "
                                           r"granflow.dem.parallel.CELL_CAPACITY"):
         eng.set_state(x, np.full(len(x), 0.5), kind)
+
+
+@pytest.fixture
+def gpu_form(monkeypatch):
+    """Parallel engines built with the GPU's compile-time choices on this CPU: rows laid out
+    entry by entry (``_by_entry``) and the one-pass force loop with its branch (no
+    ``_compact``), so the code a GPU runs is tested here too."""
+    alloc = ParallelEngine._alloc_contacts
+
+    def alloc_gpu_form(self):
+        alloc(self)
+        self._by_entry = True
+        self._compact = False
+
+    monkeypatch.setattr(ParallelEngine, "_alloc_contacts", alloc_gpu_form)
+
+
+def test_gpu_form_follows_the_serial_trajectory_and_restarts_bitwise(gpu_form):
+    a = sheared_scene("serial")
+    b = sheared_scene("parallel")
+    assert b._by_entry and not b._compact
+    a.run(800)
+    b.run(800)
+    np.testing.assert_allclose(b.x.to_numpy(), a.x.to_numpy(), rtol=0, atol=1e-8)
+    assert a.n_contacts() == b.n_contacts()
+    sa, sb = a.wall_sums(), b.wall_sums()
+    np.testing.assert_allclose(sb["normal"], sa["normal"], rtol=1e-9, atol=1e-9)
+    ck = b.state()
+    b.run(600)
+    c = sheared_scene("parallel")
+    c.restore(ck)
+    c.run(600)
+    for k in ("x", "v", "om", "f", "tq", "w_disp", "w_fn"):
+        assert np.array_equal(getattr(b, k).to_numpy(), getattr(c, k).to_numpy()), k
