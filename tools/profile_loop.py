@@ -4,7 +4,7 @@
 
 Builds the ``granflow bench`` scene (planar shear, N free grains) with the parallel loop,
 runs 300 steps, then times each kernel of a step on its own (``ti.sync()`` around a batch of
-calls; microseconds per call, median of 5 batches): the drift, the forces-and-kick kernel,
+calls; microseconds per call, median of 5 batches): the drift (with the previous step's second half-kick), the forces kernel,
 the forces alone, the status read, and the neighbour-list build (which runs every ~40-80
 steps).  The figures of docs/performance.md, "The parallel time loop", come from it.
 """
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
            "contacts_per_grain": eng.n_contacts() / pk.n_free}
     res["drift_us"] = timed(eng._p_drift, n)
     eng.pending[None] = 0   # (the drifts above may have asked for a rebuild)
-    res["finish_us"] = timed(lambda: eng._p_finish(eng.step, kn, kt, cd, mu, 1), n)
+    res["finish_us"] = timed(lambda: eng._p_finish(eng.step, kn, kt, cd, mu), n)
     res["forces_us"] = timed(lambda: eng._p_forces_kernel(kn, kt, cd, mu), n)
     res["status_us"] = timed(eng._p_status, n)
     res["build_us"] = timed(lambda: eng._p_build(eng.step, kn, cd), max(1, n // 5))

@@ -21,7 +21,8 @@ many threads:
 * A wall's force, torque and servo sums (which feed back through the servo and the load-driven
   walls) are gathered per wall grain in parallel, summed per chunk of wall grains by one
   thread each, then over the chunks in order: a fixed order, deterministic.
-* Each step is two kernel launches (drift, then forces and kick) and the host reads the
+* Each step is two kernel launches (kick-drift, then forces; the second half-kick is
+  deferred to the next step's drift loop, or to the end of a run) and the host reads the
   status (steps done, a rebuild pending, an error) once per batch of steps: a step whose drift
   took a grain past skin/2 sets ``pending`` and the rest of the batch does nothing; the host
   rebuilds and finishes that step -- the serial loop's rule, so the list is never stale.
@@ -203,16 +204,22 @@ class ParallelEngine(Engine):
                 callback(self)
 
     def _steps(self, n: int) -> int:
-        """Run n steps in batches; returns n (or fewer when an error stopped them)."""
+        """Run n steps in batches; returns n (or fewer when an error stopped them).  Ends
+        with the last step's second half-kick, deferred until then (see ``_p_finish``)."""
+        done = self._batches(n)
+        self._p_kick()
+        return done
+
+    def _batches(self, n: int) -> int:
         done = 0
         kn, kt, cd, mu = self._kn, self._kt, self._cdamp, self._mu
         while done < n:
             # (a batch stops at the expected rebuild: launches after it would do nothing)
             b = max(1, min(MAX_BATCH, n - done, self._interval - self._since))
             step0 = self.step + done
-            for s in range(b):
+            for _ in range(b):
                 self._p_drift()
-                self._p_finish(step0, kn, kt, cd, mu, int(done + s == n - 1))
+                self._p_finish(step0, kn, kt, cd, mu)
             status = int(self._p_status())
             k, pending, err = status >> 2, (status >> 1) & 1, status & 1
             done += k
@@ -224,7 +231,7 @@ class ParallelEngine(Engine):
                 if self.err[None] != 0:
                     return done        # (run() counts the steps done, then raises)
                 self.pending[None] = 0
-                self._p_finish(self.step + done, kn, kt, cd, mu, int(done == n - 1))
+                self._p_finish(self.step + done, kn, kt, cd, mu)
                 status = int(self._p_status())
                 done += status >> 2
                 self._since += status >> 2
@@ -292,25 +299,29 @@ class ParallelEngine(Engine):
                 self.pending[None] = 1
 
     @ti.kernel
-    def _p_finish(self, step0: ti.i64, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64,
-                  kick: ti.i32):
-        """Forces of the drifted state and the second half-kick; counts the step.  The kick is
-        deferred to the next drift (the same arithmetic, one loop fewer) unless ``kick``: the
-        last step of a run, whose velocities the caller reads."""
-        dt = self.dt[None]
+    def _p_finish(self, step0: ti.i64, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
+        """Forces of the drifted state; counts the step.  Its second half-kick is deferred:
+        the next drift applies it in its own loop (the same arithmetic, one loop fewer per
+        step), and :meth:`_p_kick` at the end of a run."""
         self.go[None] = ti.cast(self.pending[None] == 0 and self.err[None] == 0, ti.i32)
         self.n_go[None] = self.go[None] * self.N
         step = step0 + self.steps_done[None]
-        self._p_forces(kn, kt, cdamp, mu, dt, step)
-        self.n_go[None] = self.go[None] * kick * self.n_free[None]
+        self._p_forces(kn, kt, cdamp, mu, self.dt[None], step)
+        if self.go[None] == 1:
+            self.steps_done[None] += 1
+            self.kick_due[None] = 1
+
+    @ti.kernel
+    def _p_kick(self):
+        """The deferred second half-kick of the last step (velocities at the full step)."""
+        dt = self.dt[None]
+        self.n_go[None] = self.kick_due[None] * self.n_free[None]
+        self.kick_due[None] = 0
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for i in range(self.n_go[None]):
             self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
             self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
-        if self.go[None] == 1:
-            self.steps_done[None] += 1
-            self.kick_due[None] = 1 - kick
 
     @ti.kernel
     def _p_forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
