@@ -27,14 +27,17 @@ many threads:
   took a grain past skin/2 sets ``pending`` and the rest of the batch does nothing; the host
   rebuilds and finishes that step -- the serial loop's rule, so the list is never stale.
 
-On a CPU each parallel loop costs tens of microseconds to hand to the thread pool, so this
-loop pays only for large systems on many cores; ``loop = "auto"`` picks it on a GPU
-(docs/performance.md has the measured trade-off).
+On a CPU the serial loop is faster per point: each contact is computed twice here, a step
+is two launches, and each parallel loop costs tens of microseconds to hand to the thread
+pool (on the 2-core development machine this loop is 2.6-3.9x slower and a second thread
+does not help; whether many cores do is unmeasured).  ``loop = "auto"`` picks this loop on a
+GPU only (docs/performance.md).
 """
 
 import numpy as np
 import taichi as ti
 
+from granflow.dem import backend
 from granflow.dem.contacts import hooke_history, pair_damping
 from granflow.dem.engine import (ERR_CELL_FULL, ERR_CELLS, ERR_LOST, ERR_NONFINITE,
                                  ERR_OVERFLOW, ERR_OVERLAP)
@@ -165,7 +168,7 @@ class ParallelEngine(Engine):
             self.hist.from_numpy(hist.astype(self.hist.to_numpy().dtype))
         self.pending[None] = 0
         self.kick_due[None] = 0
-        self._rebuild()
+        self._rebuild(int(st["step"]))
         self._check()
 
     def n_contacts(self) -> int:
@@ -188,8 +191,6 @@ class ParallelEngine(Engine):
         """Advance ``nsteps`` steps (rebuilding neighbour lists as needed)."""
         if not self._have_state:
             raise RuntimeError("set_state() first")
-        from granflow.dem import backend
-
         if backend.generation() != self.gen:
             raise RuntimeError("Taichi was re-initialised; this engine's fields are gone")
         left = int(nsteps)
