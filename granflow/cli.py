@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -69,6 +70,8 @@ def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, sch
     from granflow.runner.dem_job import attach_ngf, figures, report, run_dem
     from granflow.spec import format_spec
 
+    if not ngf_only and spec.run.backend != "cpu":
+        _check_backend(spec)
     t0 = time.perf_counter()
     say(f"run {spec.experiment.name} ({spec.experiment.config}"
         f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
@@ -103,6 +106,19 @@ def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, sch
         _summary(ngf)
     say(f"done in {time.perf_counter() - t0:.1f} s: {out}/results.json")
     return out
+
+
+def _check_backend(spec) -> None:
+    """A backend the machine lacks is a spec error found before anything runs or is written
+    (it used to surface as a failed first point, with a traceback)."""
+    from granflow.dem.backend import BackendUnavailable, ensure
+    from granflow.spec import SpecError
+
+    b = spec.run.backend
+    try:
+        ensure(b, spec.material.precision, int(spec.run.threads))
+    except BackendUnavailable as exc:
+        raise SpecError(f'run.backend = "{b}": {exc}', keys=("run.backend",)) from None
 
 
 def _cmd_info(args) -> int:
@@ -317,11 +333,16 @@ def _cmd_bench(args) -> int:
         raise UsageError(f"--threads must be >= 1 (got {args.threads})")
     if not (0.0 < args.dt <= 0.2):
         raise UsageError(f"--dt (in tau_c) must be in (0, 0.2] (got {args.dt})")
-    res = run_bench(args.grains, args.steps, arch=args.arch, precision=args.precision,
-                    threads=args.threads, repeats=args.repeats, warmup=args.warmup,
-                    inertial=args.inertial, dt_over_tauc=args.dt, seed=args.seed,
-                    tile=args.tile, friction=not args.no_friction, loop=args.loop,
-                    progress=None if args.json else _progress)
+    from granflow.dem.backend import BackendUnavailable
+
+    try:
+        res = run_bench(args.grains, args.steps, arch=args.arch, precision=args.precision,
+                        threads=args.threads, repeats=args.repeats, warmup=args.warmup,
+                        inertial=args.inertial, dt_over_tauc=args.dt, seed=args.seed,
+                        tile=args.tile, friction=not args.no_friction, loop=args.loop,
+                        progress=None if args.json else _progress)
+    except BackendUnavailable as exc:
+        raise UsageError(f"--arch {args.arch}: {exc}") from None
     print(json.dumps(res) if args.json else format_bench(res))
     return 0
 
@@ -455,15 +476,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from granflow.dem.backend import BackendUnavailable
     from granflow.spec import SpecError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SpecError, UsageError, ValueError, FileNotFoundError) as exc:
+    except (SpecError, UsageError, ValueError, FileNotFoundError, BackendUnavailable,
+            ConnectionError) as exc:
+        # (ConnectionError: a Dask scheduler that does not answer, SchedulerUnreachable)
         print(f"granflow: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:
+        # a sweep point failed (an EngineError naming the grain and step, say): one line,
+        # and how to go on; GRANFLOW_DEBUG=1 shows the traceback.  (Imported here: the
+        # runner package is slow to import, and most commands never need it.)
+        from granflow.runner.executors import TaskError
+
+        if not isinstance(exc, TaskError) or os.environ.get("GRANFLOW_DEBUG"):
+            raise
+        hint = " (the other points are checkpointed: fix the cause, then --resume)" \
+            if getattr(args, "func", None) is _cmd_run else ""
+        print(f"granflow: error: {exc}{hint}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("granflow: interrupted", file=sys.stderr)
         return 130

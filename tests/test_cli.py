@@ -161,3 +161,56 @@ def test_readme_top_has_exactly_two_make_commands():
     mk = (ROOT / "Makefile").read_text()
     assert re.search(r"^demo:", mk, re.M) and re.search(r"^test:", mk, re.M)
     assert "make test" in (ROOT / ".ci/run").read_text()
+
+
+def _has_cuda() -> bool:
+    p = subprocess.run([sys.executable, "-c", "import taichi as ti; ti.init(arch=ti.cuda); "
+                        "print(ti.lang.impl.current_cfg().arch == ti.cuda)"],
+                       capture_output=True, text=True, timeout=120)
+    return p.stdout.strip().endswith("True")
+
+
+def test_a_backend_the_machine_lacks_is_named_before_anything_runs(tmp_path):
+    """`[run] backend = "cuda"` on a machine without CUDA: one line naming the key, exit 2,
+    no run folder (it used to fail the first point, with a traceback); `granflow bench
+    --arch cuda` names its option."""
+    if _has_cuda():
+        pytest.skip("needs a machine without a CUDA device (this one has one)")
+    spec = ROOT / "experiments" / "planar_shear.toml"
+    text = spec.read_text().replace('backend = "cpu"', 'backend = "cuda"')
+    assert 'backend = "cuda"' in text
+    p = tmp_path / "cuda.toml"
+    p.write_text(text)
+    out = tmp_path / "run"
+    r = gf("run", p, "--profile", "quick", "--out", out, "--workers", 1)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert 'run.backend = "cuda"' in r.stderr and "not available on this machine" in r.stderr
+    assert not out.exists()
+    r = gf("bench", "--arch", "cuda", "--grains", 100, "--steps", 10)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert "--arch cuda" in r.stderr and "not available" in r.stderr
+
+
+def test_a_failed_point_is_one_line_with_the_way_on(tmp_path, monkeypatch, capsys):
+    """A sweep point that fails (the engine's EngineError, wrapped by the executor) ends
+    `granflow run` with exit status 1 and one line: which point, why, and --resume."""
+    from granflow import cli
+    from granflow.runner import dem_job
+    from granflow.runner.executors import TaskError
+
+    def failing_sweep(*args, **kwargs):
+        raise TaskError("s0-0.04", "task 's0-0.04' failed: EngineError: step 812: grain 17 "
+                                   "left the domain bounds")
+
+    monkeypatch.setattr(dem_job, "run_dem", failing_sweep)
+    code = cli.main(["run", str(ROOT / "experiments" / "planar_shear.toml"), "--profile",
+                     "quick", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 1
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("granflow: error: task 's0-0.04' failed: EngineError: step 812")
+    assert "--resume" in last and "Traceback" not in err
+    monkeypatch.setenv("GRANFLOW_DEBUG", "1")
+    with pytest.raises(TaskError):
+        cli.main(["run", str(ROOT / "experiments" / "planar_shear.toml"), "--profile", "quick",
+                  "--out", str(tmp_path / "run2")])

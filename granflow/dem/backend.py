@@ -13,6 +13,10 @@ _current: tuple | None = None
 _generation = 0
 
 ARCHS = ("cpu", "cuda", "vulkan")
+
+
+class BackendUnavailable(RuntimeError):
+    """The Taichi backend asked for does not run on this machine (no device or driver)."""
 PRECISIONS = ("float64", "float32")
 
 
@@ -49,7 +53,8 @@ def ensure(arch: str = "cpu", precision: str = "float64", threads: int = 0) -> i
     # their own.
     _restore_fp_env(env)
     if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
-        raise RuntimeError(f"Taichi backend {arch!r} is not available on this machine")
+        raise BackendUnavailable(f"Taichi backend {arch!r} is not available on this machine "
+                                 f"(no device or driver found); cpu is")
     _current = key
     _generation += 1
     return _generation
