@@ -107,7 +107,11 @@ def sleeper(task: dict) -> dict:
     """Writes its pid to ``<dir>/<id>.pid`` then sleeps ``sleep`` seconds; interrupted
     (KeyboardInterrupt), it writes ``<dir>/<id>.interrupted`` first, as a point checkpoints."""
     d = Path(task["dir"])
-    (d / f"{task['id']}.pid").write_text(str(os.getpid()))
+    # (atomically: a reader that sees the file must see the pid -- write_text creates the
+    # file before it writes, and a test under load once read it empty)
+    tmp = d / f".{task['id']}.pid.tmp"
+    tmp.write_text(str(os.getpid()))
+    os.replace(tmp, d / f"{task['id']}.pid")
     try:
         time.sleep(float(task.get("sleep", 0.0)))
     except KeyboardInterrupt:
