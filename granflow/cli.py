@@ -476,24 +476,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from granflow.dem.backend import BackendUnavailable
     from granflow.spec import SpecError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SpecError, UsageError, ValueError, FileNotFoundError, BackendUnavailable,
-            ConnectionError) as exc:
+    except (SpecError, UsageError, ValueError, FileNotFoundError, ConnectionError) as exc:
         # (ConnectionError: a Dask scheduler that does not answer, SchedulerUnreachable)
         print(f"granflow: error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:
-        # a sweep point failed (an EngineError naming the grain and step, say): one line,
-        # and how to go on; GRANFLOW_DEBUG=1 shows the traceback.  (Imported here: the
-        # runner package is slow to import, and most commands never need it.)
+        # (imported here, on the error path only: granflow.dem imports Taichi, which prints
+        # its banner on stdout, and the runner package is slow to import)
+        from granflow.dem.backend import BackendUnavailable
         from granflow.runner.executors import TaskError
 
+        if isinstance(exc, BackendUnavailable):
+            print(f"granflow: error: {exc}", file=sys.stderr)
+            return 2
+        # a sweep point failed (an EngineError naming the grain and step, say): one line,
+        # and how to go on; GRANFLOW_DEBUG=1 shows the traceback
         if not isinstance(exc, TaskError) or os.environ.get("GRANFLOW_DEBUG"):
             raise
         hint = " (the other points are checkpointed: fix the cause, then --resume)" \
