@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     res["drift_us"] = timed(eng._p_drift, n)
     eng.pending[None] = 0   # (the drifts above may have asked for a rebuild)
     res["finish_us"] = timed(lambda: eng._p_finish(eng.step, kn, kt, cd, mu), n)
-    res["forces_us"] = timed(lambda: eng._p_forces_kernel(kn, kt, cd, mu), n)
+    res["forces_us"] = timed(lambda: eng._forces_kernel(kn, kt, cd, mu), n)
     res["status_us"] = timed(eng._p_status, n)
     res["build_us"] = timed(lambda: eng._p_build(eng.step, kn, cd), max(1, n // 5))
     print(json.dumps(res) if a.json else "\n".join(f"{k:24s} {v:.4g}" if isinstance(v, float)

@@ -204,8 +204,6 @@ class Engine:
         self._alloc_contacts()
         # cells
         self.cell_count = ti.field(ti.i32, self.max_cells)
-        self.cell_start = ti.field(ti.i32, self.max_cells + 1)
-        self.cell_grains = ti.field(ti.i32, N)
         self.grain_cell = ti.field(ti.i32, N)
         # host-side bookkeeping
         self.step = 0
@@ -246,6 +244,9 @@ class Engine:
         self.cl = ti.field(ti.i32, self.cap)
         self.cd = ti.Vector.field(2, R, self.cap)
         self.gn = ti.field(ti.f64, self.cap)     # each listed pair's dashpot g_n, set at build
+        # the build's cells as a counting sort (the parallel loop has cells of fixed capacity)
+        self.cell_start = ti.field(ti.i32, self.max_cells + 1)
+        self.cell_grains = ti.field(ti.i32, N)
         if self.effects.friction:
             self.hist = ti.field(R, self.cap)
             self.ohist = ti.field(R, self.cap)
@@ -449,17 +450,22 @@ class Engine:
         left = int(nsteps)
         while left > 0:
             chunk = left if not every else min(left, every - self.step % every)
-            k = self._advance(chunk, self.step, self._kn, self._kt, self._cdamp, self._mu)
+            k = self._steps(chunk)
             self.step += k
             self.sum_steps += k
             left -= k
             self._check()
-            if self.maxd2[None] > (0.5 * self.skin_value) ** 2:
-                self._rebuild()
-                self._check()
             # (k == 0: a step stopped for a rebuild right at a multiple already called back)
             if callback is not None and every and k > 0 and self.step % every == 0:
                 callback(self)
+
+    def _steps(self, n: int) -> int:
+        """Up to n steps in one launch (to the next list rebuild), then the rebuild if one is
+        due; returns the steps done.  Errors are left in the flag for :meth:`_check`."""
+        k = self._advance(n, self.step, self._kn, self._kt, self._cdamp, self._mu)
+        if self.err[None] == 0 and self.maxd2[None] > (0.5 * self.skin_value) ** 2:
+            self._rebuild(self.step + k)
+        return k
 
     def _rebuild_and_forces(self):
         self._rebuild()
@@ -467,8 +473,8 @@ class Engine:
         self._forces_kernel(self._kn, self._kt, self._cdamp, self._mu)
         self._check()
 
-    def _rebuild(self):
-        self._build(self.step, self._kn, self._cdamp)
+    def _rebuild(self, step=None):
+        self._build(self.step if step is None else step, self._kn, self._cdamp)
         self.n_rebuilds += 1
 
     def _check(self):

@@ -37,7 +37,6 @@ GPU only (docs/performance.md).
 import numpy as np
 import taichi as ti
 
-from granflow.dem import backend
 from granflow.dem.contacts import hooke_history, pair_damping
 from granflow.dem.engine import (ERR_CELL_FULL, ERR_CELLS, ERR_LOST, ERR_NONFINITE,
                                  ERR_OVERFLOW, ERR_OVERLAP)
@@ -171,9 +170,6 @@ class ParallelEngine(Engine):
         self._rebuild(int(st["step"]))
         self._check()
 
-    def n_contacts(self) -> int:
-        return int(self._p_count_contacts())
-
     def _rebuild(self, step=None):
         self._p_build(self.step if step is None else step, self._kn, self._cdamp)
         self.n_rebuilds += 1
@@ -181,32 +177,10 @@ class ParallelEngine(Engine):
             self._interval = self._since
         self._since = 0
 
-    def _rebuild_and_forces(self):
-        self._rebuild()
-        self._check()
-        self._p_forces_kernel(self._kn, self._kt, self._cdamp, self._mu)
-        self._check()
-
-    def run(self, nsteps: int, callback=None, every: int = 0):
-        """Advance ``nsteps`` steps (rebuilding neighbour lists as needed)."""
-        if not self._have_state:
-            raise RuntimeError("set_state() first")
-        if backend.generation() != self.gen:
-            raise RuntimeError("Taichi was re-initialised; this engine's fields are gone")
-        left = int(nsteps)
-        while left > 0:
-            chunk = left if not every else min(left, every - self.step % every)
-            k = self._steps(chunk)
-            self.step += k
-            self.sum_steps += k
-            left -= k
-            self._check()
-            if callback is not None and every and self.step % every == 0:
-                callback(self)
-
     def _steps(self, n: int) -> int:
-        """Run n steps in batches; returns n (or fewer when an error stopped them).  Ends
-        with the last step's second half-kick, deferred until then (see ``_p_finish``)."""
+        """Run n steps in batches (the host loop is :meth:`Engine.run`); returns n, or fewer
+        when an error stopped them.  Ends with the last step's second half-kick, deferred
+        until then (see ``_p_finish``)."""
         done = self._batches(n)
         self._p_kick()
         return done
@@ -325,7 +299,7 @@ class ParallelEngine(Engine):
             self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
 
     @ti.kernel
-    def _p_forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
+    def _forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
         self.go[None] = 1
         self.n_go[None] = self.N
         self._p_forces(kn, kt, cdamp, mu, 0.0, -1)
@@ -487,7 +461,7 @@ class ParallelEngine(Engine):
             self.ch_G[c, m] = G[m]
 
     @ti.kernel
-    def _p_count_contacts(self) -> ti.i32:
+    def _count_contacts(self) -> ti.i32:
         c = 0
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
