@@ -38,23 +38,26 @@ def plot_fig1b(mu_I: list, path, mu_s: float = 0.272, b: float = 1.168) -> None:
     _save(fig, path)
 
 
-def plot_dem_flowcurves(config: str, curves: list, ngf: dict | None, path) -> None:
-    """mu_wall(v_tilde) per size: DEM symbols with error bars, NGF lines (Figs. 2b, 3b)."""
+def plot_dem_flowcurves(config: str, curves: list, ngf: dict | None, path,
+                        cell: list | None = None) -> None:
+    """mu_wall(v_tilde) per size: DEM symbols with error bars, NGF lines (Figs. 2b, 3b) --
+    in the cell as simulated (``cell``: results "ngf_cell") where given, else the spec's."""
     fig, ax = plt.subplots(figsize=(5, 4))
     ngf_by_size = {c["size"]: c for c in (ngf or {}).get("flow_curves", [])}
+    cell_by_size = {c["size"]: c for c in (cell or [])}
     for k, cur in enumerate(curves):
         col = f"C{k}"
         ax.errorbar(cur["v_tilde"], cur["mu_wall"], yerr=cur["mu_wall_err"], fmt="o",
                     color=col, mfc="w", capsize=2,
                     label=f"{SIZE_LABEL.get(config, 'size')} = {cur['size']:g}")
-        n = ngf_by_size.get(cur["size"])
+        n = cell_by_size.get(cur["size"]) or ngf_by_size.get(cur["size"])
         if n:
-            pts = [p for p in n["points"] if p.get("v_tilde")]
+            pts = [p for p in n.get("flow_curve", n.get("points", [])) if p.get("v_tilde")]
             ax.plot([p["v_tilde"] for p in pts], [p["mu_wall"] for p in pts], "-", color=col)
     ax.set_xscale("log")
     ax.set_xlabel(r"$\tilde v_{\rm wall}$")
     ax.set_ylabel(r"$\mu_{\rm wall}$")
-    ax.set_title(f"{config}: DEM (symbols), NGF (2)+(3) (lines)", fontsize=9)
+    ax.set_title(f"{config}: DEM (symbols), NGF (2)+(3) in the same cell (lines)", fontsize=9)
     ax.legend(fontsize=8)
     _save(fig, path)
 
@@ -76,9 +79,21 @@ def plot_dem_locus(config: str, thresholds: list, ngf: dict | None, path) -> Non
                 if m is not None:
                     ax.plot(m, t["size"], "x", color="C3")
     else:
-        ax.errorbar([t["mu_wall"] for t in thresholds], sizes,
-                    xerr=[t["mu_wall_err"] for t in thresholds], fmt="o", mfc="w", mec="C3",
-                    ecolor="C3", capsize=2, label="DEM plateau")
+        ok = [t for t in thresholds if t.get("mu_wall") is not None]
+        if ok:
+            ax.errorbar([t["mu_wall"] for t in ok], [t["size"] for t in ok],
+                        xerr=[t["mu_wall_err"] for t in ok], fmt="o", mfc="w", mec="C3",
+                        ecolor="C3", capsize=2, label="DEM plateau")
+        # a plateau not reached: only the bound mu_c <= mu_wall(slowest point)
+        ub = [t for t in thresholds if t.get("mu_wall") is None
+              and t.get("mu_wall_upper_bound") is not None]
+        if ub:
+            ax.plot([t["mu_wall_upper_bound"] for t in ub], [t["size"] for t in ub], "<",
+                    color="C3", label="DEM: plateau not reached (upper bound)")
+    cells = [t for t in thresholds if t.get("ngf_mu_wall_cell") is not None]
+    if cells:
+        ax.plot([t["ngf_mu_wall_cell"] for t in cells], [t["size"] for t in cells], "s",
+                mfc="none", mec="k", ms=7, label="NGF, the cell as simulated")
     if ngf:
         ax.axvline(ngf["mu_s"], color="0.6", ls=":", label=r"$\mu_s$")
     ax.set_xlabel(MU_LABEL.get(config, r"$\mu_{\rm wall}$"))
@@ -97,8 +112,15 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
     for k, pr in enumerate(profiles):
         col = f"C{k}"
         x = np.asarray(pr["x"], float)
+        at = (rf", $\tilde v$ = {pr['v_tilde']:.2g}" if pr.get("v_tilde") else
+              rf", $\mu_{{\rm wall}}$ = {pr['value']:.3g}")
+        first = ""
+        if pr.get("v_first") is not None and np.isfinite(pr["v_first"]):
+            first = f"; first layer {pr['v_first']:.2f}"
+            if pr.get("ngf_v_first") is not None:
+                first += f" (NGF {pr['ngf_v_first']:.2f})"
         ax.plot(x, pr["v"], "o", ms=3, mfc="w", color=col,
-                label=f"{SIZE_LABEL.get(config, 'size')} = {pr['size']:g}")
+                label=f"{SIZE_LABEL.get(config, 'size')} = {pr['size']:g}{at}{first}")
         if pr.get("ngf_x") is not None:
             ax.plot(pr["ngf_x"], pr["ngf_v"], "-", color=col)
         ins.plot(x, pr["mu_ratio"], ".", ms=2, color=col)
@@ -108,10 +130,11 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
     ax.set_ylabel(r"$v/v_{\max}$" if config in ("chute", "inclined") else r"$v/v_{\rm wall}$")
     ins.set_ylabel(r"$\mu/\mu_{\rm wall}$", fontsize=7)
     ins.tick_params(labelsize=7)
-    lines = "NGF (lines)" if any(pr.get("ngf_x") is not None for pr in profiles) else \
-        "no NGF solution for this cell"
-    ax.set_title(f"{config}: steady profiles, DEM (symbols), {lines}", fontsize=9)
-    ax.legend(fontsize=8, loc="lower left")
+    lines = ("NGF in the same cell at the same speed (lines)"
+             if any(pr.get("ngf_x") is not None for pr in profiles) else
+             "no NGF solution for this cell")
+    ax.set_title(f"{config}: steady profiles, DEM (symbols),\n{lines}", fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False)
     _save(fig, path)
 
 

@@ -152,19 +152,25 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
                      lambda p: P.plot_fig1b(dem["mu_I"], p, spec.ngf.mu_s, spec.ngf.b)))
     if cfg in ("planar_gravity", "annular"):
         figs.append(("dem_flowcurves.png",
-                     lambda p: P.plot_dem_flowcurves(cfg, dem["flow_curves"], ngf, p)))
+                     lambda p: P.plot_dem_flowcurves(cfg, dem["flow_curves"], ngf, p,
+                                                     dem.get("ngf_cell"))))
     if cfg in ("planar_gravity", "annular", "chute", "inclined"):
         figs.append(("dem_locus.png",
                      lambda p: P.plot_dem_locus(cfg, dem["thresholds"], ngf, p)))
     if dem.get("profiles"):
         prof = [dict(p) for p in dem["profiles"]]
-        by_size = {float(p["size"]): p for p in (ngf or {}).get("profiles", [])}
+        # the NGF profile of the cell as simulated, at the DEM point's own speed
+        by_size = {float(c["size"]): c.get("profile") for c in dem.get("ngf_cell", [])}
+        slip = {p["id"]: p.get("walls", {}) for p in dem["points"] if "id" in p}
+        ngf_first = {p["id"]: p.get("ngf_cell_v_first_over_v_wall")
+                     for p in dem["points"] if "id" in p}
         for p in prof:
             n = by_size.get(float(p["size"]))
-            if n is not None and cfg != "chute":
-                x = np.asarray(n["x"], float)
-                p["ngf_x"] = (x - x[0]).tolist() if cfg == "annular" else n["x"]
-                p["ngf_v"] = n["v_over_v_wall"]
+            if n is not None:
+                p["ngf_x"], p["ngf_v"] = n["x"], n["v"]
+            w = slip.get(p.get("point"), {})
+            p["v_first"] = w.get("v_first_top_over_v_wall", w.get("v_first_over_v_wall"))
+            p["ngf_v_first"] = ngf_first.get(p.get("point"))
         figs.append(("dem_profiles.png", lambda p, prof=prof: P.plot_dem_profiles(cfg, prof, p)))
     from granflow.runner.fields_job import figures as fields_figures
 

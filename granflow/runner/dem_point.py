@@ -28,6 +28,7 @@ import numpy as np
 from granflow import units
 from granflow.measure import ProfileSampler, block_error, steady_start
 from granflow.measure.sampler import CART_COMPONENTS
+from granflow.runner.thresholds import ekin_measures
 
 #: servo damping during the start-up (first half of the steady phase), times the spec's g_p
 STARTUP_GP_FACTOR = 0.1
@@ -202,7 +203,7 @@ class PointRun:
         out["mu_wall_err"] = float(block_error((tau - mu * P) / np.mean(P)))
         ek = s["ekin"][avg]
         out["ekin_fluct"] = float(np.std(ek))
-        out["ekin_filtered"] = float(np.mean(median_filter(ek, self.plan.get("median_filter", 1))))
+        _, out["ekin_filtered"] = ekin_measures(ek, self.plan.get("median_filter", 1))
         # steady state: where the stationary part of mu_wall starts (MSER) in the whole run
         mu_series = np.nan_to_num(s["mu_wall"], nan=0.0)
         start = steady_start(mu_series)
@@ -216,6 +217,8 @@ class PointRun:
         summary = SUMMARIES.get(scene.config)
         if summary is not None:
             out.update(summary(scene, prof, out, self.sampler.arrays()))
+        if hasattr(scene, "slip"):
+            out["walls"] = scene.slip(prof, out)
         from granflow.runner.fields_job import point_fields  # the NGF fields (section 3)
 
         out.update(point_fields(scene, prof, out))
@@ -249,8 +252,8 @@ def planar_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
     measured wall pressure; mu from the wall traction (the total stress, kinetic part
     included) and, for comparison, the bulk contact-stress ratio in the same central half."""
     z = prof["coord"]
-    H = scene.H
-    lo, hi = 0.25 * H, 0.75 * H
+    s_lo, s_hi = scene.surfaces
+    lo, hi = s_lo + 0.25 * (s_hi - s_lo), s_lo + 0.75 * (s_hi - s_lo)
     gd = inertial_fit(z, prof["v_x"], lo, hi)
     per_frame = np.array([inertial_fit(z, f[:, 1], lo, hi) for f in frames])
     gd_err = block_error(per_frame) if per_frame.size > 1 else math.inf
@@ -283,8 +286,8 @@ def gravity_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
     measured down from the moving top wall (its mean position); the shear stress should be
     uniform and mu(z) follow the anticipated field (9).  Compared on 2 d bins."""
     z = np.asarray(prof["coord"])
-    top = out["gap"] - 0.5                      # lowest points of the top wall's grains
-    keep = (z > 1.0) & (z < top - 1.0)
+    top = scene.top_surface(out["gap"])         # the moving top wall's surface
+    keep = (z > scene.surfaces[0] + 0.5) & (z < top - 1.0)
     zc, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
     _, tau = coarse(z[keep], np.abs(np.asarray(prof["s_xy"]))[keep])
     G = -out["gravity"][1]
@@ -318,13 +321,14 @@ def chute_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
     # anticipated mu-field (17): mu(x) = mu_wall |x| / (W/2), x from the centreline; and
     # sigma_zz ~ sigma_xx (here s_xx ~ s_yy), both on 2 d bins away from the walls
     z = np.asarray(prof["coord"])
-    top = out["gap"] - 0.5
-    half = 0.5 * (top - 0.5)
-    keep = (z > 1.5) & (z < top - 1.5)
+    bottom = scene.surfaces[0]
+    top = scene.top_surface(out["gap"])
+    half = 0.5 * (top - bottom)
+    keep = (z > bottom + 1.0) & (z < top - 1.5)
     zc, tau = coarse(z[keep], np.abs(np.asarray(prof["s_xy"]))[keep])
     _, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
     _, sxx = coarse(z[keep], -np.asarray(prof["s_xx"])[keep])
-    x = zc - 0.5 * (top + 0.5)
+    x = zc - 0.5 * (top + bottom)
     mu_ant = out["mu_wall"] * np.abs(x) / half
     return {"mu_wall_target": out["value"], "W": scene.size,
             "mu_field_mean_abs_dev": float(np.nanmean(np.abs(tau / P - mu_ant))),
@@ -382,15 +386,6 @@ def inclined_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
             "I_bulk": float(np.nanmedian(I)) if I.size else math.nan,
             "v_surface": float(vx[-1]) if vx.size else math.nan,
             "v_monotone": bool(vx.size > 1 and np.all(np.diff(vx) > 0))}
-
-
-def median_filter(x, width: int) -> np.ndarray:
-    """Running median of odd ``width`` (edges: the window shrinks), section 4.3's filter."""
-    from scipy.ndimage import median_filter as mf
-
-    x = np.asarray(x, dtype=float)
-    w = max(1, int(width) | 1)
-    return mf(x, size=w, mode="nearest") if x.size else x
 
 
 SUMMARIES = {"planar_shear": planar_summary, "planar_gravity": gravity_summary,

@@ -30,12 +30,23 @@ BIN_WIDTH = 2.0
 MU_WALL_MAX = 5.0
 
 
+def wall_surfaces(r: dict) -> tuple[float, float]:
+    """(bottom, top) wall surfaces of a channel point's result (the moving top wall's at its
+    mean position; :meth:`granflow.scenes.channel.ChannelScene.slip`); results without them
+    (the inclined plane's base, or stores written before walls were measured): the grain
+    tops of rows of unit grains, 0.5 d from the centre lines."""
+    w = r.get("walls") or {}
+    if "wall_surfaces" in w:
+        lo, hi = w["wall_surfaces"]
+        return float(lo), float(hi)
+    return 0.5, float(r["gap"]) - 0.5
+
+
 def _region(scene, out: dict) -> tuple[float, float]:
-    """Where the fields are binned: between the walls' grain surfaces (channel: 0.5 d above
-    the bottom wall's centre line to 0.5 d below the top wall's; annulus: R to R_o)."""
+    """Where the fields are binned: between the walls' surfaces (annulus: R to R_o)."""
     if getattr(scene, "circles", False):
         return float(scene.R), float(out["gap"])
-    return 0.5, float(out["gap"]) - 0.5
+    return wall_surfaces(out)
 
 
 def point_fields(scene, prof: dict, out: dict) -> dict:
@@ -45,7 +56,7 @@ def point_fields(scene, prof: dict, out: dict) -> dict:
     c = f["coord"]
     if scene.config == "planar_shear":
         # the central half, as planar_summary's I (dem_point)
-        mid = (c >= 0.25 * scene.H) & (c <= 0.75 * scene.H)
+        mid = (c >= lo + 0.25 * (hi - lo)) & (c <= lo + 0.75 * (hi - lo))
     else:
         mid = np.zeros(c.size, bool)
         mid[1:-1] = True                       # every bin but the two next to the walls
@@ -64,11 +75,11 @@ def paper_coordinate(config: str, coord, r: dict) -> np.ndarray:
     """The NGF solution's coordinate of DEM lines: planar shear with gravity z from the moving
     (top) wall, the annulus r, the chute x from the centreline, planar shear z."""
     c = np.asarray(coord, float)
-    top = r["gap"] - 0.5                          # lowest points of the top wall's grains
+    bottom, top = wall_surfaces(r)
     if config == "planar_gravity":
         return top - c
     if config == "chute":
-        return c - 0.5 * (top + 0.5)
+        return c - 0.5 * (top + bottom)
     return c
 
 

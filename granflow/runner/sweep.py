@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from granflow import units
+from granflow.runner.fields_job import wall_surfaces
+from granflow.runner.ngf_cell import attach_cell, cell_predictions
 
 #: wall-time interval between checkpoints of a running point (seconds); the environment
 #: variable GRANFLOW_CHECKPOINT_SECONDS overrides it
@@ -415,6 +417,7 @@ def reduce_results(spec, results: list[dict]) -> dict:
         out["thresholds"] = chute_bounds(spec, results)
     if cfg != "planar_shear":
         out["profiles"] = steady_profiles(cfg, spec, results)
+    attach_cell(out, cell_predictions(spec, results))
     from granflow.runner.fields_job import run_fields
 
     out["fields"] = run_fields(spec, results)
@@ -442,7 +445,7 @@ def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
             mu = np.abs(np.asarray(p["s_rt"], float)) / -np.asarray(p["s_rr"], float)
             ant = (r["R"] / c) ** 2
         else:
-            top = r["gap"] - 0.5
+            bottom, top = wall_surfaces(r)
             vx = np.asarray(p["v_x"], float)
             mu = np.abs(np.asarray(p["s_xy"], float)) / -np.asarray(p["s_yy"], float)
             if cfg == "planar_gravity":
@@ -451,13 +454,14 @@ def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
                 ant = 1.0 / (1.0 + x / float(size))
             elif cfg == "inclined":
                 # height above the base grains' tops; mu = tan(theta) everywhere (section 3)
-                x = c - 0.5
+                x = c - bottom
                 v = vx / np.nanmax(vx)
                 ant = np.ones_like(c)
             else:
-                x = c - 0.5 * (top + 0.5)
+                x = c - 0.5 * (top + bottom)
                 v = vx / np.nanmin(vx) if np.nanmin(vx) < 0 else vx / np.nanmax(vx)
-                ant = np.abs(x) / (0.5 * (top - 0.5))
-        out.append({"size": float(size), "value": r["value"], "x": x.tolist(), "v": v.tolist(),
+                ant = np.abs(x) / (0.5 * (top - bottom))
+        out.append({"size": float(size), "value": r["value"], "point": r.get("id"),
+                    "v_tilde": r.get("v_tilde"), "x": x.tolist(), "v": v.tolist(),
                     "mu_ratio": (mu / mw).tolist(), "mu_anticipated": ant.tolist()})
     return out

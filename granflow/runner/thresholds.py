@@ -1,87 +1,230 @@
 """Flow thresholds from DEM points (sections 4.1-4.3).
 
 Boundary-driven (planar shear with gravity, annulus): the rate-independent plateau of
-mu_wall as v_tilde -> 0.  Near the threshold the flow curve is linear, v_tilde ~ s (mu_wall -
-mu_c) (paper-notes), so mu_c is the intercept of a weighted straight line mu_wall(v_tilde)
-through the slowest points (those within a decade of the slowest); with a single slow point it
-is that point.  The error bar is the fit's standard error (or the point's block error).
+mu_wall as v_tilde -> 0 (:func:`plateau`).  Near the threshold the flow curve is linear,
+v_tilde ~ s (mu_wall - mu_c), so mu_c is the intercept of a weighted straight line through the
+slowest points (those within a decade of the slowest).  The plateau counts as *reached* only
+when the data show it: the slowest point lies within ``max(2 sigma, tol)`` of the intercept
+and a line describes the slow points (chi^2 test).  Otherwise the sweep has not gone slow
+enough: no threshold is reported, only the bound mu_c <= mu_wall(slowest) and a message.
 
-Gravity-driven (chute): for each width, the upper bound is where the mean kinetic energy per
-grain <E_kin> crosses ``ekin_flow`` (interpolated in log E between the bracketing targets),
-the lower bound the largest target whose median-filtered <E_kin> is below ``ekin_arrest``.
-:func:`refine_targets` proposes the bisection points between the brackets.
+Gravity-driven (chute) and the inclined plane: per size, from each target's mean kinetic
+energy per grain <E_kin> and its median-filtered mean (section 4.3, :func:`ekin_measures`):
+the upper bound is where <E_kin> crosses ``ekin_flow`` (interpolated in log E between the
+bracketing targets), the lower bound the largest target whose filtered <E_kin> is below
+``ekin_arrest`` (:func:`bounds`).  :func:`refine_targets` proposes the bisection points.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
+#: chi^2 p-value below which a straight line does not describe the slow points
+LINE_P_MIN = 1e-3
 
-def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0) -> tuple[float, float]:
-    """(mu_c, err): intercept at v_tilde = 0 of a weighted line through the slow points."""
+
+@dataclass(frozen=True)
+class Plateau:
+    """The outcome of :func:`plateau`: ``mu_c`` is None unless ``reached``."""
+
+    mu_c: float | None
+    err: float | None
+    reached: bool
+    method: str              # "line" (intercept), "flat" (no rate dependence resolved), "none"
+    message: str
+    n_points: int            # points in the fit
+    mu_upper: float | None   # mu_wall of the slowest point: the threshold is at most this
+    slope: float | None      # d mu_wall / d v_tilde of the fit
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _line(v, m, e):
+    """Weighted least squares m = a + s v: (a, s, cov, chi2)."""
+    w = 1.0 / e**2
+    X = np.stack([np.ones_like(v), v], axis=1)
+    cov = np.linalg.inv(X.T @ (w[:, None] * X))
+    coef = cov @ (X.T @ (w * m))
+    chi2 = float(np.sum(w * (m - X @ coef) ** 2))
+    return float(coef[0]), float(coef[1]), cov, chi2
+
+
+def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) -> Plateau:
+    """The rate-independent plateau of one flow curve, or why it cannot be given.
+
+    Points need a finite, positive error bar (a point without one is not used, and the
+    message says how many were left out).  Of the slow points (v_tilde <= ``decade`` times
+    the slowest), a weighted line gives the intercept; when its slope is not resolved
+    (|slope| < 2 sigma), the weighted mean of the slow points is the plateau ("flat").  The
+    plateau is reached when the slowest point is within max(2 sigma, ``tol``) of it (sigma
+    combining both error bars) and, with three or more points, a line (or the flat mean)
+    describes them (chi^2 p-value >= 1e-3).  A significantly negative slope (mu_wall falling
+    as the wall slows) is not a flow curve's plateau and is reported as such.
+    """
+    from scipy.stats import chi2 as chi2_dist
+
     v = np.asarray(v_tilde, float)
     m = np.asarray(mu_wall, float)
     e = np.asarray(mu_err, float)
-    ok = np.isfinite(v) & np.isfinite(m)
-    v, m, e = v[ok], m[ok], e[ok]
+    finite = np.isfinite(v) & np.isfinite(m)
+    good = finite & np.isfinite(e) & (e > 0)
+    dropped = int(np.sum(finite & ~good))
+    note = (f"; {dropped} point(s) without a positive finite error bar left out"
+            if dropped else "")
+    v, m, e = v[good], m[good], e[good]
     if v.size == 0:
-        return math.nan, math.nan
-    slow = v <= decade * v.min()
+        return Plateau(None, None, False, "none", "no point with a finite mu_wall and error bar"
+                       + note, 0, None, None)
+    k0 = int(np.argmin(v))
+    upper = float(m[k0])
+    slow = v <= decade * v[k0]
     v, m, e = v[slow], m[slow], e[slow]
-    e = np.where(np.isfinite(e) & (e > 0), e, np.nanmax(np.where(np.isfinite(e), e, 0)) or 1e-3)
     if v.size < 2:
-        return float(m[0]), float(e[0])
-    w = 1.0 / e**2
-    A = np.stack([np.ones_like(v), v], axis=1)
-    cov = np.linalg.inv(A.T @ (w[:, None] * A))
-    coef = cov @ (A.T @ (w * m))
-    mu_c = float(coef[0])
-    err = float(math.sqrt(cov[0, 0]))
-    if coef[1] < 0:  # noise: no rate dependence resolved, use the weighted mean
+        return Plateau(None, None, False, "none",
+                       f"one point within a decade of the slowest (v_tilde = {v[0]:.3g}): a "
+                       "plateau cannot be told from the rate-dependent branch; add slower "
+                       "wall speeds" + note, 1, upper, None)
+    a, s, cov, chi2 = _line(v, m, e)
+    s_err = math.sqrt(cov[1, 1])
+    dof = v.size - 2
+    if abs(s) < 2.0 * s_err:
+        w = 1.0 / e**2
         mu_c = float(np.sum(w * m) / np.sum(w))
         err = float(1.0 / math.sqrt(np.sum(w)))
-    return mu_c, err
+        chi2 = float(np.sum(w * (m - mu_c) ** 2))
+        dof, method = v.size - 1, "flat"
+    else:
+        mu_c, err, method = a, math.sqrt(cov[0, 0]), "line"
+    if method == "line" and s < 0:
+        return Plateau(None, None, False, method,
+                       f"mu_wall decreases as the wall slows (slope {s:.3g} +- {s_err:.2g} per "
+                       "unit v_tilde): not the plateau of a flow curve" + note, int(v.size),
+                       upper, s)
+    if dof > 0 and chi2_dist.sf(chi2, dof) < LINE_P_MIN:
+        return Plateau(None, None, False, method,
+                       f"the slow points do not lie on a line (chi^2 = {chi2:.1f} for {dof} "
+                       "degrees of freedom): the sweep is on the curved, rate-dependent branch; "
+                       "add slower wall speeds" + note, int(v.size), upper, s)
+    rise = upper - mu_c
+    allowed = max(2.0 * math.hypot(err, float(e[np.argmin(v)])), tol)
+    if method == "line" and rise > allowed:
+        return Plateau(None, None, False, method,
+                       f"the slowest point (v_tilde = {v.min():.3g}) is {rise:.3f} above the "
+                       f"extrapolated plateau {mu_c:.3f} (more than {allowed:.3f}): still on the "
+                       "rate-dependent branch; add slower wall speeds" + note, int(v.size),
+                       upper, s)
+    return Plateau(float(mu_c), float(err), True, method,
+                   ("plateau reached" if method == "line" else
+                    "plateau reached: no rate dependence resolved among the slow points") + note,
+                   int(v.size), upper, float(s) if method == "line" else 0.0)
 
 
-def boundary_thresholds(curves: list[dict]) -> list[dict]:
-    """One threshold per size from its flow curve."""
+def boundary_thresholds(curves: list[dict], tol: float = 0.0) -> list[dict]:
+    """One threshold per size from its flow curve (results.json "thresholds")."""
     out = []
     for c in curves:
-        mu_c, err = plateau(c["v_tilde"], c["mu_wall"], c["mu_wall_err"])
-        out.append({"size": c["size"], "mu_wall": mu_c, "mu_wall_err": err,
-                    "points": len(c["v_tilde"])})
+        p = plateau(c["v_tilde"], c["mu_wall"], c["mu_wall_err"], tol=tol)
+        out.append({"size": c["size"], "mu_wall": p.mu_c, "mu_wall_err": p.err,
+                    "plateau_reached": p.reached, "plateau_method": p.method,
+                    "message": p.message, "mu_wall_upper_bound": p.mu_upper,
+                    "points": len(c["v_tilde"]), "points_fitted": p.n_points})
     return out
 
 
+# ---------------------------------------------------------------------- gravity-driven
+def median_filter(x, width: int) -> np.ndarray:
+    """Running median of odd ``width``, section 4.3's filter.  At the ends the window shrinks
+    to the samples there are (padding with the end value instead would let a burst at the
+    start or end of the window count ``width / 2`` times)."""
+    x = np.asarray(x, dtype=float)
+    w = max(1, int(width) | 1)
+    if x.size == 0 or w == 1:
+        return x.copy()
+    h = w // 2
+    padded = np.pad(x, h, constant_values=np.nan)
+    return np.nanmedian(np.lib.stride_tricks.sliding_window_view(padded, w), axis=1)
+
+
+def ekin_measures(ekin_series, width: int) -> tuple[float, float]:
+    """(<E_kin>, <median-filtered E_kin>) of the averaging window's samples (section 4.3:
+    the filter removes isolated rearrangements that are not steady flow)."""
+    ek = np.asarray(ekin_series, float)
+    if ek.size == 0:
+        return math.nan, math.nan
+    return float(np.mean(ek)), float(np.mean(median_filter(ek, width)))
+
+
+def target_state(ekin: float, ekin_filtered: float, flow: float, arrest: float) -> str:
+    """One target's regime: "flowing" (<E_kin> >= flow), "arrested" (filtered < arrest),
+    "intermittent" (neither), or "contradictory" (both: bursts of flow on a static packing
+    that the filter removes -- the window is too short to tell)."""
+    f, a = ekin >= flow, ekin_filtered < arrest
+    if f and a:
+        return "contradictory"
+    return "flowing" if f else "arrested" if a else "intermittent"
+
+
+def bounds(targets, ekin, ekin_filtered, flow: float, arrest: float) -> dict:
+    """Upper and lower bounds of one size's threshold from its targets (sorted or not).
+
+    ``mu_wall_upper``: where <E_kin> falls below ``flow`` coming down from the flowing
+    targets (the highest crossing), log-interpolated between the bracketing targets (the
+    paper's <E_kin> = 1e-2 P d^2); the smallest target if
+    every target flows (the bound is then at most that: ``upper_open``).  ``mu_wall_lower``:
+    the largest target whose filtered <E_kin> is below ``arrest``.  ``consistent`` is false
+    (with a message) when an arrested target lies above the flow crossing: the outcome of one
+    run near the bounds is random (arrest is a waiting-time process), so more seeds or longer
+    windows are needed; the bounds are then reported as measured, not reordered."""
+    order = np.argsort(np.asarray(targets, float))
+    mu = np.asarray(targets, float)[order]
+    ek = np.maximum(np.asarray(ekin, float)[order], 1e-300)
+    ekf = np.maximum(np.asarray(ekin_filtered, float)[order], 1e-300)
+    upper, upper_open = None, False
+    for k in range(len(mu) - 1):
+        if ek[k] < flow <= ek[k + 1]:
+            a, b = math.log(ek[k]), math.log(ek[k + 1])
+            upper = float(mu[k] + (math.log(flow) - a) / (b - a) * (mu[k + 1] - mu[k]))
+    if upper is None and len(mu) and ek[0] >= flow:
+        upper, upper_open = float(mu[0]), True
+    arrested = mu[ekf < arrest]
+    lower = float(arrested.max()) if arrested.size else None
+    states = [target_state(float(a), float(b), flow, arrest) for a, b in zip(ek, ekf)]
+    consistent, message = True, "bounds bracket the threshold"
+    flowing_below = [float(m) for m, st in zip(mu, states) if st == "flowing"
+                     and lower is not None and m < lower]
+    if (lower is not None and upper is not None and lower > upper) or flowing_below:
+        consistent = False
+        message = (f"a target arrested at mu_wall = {lower:g}, above a flowing one "
+                   f"({', '.join(f'{m:g}' for m in flowing_below) or f'crossing {upper:.4g}'}):"
+                   " one run per target cannot place the bounds here (arrest is random near "
+                   "the threshold); add seeds or lengthen the windows")
+    elif upper is None:
+        message = "no target flows: the upper bound lies above the largest target"
+    elif lower is None:
+        message = "no target arrests: the lower bound lies below the smallest target"
+    mid = err = None
+    if consistent and lower is not None and upper is not None:
+        mid, err = 0.5 * (lower + upper), 0.5 * (upper - lower)
+    return {"mu_wall_lower": lower, "mu_wall_upper": upper, "upper_open": upper_open,
+            "mu_wall": mid, "mu_wall_err": err, "consistent": consistent, "message": message,
+            "states": states, "targets": mu.tolist(), "ekin": ek.tolist(),
+            "ekin_filtered": ekf.tolist()}
+
+
 def chute_bounds(spec, results: list[dict]) -> list[dict]:
-    """Upper and lower bounds of the chute's threshold per width (section 4.3)."""
+    """Upper and lower bounds of the chute's (inclined plane's) threshold per size."""
     flow = float(spec.run.ekin_flow)
     arrest = float(spec.run.ekin_arrest)
     out = []
     for i, W in enumerate(spec.geometry.sizes):
         pts = sorted((r for r in results if r["index"] == i), key=lambda r: r["value"])
-        mu = np.array([r["value"] for r in pts])
-        ek = np.array([max(r["ekin"], 1e-300) for r in pts])
-        ekf = np.array([max(r.get("ekin_filtered", r["ekin"]), 1e-300) for r in pts])
-        upper = None
-        for k in range(len(pts) - 1):
-            if ek[k] < flow <= ek[k + 1]:
-                a, b = math.log(ek[k]), math.log(ek[k + 1])
-                upper = float(mu[k] + (math.log(flow) - a) / (b - a) * (mu[k + 1] - mu[k]))
-        if upper is None and len(pts) and ek[0] >= flow:
-            upper = float(mu[0])          # flowing everywhere: the bound is at most this
-        arrested = mu[ekf < arrest]
-        lower = float(arrested.max()) if arrested.size else None
-        if lower is not None and upper is not None and lower > upper:
-            lower = upper
-        mid = None if lower is None or upper is None else 0.5 * (lower + upper)
-        err = None if mid is None else 0.5 * (upper - lower)
-        out.append({"size": float(W), "mu_wall_lower": lower, "mu_wall_upper": upper,
-                    "mu_wall": mid, "mu_wall_err": err,
-                    "measured_mu_wall": [r["mu_wall"] for r in pts],
-                    "targets": mu.tolist(), "ekin": ek.tolist(), "ekin_filtered": ekf.tolist()})
+        b = bounds([r["value"] for r in pts], [r["ekin"] for r in pts],
+                   [r.get("ekin_filtered", r["ekin"]) for r in pts], flow, arrest)
+        out.append({"size": float(W), **b, "measured_mu_wall": [r["mu_wall"] for r in pts]})
     return out
 
 

@@ -98,6 +98,25 @@ class AnnularScene(SceneGrains):
         dz = (hi - lo) / n
         return lo + 0.5 * dz, dz, n
 
+    def slip(self, prof: dict, out: dict, layer: float = 1.0) -> dict:
+        """How much the first layer of grains slides along the inner ring: its angular
+        velocity over the ring's, from the circles within ``layer`` d of R
+        (``v_first_over_v_wall``, 1 = no slip), and the angular-velocity profile of the
+        circles within 2 layers extrapolated to R (``v_surface_over_v_wall``).  Compare
+        with the NGF solution's first layer at the same speed
+        (:mod:`granflow.runner.ngf_cell`): the shear is steep at the ring."""
+        r = np.asarray(prof["coord"], float)
+        om = np.asarray(prof["v_t"], float) / r
+        om_wall = float(out["v_wall"]) / self.R
+        m = (r >= self.R) & (r <= self.R + layer) & np.isfinite(om)
+        first = float(np.mean(om[m])) / om_wall if m.any() and om_wall else math.nan
+        m2 = (r >= self.R) & (r <= self.R + 2.0 * layer) & np.isfinite(om)
+        at = (float(np.polyval(np.polyfit(r[m2], om[m2], 1), self.R)) / om_wall
+              if m2.sum() >= 3 and om_wall else math.nan)
+        return {"wall": "ring", "first_layer_d": layer, "v_first_over_v_wall": first,
+                "v_surface_over_v_wall": at, "slip": 1.0 - first,
+                "ring_grain_diameter": 2.0 * float(self.packing.wall_radius)}
+
     def gap(self, eng) -> float:
         """Current R_o (the outer ring follows its servo)."""
         return float(self.R_o + eng.w_dR.to_numpy()[1])

@@ -55,4 +55,6 @@ def build_scene(spec, index: int, *, progress=None, cache: bool = True):
     from granflow.scenes.channel import channel_scene
 
     return channel_scene(cfg, size, length=float(spec.geometry.length_over_d),
-                         height=float(spec.geometry.height_over_d or 60.0), **common)
+                         height=float(spec.geometry.height_over_d or 60.0),
+                         wall=spec.geometry.wall or "row",
+                         wall_layer=float(spec.geometry.wall_layer_over_d or 1.5), **common)

@@ -83,8 +83,23 @@ class ChannelScene(SceneGrains):
 
     @property
     def H(self) -> float:
-        """Current-packing gap between the walls' centre lines."""
+        """Gap between the two rows' centre lines of the prepared packing."""
         return float(self.packing.H)
+
+    @property
+    def surfaces(self) -> tuple[float, float]:
+        """Heights of the bottom and top walls' surfaces in the prepared packing
+        (:attr:`granflow.scenes.packing.Packing.surfaces`)."""
+        return self.packing.surfaces
+
+    @property
+    def flow_gap(self) -> float:
+        """Distance between the two wall surfaces: the flowing layer's H or W."""
+        return self.packing.flow_gap
+
+    def top_surface(self, gap: float) -> float:
+        """Height of the top wall's surface when its row's centre line is at ``gap``."""
+        return float(gap - self.packing.top_depth)
 
     @property
     def gravity(self) -> bool:
@@ -140,13 +155,14 @@ class ChannelScene(SceneGrains):
         v = np.array(pk.v, dtype=float)
         free = pk.kind == 0
         vw = drv["v_wall"]
+        lo, hi = pk.surfaces
         if linear_profile and vw and self.config == "planar_shear":
-            v[free, 0] += vw * np.clip(pk.x[free, 1] / pk.H, 0.0, 1.0)
+            v[free, 0] += vw * np.clip((pk.x[free, 1] - lo) / (hi - lo), 0.0, 1.0)
         if linear_profile and self.config == "chute":
             # start flowing (section 4.3 starts each chute from a flowing state): a parabolic
             # profile along gravity, peak CHUTE_START_SPEED sqrt(P/rho_s), which dilates the
             # packing so that it flows on above the threshold or arrests below it
-            s = np.clip(pk.x[free, 1] / pk.H, 0.0, 1.0)
+            s = np.clip((pk.x[free, 1] - lo) / (hi - lo), 0.0, 1.0)
             v[free, 0] -= CHUTE_START_SPEED * math.sqrt(self.p_wall) * 4.0 * s * (1.0 - s)
         v[~free] = 0.0
         om = np.where(free, pk.omega, 0.0)
@@ -184,10 +200,9 @@ class ChannelScene(SceneGrains):
 
     # ------------------------------------------------------------------ measurement
     def lines(self, spacing: float = 0.5) -> tuple[float, float, int]:
-        """(z0, dz, n): measurement lines across the gap, from the bottom wall's grain tops
-        to the top wall's grain bottoms of the prepared packing."""
-        lo = 0.5
-        hi = self.H - 0.5
+        """(z0, dz, n): measurement lines across the gap, from the bottom wall's surface to
+        the top wall's surface of the prepared packing."""
+        lo, hi = self.surfaces
         n = max(1, int(math.floor((hi - lo) / spacing)))
         dz = (hi - lo) / n
         return lo + 0.5 * dz, dz, n
@@ -195,6 +210,52 @@ class ChannelScene(SceneGrains):
     def gap(self, eng) -> float:
         """Current height of the top wall's grain centre line (its servo moves it)."""
         return float(self.packing.y_top + eng.w_disp.to_numpy()[1, 1])
+
+    def slip(self, prof: dict, out: dict, layer: float = 1.0) -> dict:
+        """How much the flowing grains next to each wall slide along it (section 2.2: "very
+        little wall slip").  The first layer is the measurement lines within ``layer`` d of
+        a wall's surface; its mean velocity along x is compared with the moving wall's
+        speed (planar cells: ``v_first_top_over_v_wall``; 1 = no slip) and, at the fixed
+        wall, ``v_first_bottom_over_v_wall`` (0 = no slip).  The chute's walls are both
+        fixed: each first layer's speed over the speed at the centreline
+        (``v_first_over_v_centre``; 0 = no slip).  ``slip`` is the moving wall's 1 -
+        v_first / v_wall (the chute: the mean over both walls of v_first / v_centre).  A
+        layer next to a wall moves slower than the wall even without slip where the shear
+        is steep (planar shear with gravity localises it at the moving wall), so compare
+        with the NGF solution's first layer at the same speed (no slip by construction,
+        :mod:`granflow.runner.ngf_cell`), or with ``v_surface_top_over_v_wall``, the
+        profile extrapolated to the wall's surface."""
+        z = np.asarray(prof["coord"], float)
+        vx = np.asarray(prof["v_x"], float)
+        lo = self.surfaces[0]
+        hi = self.top_surface(out["gap"])
+
+        def mean_in(a, b):
+            m = (z >= a) & (z <= b) & np.isfinite(vx)
+            return float(np.mean(vx[m])) if m.any() else math.nan
+
+        v_bot = mean_in(lo, lo + layer)
+        v_top = mean_in(hi - layer, hi)
+        res = {"wall_surfaces": [float(lo), float(hi)], "flow_gap": float(hi - lo),
+               "wall_fraction": float(self.packing.wall_fraction()),
+               "wall": str(getattr(self.packing.params, "wall", "row")),
+               "first_layer_d": layer}
+        if self.config == "chute":
+            mid = 0.5 * (lo + hi)
+            v_c = mean_in(mid - layer, mid + layer)
+            res["v_first_over_v_centre"] = [v_bot / v_c, v_top / v_c] if v_c else [math.nan] * 2
+            res["slip"] = float(np.mean(res["v_first_over_v_centre"]))
+            return res
+        vw = float(out["v_wall"])
+        res["v_first_top_over_v_wall"] = v_top / vw if vw else math.nan
+        res["v_first_bottom_over_v_wall"] = v_bot / vw if vw else math.nan
+        # the profile's speed at the moving wall's surface: a straight line through the
+        # lines within 2 layers of it, evaluated there (1 = no slip)
+        m = (z >= hi - 2.0 * layer) & (z <= hi) & np.isfinite(vx)
+        at_wall = float(np.polyval(np.polyfit(z[m], vx[m], 1), hi)) if m.sum() >= 3 else math.nan
+        res["v_surface_top_over_v_wall"] = at_wall / vw if vw else math.nan
+        res["slip"] = 1.0 - res["v_first_top_over_v_wall"]
+        return res
 
     def wall_observables(self, sums: dict) -> dict:
         """Mean wall tractions over an interval from :meth:`Engine.wall_sums` output.
@@ -290,12 +351,15 @@ def settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: float
 def channel_scene(config: str, size: float, *, length: float = 60.0, height: float = 60.0,
                   seed: int = 0, material=None, dt_over_tauc: float = 0.01, p_wall: float = 1.0,
                   g_p_factor: float = 100.0, polydispersity: float = 0.2, progress=None,
-                  cache: bool = True, engine_kw: dict | None = None) -> ChannelScene:
+                  cache: bool = True, engine_kw: dict | None = None, wall: str = "row",
+                  wall_layer: float = 1.5) -> ChannelScene:
     """Build (or load from the cache) the packing of one channel scene.
 
     ``size`` is H/d (planar shear), ell/d (planar with gravity; the gap is ``height``) or W/d
-    (chute).  ``length`` is the periodic length L/d, rounded to an integer (the walls are
-    rows of touching unit grains).
+    (chute): the distance between the wall surfaces, filled with flowing grains at the
+    paper's density.  ``length`` is the periodic length L/d, rounded to an integer (the walls'
+    rows are touching grains).  ``wall``: the wall construction,
+    :data:`granflow.scenes.packing.WALL_KINDS` (``wall_layer``: the frozen layer's thickness).
     """
     from granflow.dem import Material
 
@@ -308,7 +372,8 @@ def channel_scene(config: str, size: float, *, length: float = 60.0, height: flo
     mat = material or Material()
     pk = planar_packing(channel_grains(L, gap), seed, cache=cache, progress=progress,
                         length=L, polydispersity=polydispersity, kn=mat.kn,
-                        kt_over_kn=mat.kt_over_kn, e=mat.e, mu_surf=mat.mu_surf, p_wall=p_wall)
+                        kt_over_kn=mat.kt_over_kn, e=mat.e, mu_surf=mat.mu_surf, p_wall=p_wall,
+                        wall=wall, wall_layer=wall_layer)
     if config == "planar_gravity":
         G = p_wall / (pk.phi * float(size))
         phi0 = pk.phi

@@ -50,6 +50,7 @@ import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +60,19 @@ from granflow.scenes.prepared import PreparedGrains
 
 #: bump when the preparation changes, so that cached packings are not reused
 PACKING_VERSION = 3   # 2: polydisperse wall rows; 3: prepared under the semi-implicit servo
+
+#: wall constructions of the channel cells (``PackingParams.wall``).
+#:
+#: * ``"row"``: each wall is one straight row of touching glued grains.  Nearly smooth at the
+#:   grain scale: the first layer of flowing grains slides along it (measured in the paper's
+#:   60 d cell at ell/d = 11.75: ~0.5 v_wall, docs/walls.md), which caps the traction the wall
+#:   transmits.
+#: * ``"layer"``: the row plus the grains of the prepared packing that lie within
+#:   ``wall_layer`` d of it, frozen into the wall after the preparation (as da Cruz et al. 2005
+#:   and Koval et al. 2009 build rough walls from the packing itself): a disordered surface
+#:   as rough as the packing, interlocked with the flowing grains next to it.  The packing is
+#:   prepared with the frozen grains' number added, so the flowing grains keep their count.
+WALL_KINDS = ("row", "layer")
 
 
 @dataclass(frozen=True)
@@ -86,6 +100,8 @@ class PackingParams:
     max_time: float = 400.0         # cap on each phase, in sqrt(m / P) (error if reached)
     length: int | None = None       # periodic length L/d (an integer); None: L ~ aspect H
     wall_polydisperse: bool = True  # wall rows drawn from the grains' diameter distribution
+    wall: str = "row"               # "row": a row of touching grains; "layer": row + frozen layer
+    wall_layer: float = 1.5         # "layer": thickness (d) of the frozen layer, see WALL_KINDS
 
     def __post_init__(self):
         if self.n_grains < 10:
@@ -96,10 +112,20 @@ class PackingParams:
             raise ValueError("aspect (L/H) must be in [0.1, 10]")
         if self.length is not None and int(self.length) < 6:
             raise ValueError(f"length (L/d) must be an integer >= 6, got {self.length}")
+        if self.wall not in WALL_KINDS:
+            raise ValueError(f"wall must be one of {', '.join(WALL_KINDS)}, got {self.wall!r}")
+        if self.wall == "layer" and not 0.0 < self.wall_layer <= 10.0:
+            raise ValueError(f"wall_layer must be in (0, 10] d, got {self.wall_layer}")
+        if self.wall == "layer" and self.length is None:
+            raise ValueError("wall = 'layer' needs the periodic length (length = L/d)")
 
     def key(self) -> str:
         fields = {k: v for k, v in asdict(self).items() if not (k == "length" and v is None)}
-        # (length None is left out so that packings cached before it existed stay valid)
+        if self.wall == "row":
+            fields.pop("wall")
+            fields.pop("wall_layer")
+        # (length None and the row wall's entries are left out so that packings cached before
+        # those options existed stay valid)
         blob = json.dumps({"version": PACKING_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -129,8 +155,40 @@ class Packing(PreparedGrains):
 
     @property
     def phi(self) -> float:
-        """Packing fraction of the bulk (the central part, 3 d away from each wall's grains)."""
+        """Packing fraction of the bulk (the central part, 3 d away from each wall's surface)."""
         return bulk_packing_fraction(self)
+
+    @cached_property
+    def surfaces(self) -> tuple[float, float]:
+        """(bottom, top): heights of the two wall surfaces that bound the flowing grains.
+
+        A surface is the mean, along x, of the top (bottom) points of the wall grains that
+        form the wall's envelope facing the flow (:func:`wall_surface`): for a row of equal
+        grains their tops, y = +-0.5 d from the centre line; for a frozen layer its
+        outermost grains, weighted by the length of wall each one bounds."""
+        lo = wall_surface(self.x[self.kind == 1], self.radius[self.kind == 1], self.L, +1)
+        if np.any(self.kind == 2):
+            hi = wall_surface(self.x[self.kind == 2], self.radius[self.kind == 2], self.L, -1)
+        else:   # no top wall (the inclined plane): y_top is the free surface
+            hi = float(self.y_top) - 0.5
+        return (lo, hi)
+
+    @property
+    def top_depth(self) -> float:
+        """Distance from the top wall's row centre line (``y_top``) down to its surface."""
+        return float(self.y_top - self.surfaces[1])
+
+    @property
+    def flow_gap(self) -> float:
+        """Distance between the two wall surfaces (the flowing layer's thickness)."""
+        lo, hi = self.surfaces
+        return float(hi - lo)
+
+    def wall_fraction(self) -> float:
+        """Fraction of the distance between the two rows' centre lines that the wall layers
+        (row to surface, both walls) take."""
+        lo, hi = self.surfaces
+        return float((lo + (self.y_top - hi)) / self.y_top)
 
     def bounds(self, margin: float | None = None):
         """Engine bounds: x = [0, L) periodic, y with room above the top wall to dilate."""
@@ -218,13 +276,40 @@ def cache_dir() -> Path:
     return Path(root)
 
 
+def wall_surface(x: np.ndarray, radius: np.ndarray, L: float, side: int,
+                 samples_per_d: int = 16) -> float:
+    """Height of a wall's surface facing the flow: ``side`` +1 for a bottom wall (flow above),
+    -1 for a top wall (flow below).
+
+    The wall's envelope h(x) = max_i (y_i + sqrt(r_i^2 - (x - x_i)^2)) (bottom; min of the
+    lower half-circles for a top wall) is sampled along the periodic length; each sample is
+    bounded by one grain, and the surface is the mean over the samples of that grain's
+    outermost point y_i + side r_i (for a row of equal touching grains: exactly the grains'
+    tops, for a rough layer: its exposed grains' tops, weighted by the length they bound)."""
+    x = np.asarray(x, float)
+    r = np.asarray(radius, float)
+    if x.size == 0:
+        return math.nan
+    n = max(16, int(samples_per_d * L))
+    xs = (np.arange(n) + 0.5) * (L / n)
+    dx = xs[:, None] - x[None, :, 0]
+    dx -= L * np.round(dx / L)
+    cover = r[None, :] ** 2 - dx**2
+    h = np.where(cover >= 0.0, side * x[None, :, 1] + np.sqrt(np.maximum(cover, 0.0)), -np.inf)
+    owner = np.argmax(h, axis=1)
+    ok = np.isfinite(h[np.arange(n), owner])
+    tops = x[owner, 1] + side * r[owner]
+    return float(np.mean(tops[ok])) if ok.any() else math.nan
+
+
 def bulk_packing_fraction(p: Packing, clearance: float = 3.0) -> float:
-    """Area fraction of the free grains in the strip [0.5 + c, y_top - 0.5 - c] (exact
-    disk-strip intersection areas)."""
-    lo = 0.5 + clearance
-    hi = p.y_top - 0.5 - clearance
+    """Area fraction of the free grains in the strip from 3 d above the bottom wall's surface
+    to 3 d below the top wall's (exact disk-strip intersection areas)."""
+    s_lo, s_hi = p.surfaces
+    lo = s_lo + clearance
+    hi = s_hi - clearance
     if hi <= lo:
-        lo, hi = 0.5, p.y_top - 0.5
+        lo, hi = s_lo, s_hi
     free = p.kind == 0
     y = p.x[free, 1]
     r = p.radius[free]
@@ -266,20 +351,30 @@ def _box(p: PackingParams, radius: np.ndarray):
     return L, area / (p.phi_guess * L)
 
 
-def _lattice(p: PackingParams, rng):
-    d = rng.uniform(1.0 - p.polydispersity, 1.0 + p.polydispersity, p.n_grains)
+def layer_grains(p: PackingParams, L: int) -> int:
+    """Grains frozen into each wall by the ``"layer"`` construction: those a band of
+    ``wall_layer`` d along the length L holds at the packing's density (phi_guess)."""
+    if p.wall != "layer":
+        return 0
+    mean_area = 0.25 * math.pi * (1.0 + p.polydispersity**2 / 3.0)   # <pi d^2 / 4>
+    return int(round(p.phi_guess * p.wall_layer * L / mean_area))
+
+
+def _lattice(p: PackingParams, rng, n_grains: int | None = None):
+    n_grains = p.n_grains if n_grains is None else int(n_grains)
+    d = rng.uniform(1.0 - p.polydispersity, 1.0 + p.polydispersity, n_grains)
     radius = 0.5 * d
     L, H_est = _box(p, radius)
     a = (1.0 + p.polydispersity) * 1.02
     nx = max(1, int(math.floor(L / a)))
     ax = L / nx
     ay = ax * math.sqrt(3.0) / 2.0
-    k = np.arange(p.n_grains)
+    k = np.arange(n_grains)
     row, col = k // nx, k % nx
     y0 = 0.5 * (1.0 + p.polydispersity) + 0.5 * a + 0.02   # above the largest wall grain
     x = np.stack([(col + 0.5 * (row % 2) + 0.25) * ax, y0 + row * ay], axis=1)
     x[:, 0] %= L
-    radius = radius[rng.permutation(p.n_grains)]
+    radius = radius[rng.permutation(n_grains)]
     return x, radius, L, H_est
 
 
@@ -330,6 +425,31 @@ def _touching_height(x, radius, L, r_top=None):
     return float(h.max())
 
 
+def freeze_layers(x, radius, kind, v, omega, n_layer: int):
+    """The ``"layer"`` wall construction on a prepared packing (free grains first, then the
+    bottom row (kind 1), then the top row (kind 2)): the ``n_layer`` free grains with the
+    lowest centres join the bottom wall, the ``n_layer`` highest the top wall.  Returns the
+    arrays in the engine's order (free grains, bottom wall, top wall), wall grains at rest.
+
+    Cutting by count keeps the number of flowing grains exact.  The packing is static when
+    this is done, so freezing changes no force: each flowing grain still touches the grains
+    it touched, only some of them no longer move."""
+    free = np.flatnonzero(kind == 0)
+    order = free[np.argsort(x[free, 1], kind="stable")]
+    low, high = order[:n_layer], order[len(order) - n_layer:]
+    keep = np.setdiff1d(free, np.concatenate([low, high]))      # original order kept
+    idx = np.concatenate([keep, np.flatnonzero(kind == 1), np.sort(low),
+                          np.flatnonzero(kind == 2), np.sort(high)])
+    new_kind = np.concatenate([np.zeros(keep.size, np.int32),
+                               np.ones(int(np.sum(kind == 1)) + n_layer, np.int32),
+                               np.full(int(np.sum(kind == 2)) + n_layer, 2, np.int32)])
+    v_out = np.array(v[idx], dtype=float)
+    om_out = np.array(omega[idx], dtype=float)
+    v_out[new_kind > 0] = 0.0
+    om_out[new_kind > 0] = 0.0
+    return (np.ascontiguousarray(x[idx]), np.asarray(radius)[idx], new_kind, v_out, om_out)
+
+
 def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     """Run the preparation (no cache).  Deterministic for given parameters."""
     from granflow.dem import Effects, Engine, Material, Wall, WallMode
@@ -338,8 +458,9 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     say = progress or (lambda msg: None)
     t_start = time.perf_counter()
     rng = np.random.default_rng(p.seed)
-    x, radius, L, H_est = _lattice(p, rng)
-    N = p.n_grains
+    n_layer = layer_grains(p, int(p.length)) if p.wall == "layer" else 0
+    N = p.n_grains + 2 * n_layer          # the layers' grains are prepared as free grains
+    x, radius, L, H_est = _lattice(p, rng, N)
     y_start = x[:, 1].max() + radius.max() + 1.0
     rb, rt = _wall_radii(p, L)
     bottom, top = _wall_rows(L, y_start, rb, rt)
@@ -439,13 +560,16 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
                                    f"pressure {wall_p:.4g})")
         done_relax += done
     st = eng.state()
-    xw = st["x"]
+    xw, vw, omw = st["x"], st["v"], st["om"]
     y_top_now = float(np.mean(xw[K == 2, 1]))
-    pk = Packing(x=np.ascontiguousarray(xw), radius=R, kind=K, v=st["v"], omega=st["om"],
+    if n_layer:
+        xw, R, K, vw, omw = freeze_layers(xw, R, K, vw, omw, n_layer)
+    pk = Packing(x=np.ascontiguousarray(xw), radius=R, kind=K, v=vw, omega=omw,
                  L=float(L), y_top=y_top_now, params=p)
     pk.info = {"sediment_time": t_sed, "relax_time": done_relax * dt,
                "gravity_sediment": G, "g_p_fast": gp_fast, "g_p": gp_paper,
                "wall_pressure": wall_p, "ke_per_grain": ke, "phi_bulk": pk.phi,
+               "wall": p.wall, "wall_layer_grains": int(n_layer),
                "seconds": time.perf_counter() - t_start, "steps": int(eng.step),
                "python": sys.version.split()[0]}
     say(f"packing N={N}: relaxed in {done_relax * dt:.1f} time units, phi = {pk.phi:.4f}, "

@@ -274,6 +274,14 @@ SECTIONS: tuple[Section, ...] = (
             Field("wall_grain_diameter", "float", 1.0, "d", "Diameter of the glued wall grains; 1 for the planar "
                   "and chute walls (section 2.2), 2 for the annulus (section 4.2, footnote ¶).",
                   min=0.1, max=10.0),
+            Field("wall", "str", "layer", doc="Construction of the planar and chute walls (section 2.2: "
+                  "\"a thin layer of touching glued grains\"): row = one straight row of touching grains; "
+                  "layer = that row plus the packing's own grains within geometry.wall_layer_over_d of it, "
+                  "frozen into the wall (a rough, disordered surface; docs/walls.md has the measured slip "
+                  "of each).", choices=("row", "layer"), applies_to=("planar_shear", "planar_gravity", "chute")),
+            Field("wall_layer_over_d", "float", 1.5, "d", "Thickness of the frozen layer of geometry.wall = "
+                  "\"layer\" (grains counted at the packing's density; the flowing grains keep their "
+                  "number).", min=0.25, max=5.0, applies_to=("planar_shear", "planar_gravity", "chute")),
         ),
     ),
     Section(
@@ -621,6 +629,8 @@ class Geometry:
     height_over_d: float | None
     outer_radius_over_R: float | tuple[float, ...] | None
     wall_grain_diameter: float
+    wall: str | None = None
+    wall_layer_over_d: float | None = None
 
     def outer_radius_ratios(self) -> tuple[float, ...]:
         """R_o / R for each entry of ``sizes`` (annular only; section 4.2)."""
