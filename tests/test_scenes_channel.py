@@ -56,11 +56,12 @@ def test_pair_forces_sum_to_engine_forces(shear_scene):
 def test_planar_shear_profiles_and_wall_traction(shear_scene):
     """Steady planar shear: tau and P uniform across the gap and equal to the wall tractions
     (force balance), sigma_xx ~ sigma_yy, velocity increasing from the fixed to the moving wall."""
-    pr = _run(shear_scene, 0.1, 60.0, 120.0, snapshots=60)
+    pr = _run(shear_scene, 0.05, 60.0, 120.0, snapshots=60)
     r = pr.result()
     p = r["profiles"]
     z = np.asarray(p["coord"])
-    mid = (z > 2.5) & (z < shear_scene.H - 2.5)
+    lo, hi = shear_scene.surfaces
+    mid = (z > lo + 2.0) & (z < hi - 2.0)
     syy = -np.asarray(p["s_yy"])[mid]
     sxy = np.abs(np.asarray(p["s_xy"])[mid])
     # contact stress in the bulk ~ wall traction (the kinetic part is a few % at I ~ 0.05)
@@ -119,15 +120,16 @@ def test_chute_momentum_balance():
 
 def test_chute_flows_above_and_arrests_below_threshold():
     """From the flowing start (a parabolic profile), W = 10 d flows on at mu_wall = 0.7 and
-    arrests to a truly static state at 0.25 (granflow's quick W = 10, L = 60 chute arrests
-    at 0.32; NGF (19) says 0.45): section 4.3's two kinetic-energy criteria."""
-    sc = channel_scene("chute", 10.0, length=12.0, dt_over_tauc=0.09)
+    arrests to a truly static state at 0.25 (NGF (19) says 0.45): section 4.3's two
+    kinetic-energy criteria.  The paper's length L = 60 d: in a cell of L = 12-20 d the rough
+    walls (docs/walls.md) jam the flowing start even at 0.7, a row of grains does not."""
+    sc = channel_scene("chute", 10.0, length=60.0, dt_over_tauc=0.09)
     flowing = _run(sc, 0.7, 40.0, 40.0, snapshots=20).result()
     assert flowing["ekin"] > 1e-2
     # stresses of the flowing chute: mu(x) close to the anticipated field (17), s_xx ~ s_yy
     assert flowing["mu_field_mean_abs_dev"] < 0.1
     assert 0.7 < flowing["s_xx_over_s_yy"] < 1.3
-    arrested = _run(sc, 0.25, 200.0, 40.0, snapshots=20).result()
+    arrested = _run(sc, 0.25, 100.0, 40.0, snapshots=20).result()
     assert arrested["ekin_filtered"] < 1e-7
     assert arrested["mu_wall"] == pytest.approx(0.25, abs=0.01)   # static: weight on walls
     assert abs(arrested["P_meas"] - 1.0) < 0.05

@@ -254,7 +254,7 @@ def test_several_problems_are_all_reported(tmp_path):
 
 def test_bad_profile_name_lists_available():
     msg = error_of(ANNULAR, profile="quik")
-    assert str(ANNULAR) in msg and "'quik'" in msg and "available profiles: quick" in msg
+    assert str(ANNULAR) in msg and "'quik'" in msg and "available profiles: paper1, quick" in msg
     assert "did you mean 'quick'?" in msg
 
 

@@ -9,7 +9,9 @@ are fitted to the ``results.json`` of ``granflow run`` folders:
   1 / (mu_err^2 + b^2 I_err^2) (effective variance, iterated to convergence in b), covariance
   (X^T W X)^-1 with the errors taken as known, 95% intervals +-1.96 sigma.  >= 2 points.
 * A -- ``scipy.optimize.least_squares`` of the pulls (mu_wall_i - T_c(size_i; mu_s, A)) / err_i
-  over all thresholds of all configurations at once, T_c the analytic NGF threshold
+  over all thresholds of all configurations at once, T_c the NGF threshold of the cell as
+  simulated where the run recorded it (``ngf_cell``: the eigenproblem of eq. 6 on the finite
+  cell, :mod:`granflow.runner.ngf_cell`), else the paper's analytic root
   (:func:`granflow.ngf.thresholds.threshold_locus`), A in (0.05, 5).  The 95% interval is the
   Jacobian's (+-1.96 / sqrt(J^T J)); with mu_s fixed it is checked against the profile
   likelihood, the two roots of chi^2(A) = chi^2_min + 3.84.  Optionally mu_s is fitted jointly
@@ -40,6 +42,11 @@ import numpy as np
 
 from granflow.ngf.fields import CONFIGS as THRESHOLD_CONFIGS
 from granflow.ngf.thresholds import A_NL, B, MU_S, threshold_locus
+from granflow.runner.ngf_cell import cell_problem_as_simulated
+from granflow.runner.ngf_job import cell_threshold
+
+#: grid spacing (d) of the cell eigenproblems of the fit (the spec's default ngf.grid_spacing)
+CELL_GRID = 0.02
 
 PAPER = {"mu_s": MU_S, "b": B, "A": A_NL}
 #: two-sided 95% quantile of the normal distribution; chi^2_1 95% quantile = Z95^2 = 3.84
@@ -183,8 +190,10 @@ def _collect(run_dirs) -> tuple[list, list, list, list, list]:
                     notes.append(f"{lab}: mu_wall_err = {t.get('mu_wall_err')!r} (missing, "
                                  f"not finite or zero): skipped")
                 else:
-                    th_pts.append({"run": name, "config": cfg, "size": size, "mu_wall": mu,
-                                   "err": e})
+                    pt = {"run": name, "config": cfg, "size": size, "mu_wall": mu, "err": e}
+                    if isinstance(t.get("ngf_cell"), dict):
+                        pt["cell"] = dict(t["ngf_cell"])   # the cell as simulated
+                    th_pts.append(pt)
                     info["n_thresholds"] += 1
                     continue
                 info["n_skipped"] += 1
@@ -264,8 +273,9 @@ class _Model:
     def __init__(self, points: list[dict]):
         self.points = points
         self.configs = sorted({p["config"] for p in points})
-        self.idx = {c: np.array([i for i, p in enumerate(points) if p["config"] == c])
-                    for c in self.configs}
+        self.cell_idx = [i for i, p in enumerate(points) if p.get("cell")]
+        self.idx = {c: np.array([i for i, p in enumerate(points) if p["config"] == c
+                                 and not p.get("cell")], dtype=int) for c in self.configs}
         self.y = np.array([p["mu_wall"] for p in points], float)
         self.e = np.array([p["err"] for p in points], float)
         self.sizes = np.array([p["size"] for p in points], float)
@@ -273,14 +283,24 @@ class _Model:
         self.ncalls = 0
 
     def predict_many(self, As, mu_s: float) -> np.ndarray:
-        """T at every point for each A in ``As`` (rows), mu_s fixed."""
+        """T at every point for each A in ``As`` (rows), mu_s fixed.  A point that carries its
+        simulated cell (``cell``: results.json "ngf_cell", written by
+        :mod:`granflow.runner.ngf_cell`) is compared with that cell's threshold (the
+        eigenproblem of eq. 6 on the finite cell), the others with the paper's root."""
         As = [float(a) for a in np.atleast_1d(As)]
         mu_s = float(mu_s)
         todo = sorted({a for a in As if (a, mu_s) not in self.cache})
         if todo:
             self.ncalls += 1
             vals = np.empty((len(todo), self.y.size))
+            for k in self.cell_idx:
+                p = self.points[k]
+                pb = cell_problem_as_simulated(p["config"], p["size"], p["cell"])
+                for j, a in enumerate(todo):
+                    vals[j, k] = cell_threshold(pb, mu_s, a, CELL_GRID)
             for c, ix in self.idx.items():
+                if ix.size == 0:
+                    continue
                 x = np.concatenate([self.sizes[ix] / a for a in todo])
                 try:
                     loc = threshold_locus(c, x, mu_s=mu_s, A=1.0)
@@ -306,7 +326,11 @@ class _Model:
 
     def per_config(self, A: float, mu_s: float) -> dict:
         res = self.y - self.predict(A, mu_s)
-        return {c: _residual_stats(res[ix], self.e[ix]) for c, ix in self.idx.items()}
+        out = {}
+        for c in self.configs:
+            ix = np.array([i for i, p in enumerate(self.points) if p["config"] == c], dtype=int)
+            out[c] = _residual_stats(res[ix], self.e[ix])
+        return out
 
 
 def _crossings(As: np.ndarray, g: np.ndarray, A_hat: float) -> tuple:

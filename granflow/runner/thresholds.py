@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 #: chi^2 p-value below which a straight line does not describe the slow points
-LINE_P_MIN = 1e-3
+LINE_P_MIN = 1e-4
 
 
 @dataclass(frozen=True)
@@ -58,12 +58,13 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
 
     Points need a finite, positive error bar (a point without one is not used, and the
     message says how many were left out).  Of the slow points (v_tilde <= ``decade`` times
-    the slowest), a weighted line gives the intercept; when its slope is not resolved
-    (|slope| < 2 sigma), the weighted mean of the slow points is the plateau ("flat").  The
-    plateau is reached when the slowest point is within max(2 sigma, ``tol``) of it (sigma
-    combining both error bars) and, with three or more points, a line (or the flat mean)
-    describes them (chi^2 p-value >= 1e-3).  A significantly negative slope (mu_wall falling
-    as the wall slows) is not a flow curve's plateau and is reported as such.
+    the slowest), a weighted line gives the intercept, fitted with the constraint slope >= 0
+    that every flow curve obeys: a negative fitted slope within 2 sigma of zero gives the
+    weighted mean of the slow points ("flat").  The plateau is reached when the slowest point
+    is within max(2 sigma, ``tol``) of it (sigma combining both error bars) and, with three
+    or more points, the fit describes them (chi^2 p-value >= 1e-4: block-averaged error bars
+    are rough).  A significantly negative slope (mu_wall falling as the wall slows) is not a
+    flow curve's plateau and is reported as such.
     """
     from scipy.stats import chi2 as chi2_dist
 
@@ -91,7 +92,9 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
     a, s, cov, chi2 = _line(v, m, e)
     s_err = math.sqrt(cov[1, 1])
     dof = v.size - 2
-    if abs(s) < 2.0 * s_err:
+    if -2.0 * s_err < s < 0.0:
+        # a flow curve does not fall as the wall slows (slope >= 0): a slope below zero
+        # within its error is noise, and the least-squares fit with slope >= 0 is the flat one
         w = 1.0 / e**2
         mu_c = float(np.sum(w * m) / np.sum(w))
         err = float(1.0 / math.sqrt(np.sum(w)))

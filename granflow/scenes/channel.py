@@ -351,7 +351,7 @@ def settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: float
 def channel_scene(config: str, size: float, *, length: float = 60.0, height: float = 60.0,
                   seed: int = 0, material=None, dt_over_tauc: float = 0.01, p_wall: float = 1.0,
                   g_p_factor: float = 100.0, polydispersity: float = 0.2, progress=None,
-                  cache: bool = True, engine_kw: dict | None = None, wall: str = "row",
+                  cache: bool = True, engine_kw: dict | None = None, wall: str = "layer",
                   wall_layer: float = 1.5) -> ChannelScene:
     """Build (or load from the cache) the packing of one channel scene.
 

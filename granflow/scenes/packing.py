@@ -481,7 +481,7 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     threads = cur[2] if cur is not None and cur[:2] == ("cpu", "float64") else 1
     eng = Engine(eff, mat, X.shape[0], dt=dt, bounds=((0.0, float(L)), (-1.0, y_start + 2.0)),
                  precision="float64", arch="cpu", threads=threads,
-                 max_radius=max(0.5, float(radius.max())))
+                 max_radius=max(0.5, float(R.max())))   # (wall rows are rescaled: can be larger)
     v0 = np.zeros_like(X)
     G = p.sediment_pressure * p.p_wall / (p.phi_guess * H_est)
     v0[:N] = rng.normal(0.0, 0.1 * math.sqrt(G * H_est), (N, 2))

@@ -1,0 +1,67 @@
+"""The paper's main result at reduced size: thinner is stronger, by as much as NGF predicts.
+
+Planar shear with gravity (section 4.1) in a 20 d x 20 d cell at ell/d = 11.75 and 47 (the
+quick profile's sizes), v_tilde = 3e-3 and 1e-2, 100 d + 100 d of wall travel, dt = 0.1 tau_c:
+four points, ~2e9 grain-steps, about a minute on two cores -- the one test of the suite above
+the ~1e8 grain-steps of the others, because a threshold with error bars of ~0.01 needs it.
+
+Checked against the NGF model of the cell as simulated (eq. 6 on the finite cell, A = 0.90,
+:mod:`granflow.runner.ngf_cell`):
+
+* each size's plateau (granflow.runner.thresholds.plateau) is reached and agrees with the
+  cell's NGF threshold within 3 combined error bars (at least 0.015);
+* the thinner system is the stronger one;
+* the first layer of grains at the moving wall keeps up with the wall: its speed is at
+  least 0.6 of the NGF solution's first layer at the same speed.  Walls of a single row of
+  touching grains fail this (0.44-0.53 of NGF's in this cell, 0.47-0.58 v_wall;
+  docs/walls.md), and with them the plateaus fall 0.05-0.07 below NGF.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+import granflow.api as gf
+
+SIZES = [11.75, 47.0]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    spec = gf.load("experiments/planar_gravity.toml", profile="quick",
+                   overrides={"geometry.sizes": SIZES, "sweep.v_tilde": [3e-3, 1e-2],
+                              "output.figures": False})
+    return gf.run(spec, tmp_path_factory.mktemp("size_effect") / "run", workers=2).results
+
+
+def test_walls_are_the_rough_layer(run):
+    for p in run["points"]:
+        assert p["walls"]["wall"] == "layer"
+        assert 0.05 < p["walls"]["wall_fraction"] < 0.3
+
+
+@pytest.mark.parametrize("k", range(len(SIZES)))
+def test_plateau_agrees_with_the_cell_ngf_threshold(run, k):
+    t = run["thresholds"][k]
+    assert t["size"] == SIZES[k]
+    assert t["plateau_reached"], t["message"]
+    tol = max(0.015, 3.0 * t["mu_wall_err"])
+    assert abs(t["mu_wall"] - t["ngf_mu_wall_cell"]) < tol, (t["mu_wall"], t["mu_wall_err"],
+                                                             t["ngf_mu_wall_cell"])
+
+
+def test_thinner_is_stronger(run):
+    a, b = run["thresholds"]
+    assert a["ngf_mu_wall_cell"] > b["ngf_mu_wall_cell"]
+    assert a["mu_wall"] - b["mu_wall"] > 1.0 * math.hypot(a["mu_wall_err"], b["mu_wall_err"])
+
+
+def test_the_moving_wall_grips(run):
+    for p in run["points"]:
+        first = p["walls"]["v_first_top_over_v_wall"]
+        ngf = p["ngf_cell_v_first_over_v_wall"]
+        assert 0.85 < ngf < 1.0                      # NGF: no slip, a steep profile
+        assert first >= 0.6 * ngf, (p["id"], first, ngf)
+        assert abs(p["walls"]["v_first_bottom_over_v_wall"]) < 0.05   # the fixed wall
