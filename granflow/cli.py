@@ -17,10 +17,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import math
 import os
+import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,6 +38,90 @@ class UsageError(Exception):
 
 def _progress(msg: str) -> None:
     print(f"[granflow {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------------- --json output
+#: where --json documents go: the process's real stdout while the command runs with its
+#: stdout sent to stderr (see _json_stdout); None = print to sys.stdout
+_JSON_OUT = None
+
+
+@contextlib.contextmanager
+def _json_stdout(enabled: bool):
+    """For ``--json``: everything the command (or a library: Taichi prints "[Taichi] ..." on
+    ``ti.init``, from Python and from C++) writes to stdout goes to stderr instead -- at the
+    file-descriptor level -- and only the JSON document (:func:`_emit_json`) reaches stdout."""
+    global _JSON_OUT
+    if not enabled:
+        yield
+        return
+    real = sys.stdout
+    try:
+        fd_level = real.fileno() == 1
+    except (AttributeError, ValueError, io.UnsupportedOperation):
+        fd_level = False
+    if not fd_level:   # stdout is a Python object (in-process capture): swap that alone
+        _JSON_OUT = real
+        try:
+            with contextlib.redirect_stdout(sys.stderr):
+                yield
+        finally:
+            _JSON_OUT = None
+        return
+    real.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    _JSON_OUT = io.TextIOWrapper(io.FileIO(saved, "w", closefd=False), encoding="utf-8")
+    try:
+        yield
+    finally:
+        try:
+            sys.stdout.flush()
+        except (OSError, ValueError):
+            pass
+        os.dup2(saved, 1)
+        os.close(saved)
+        _JSON_OUT = None
+
+
+def _emit_json(obj) -> None:
+    """Print one JSON document on the real stdout (one line)."""
+    text = json.dumps(obj)
+    if _JSON_OUT is None:
+        print(text)
+        return
+    _JSON_OUT.write(text + "\n")
+    _JSON_OUT.flush()
+
+
+# ------------------------------------------------------------------------- --out checks
+def _check_out(path, flag: str = "--out", *, folder: bool = True) -> Path:
+    """Fail before any work, in one line naming ``flag``, if the output ``path`` cannot be
+    written: an existing file where a folder is wanted (or a folder where a file is), a
+    file on the way to it, or a place this process cannot write (checked by creating and
+    removing a probe file in the nearest existing folder, which also catches read-only file
+    systems and holds for root)."""
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        raise UsageError(f"{flag} {path}: exists and is not a folder; give a folder (it is "
+                         f"created if missing) or remove that file")
+    if not folder and path.is_dir():
+        raise UsageError(f"{flag} {path}: is a folder; give a file name")
+    anc = path if (folder and path.is_dir()) else path.parent
+    while not anc.exists():
+        if anc.parent == anc:
+            break
+        anc = anc.parent
+    if anc.exists() and not anc.is_dir():
+        raise UsageError(f"{flag} {path}: {anc} is a file, so nothing can be created under it")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".granflow-write-test-", dir=anc)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{flag} {path}: cannot write in {anc} "
+                         f"({exc.strerror or type(exc).__name__}); choose another {flag}") from None
+    return path
 
 
 def _load(args):
@@ -56,6 +144,7 @@ def _cmd_run(args) -> int:
     out = Path(args.out) if args.out else default_run_dir(spec)
     if args.workers < 0:
         raise UsageError(f"--workers must be >= 0 (0 = one per core), got {args.workers}")
+    _check_out(out, "--out" if args.out else "the run folder (output.dir)")
     ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile}
     _cmd_run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
                   scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress)
@@ -65,13 +154,31 @@ def _cmd_run(args) -> int:
 def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, scheduler,
                   ngf_only: bool, say) -> Path:
     """The body of ``granflow run`` (also :func:`granflow.api.run`)."""
+
+    from granflow.runner.dem_job import check_run_folder, take_lock
+    from granflow.runner.executors import stop_on_signals
+
+    if not ngf_only and spec.run.backend != "cpu":
+        _check_backend(spec)
+    # before any work, reading only: the store is not in use, a resume reuses only points
+    # computed from what the spec and engine give now (else one line, nothing written)
+    check_run_folder(spec, ref, out, resume=resume and not ngf_only)
+    lock = take_lock(out, say)
+    try:
+        # SIGTERM / SIGHUP stop the run as Ctrl-C does: points checkpoint, workers end
+        with stop_on_signals():
+            return _run_locked(spec, ref, out, resume=resume, workers=workers,
+                               scheduler=scheduler, ngf_only=ngf_only, say=say, lock=lock)
+    finally:
+        lock.release()
+
+
+def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lock) -> Path:
     from granflow.plots.ngf import ngf_figures
     from granflow.runner import run_ngf, write_run
     from granflow.runner.dem_job import attach_ngf, figures, report, run_dem
     from granflow.spec import format_spec
 
-    if not ngf_only and spec.run.backend != "cpu":
-        _check_backend(spec)
     t0 = time.perf_counter()
     say(f"run {spec.experiment.name} ({spec.experiment.config}"
         f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
@@ -82,7 +189,7 @@ def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, sch
     figs = ngf_figures(ngf) if spec.output.figures else []
     if not ngf_only:
         dem, _ = run_dem(spec, ref, out, resume=resume, workers=workers,
-                         scheduler=scheduler, say=say)
+                         scheduler=scheduler, say=say, lock=lock)
         attach_ngf(dem, ngf)
         results.update(dem)
         tables["points"] = [{k: v for k, v in p.items() if not isinstance(v, (list, dict))}
@@ -121,11 +228,39 @@ def _check_backend(spec) -> None:
         raise SpecError(f'run.backend = "{b}": {exc}', keys=("run.backend",)) from None
 
 
+def _open_store(path):
+    """A run store for reading, or one line saying why not (no traceback)."""
+    from granflow.store import RunStore, StoreDamaged
+
+    if not Path(path).exists():
+        raise UsageError(f"no such run store: {path}")
+    try:
+        return RunStore.open(path)
+    except FileNotFoundError as exc:
+        raise UsageError(str(exc)) from None
+    except ValueError:
+        raise
+    except Exception as exc:  # the store's own metadata cannot be read
+        raise StoreDamaged(path, "zarr.json", f"unreadable ({type(exc).__name__}: {exc})") \
+            from None
+
+
+_DAMAGE_HINT = ("; `granflow run SPEC --out RUN --resume` computes the damaged points again "
+                "(and keeps the others)")
+
+
+def _damaged(exc) -> UsageError:
+    return UsageError(f"{exc}{_DAMAGE_HINT}")
+
+
 def _cmd_info(args) -> int:
+    from granflow.store import StoreDamaged
     from granflow.store.info import describe
 
-    if not Path(args.store).exists():
-        raise UsageError(f"no such run store: {args.store}")
+    st = _open_store(args.store)
+    probs = st.problems()          # reads every committed row back
+    if probs:
+        raise _damaged(StoreDamaged.from_problems(args.store, probs))
     print(describe(args.store))
     return 0
 
@@ -136,16 +271,22 @@ def _cmd_render(args) -> int:
     from granflow.plots.snapshot import render_movie, render_snapshot
     from granflow.store import RunStore
 
-    if not Path(args.store).exists():
-        raise UsageError(f"no such run store: {args.store}")
-    st = RunStore.open(args.store)
-    points = st.points()
+    from granflow.store import StoreDamaged
+
+    st = _open_store(args.store)
+    if args.out:
+        _check_out(args.out, folder=False)
+    points = st.point_dirs()
     if not points:
         raise UsageError(f"{args.store} has no points yet")
     pid = args.point or points[0]
     if pid not in points:
         raise UsageError(f"no point {pid!r} in {args.store}; it has: {', '.join(points)}")
-    pt = st.point(pid)
+    pt = st.point(pid) if st.has_point(pid) else None
+    probs = pt.problems(series=False, checkpoints=None) if pt is not None else \
+        [(f"points/{pid}/zarr.json", "missing")]
+    if probs:
+        raise _damaged(StoreDamaged.from_problems(args.store, probs))
     n = pt.n_snapshots
     if n == 0:
         raise UsageError(f"point {pid!r} has no snapshots yet")
@@ -178,6 +319,7 @@ def _cmd_export(args) -> int:
 
     if not Path(args.run_dir).exists():
         raise UsageError(f"no such run folder: {args.run_dir}")
+    _check_out(args.out)
     try:
         paths = export_point(args.run_dir, args.point, args.format, frame=args.frame,
                              all_frames=args.all, out=args.out, pair=args.pair)
@@ -193,6 +335,7 @@ def _cmd_accuracy(args) -> int:
 
     study = load_study(args.study)
     out = Path(args.out) if args.out else Path("runs") / f"accuracy-{Path(args.study).stem}"
+    _check_out(out, "--out" if args.out else "the output folder")
     res = run_study(study, out, say=_progress)
     print((out / "accuracy.md").read_text(), end="")
     _progress(f"{len(res['rows'])} settings: {out}/accuracy.json, accuracy.png")
@@ -202,6 +345,8 @@ def _cmd_accuracy(args) -> int:
 def _cmd_fit(args) -> int:
     from granflow.runner.fit import fit_runs, format_fit, write_fit
 
+    if args.out:
+        _check_out(args.out)
     res = fit_runs(args.runs, fit_mu_s_with_A=args.fit_mu_s_with_A, mu_s=args.mu_s,
                    profile=not args.no_profile)
     print(format_fit(res), end="" if format_fit(res).endswith("\n") else "\n")
@@ -249,9 +394,9 @@ def _cmd_threshold(args) -> int:
     _check_params(args)
     res = threshold_locus(args.config, args.size, mu_s=args.mu_s, A=args.A, method=args.method)
     if args.json:
-        print(json.dumps({"config": args.config, "mu_s": args.mu_s, "A": args.A,
-                          "method": args.method,
-                          "thresholds": [{"size": t.size, "mu_wall": t.mu_wall} for t in res]}))
+        _emit_json({"config": args.config, "mu_s": args.mu_s, "A": args.A,
+                    "method": args.method,
+                    "thresholds": [{"size": t.size, "mu_wall": t.mu_wall} for t in res]})
         return 0
     head = "tan(theta)" if args.config == "inclined" else "mu_wall"
     print(f"# {args.config}: flow threshold, mu_s = {args.mu_s}, A = {args.A}, "
@@ -292,7 +437,7 @@ def _cmd_flowcurve(args) -> int:
         idx = np.unique(np.r_[np.arange(0, n, max(1, n // max(2, args.max_points))), n - 1])
         pts = [{"mu_wall": r.mu_wall, "v_tilde": r.v_tilde, "x": r.x[idx].tolist(),
                 "v": r.v[idx].tolist()} for r in res]
-        print(json.dumps({"config": args.config, "size": args.size, "points": pts}))
+        _emit_json({"config": args.config, "size": args.size, "points": pts})
         return 0
     print(f"# {args.config} cell [{problem.x0:g}, {problem.x1:g}], size {args.size:g}")
     print(f"{'mu_wall':>12} {'v_tilde':>14}")
@@ -309,7 +454,7 @@ def _cmd_plot(args) -> int:
     from granflow.plots.ngf import plot_fig5
 
     _check_params(args)
-    out = Path(args.out)
+    out = _check_out(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sizes = np.geomspace(1.0, 100.0, args.points)
     loci = {c: [{"size": t.size, "mu_wall": t.mu_wall}
@@ -343,7 +488,10 @@ def _cmd_bench(args) -> int:
                         progress=None if args.json else _progress)
     except BackendUnavailable as exc:
         raise UsageError(f"--arch {args.arch}: {exc}") from None
-    print(json.dumps(res) if args.json else format_bench(res))
+    if args.json:
+        _emit_json(res)
+    else:
+        print(format_bench(res))
     return 0
 
 
@@ -476,12 +624,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from granflow.spec import SpecError
-
     parser = build_parser()
     args = parser.parse_args(argv)
+    with _json_stdout(bool(getattr(args, "json", False))):
+        return _main(args)
+
+
+def _main(args) -> int:
+    from granflow.spec import SpecError
+
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:
+        # the reader of our output went away (`granflow run 2>&1 | head`): the run has
+        # stopped as on SIGTERM (points checkpointed, workers ended); exit quietly
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+        except OSError:
+            pass
+        return 128 + int(getattr(signal, "SIGPIPE", 13))
     except (SpecError, UsageError, ValueError, FileNotFoundError, ConnectionError) as exc:
         # (ConnectionError: a Dask scheduler that does not answer, SchedulerUnreachable)
         print(f"granflow: error: {exc}", file=sys.stderr)
@@ -503,9 +666,19 @@ def main(argv=None) -> int:
             if getattr(args, "func", None) is _cmd_run else ""
         print(f"granflow: error: {exc}{hint}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("granflow: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = getattr(exc, "signum", None)      # executors.Stopped: SIGTERM, SIGHUP
+        run = getattr(args, "func", None) is _cmd_run
+        hint = " (the running points were checkpointed: continue with --resume)" if run else ""
+        try:
+            if signum:
+                print(f"granflow: stopped by {signal.Signals(signum).name}{hint}",
+                      file=sys.stderr)
+            else:
+                print(f"granflow: interrupted{hint}", file=sys.stderr)
+        except OSError:
+            pass
+        return 128 + int(signum or signal.SIGINT)
 
 
 if __name__ == "__main__":

@@ -193,10 +193,14 @@ def test_checkpoint_crash_keeps_a_complete_one(tmp_path, monkeypatch, stage):
     state, extra = RunStore.open(tmp_path / "run.zarr").point("p").read_checkpoint()
     expect = 1 if stage == "after-pointer" else 0  # the pointer switch is the commit
     assert extra["seq"] == state["seq"] == expect and np.all(state["a"] == expect)
-    # the next checkpoint succeeds and clears every leftover
+    # the next checkpoint succeeds and clears every leftover; it and the previous complete
+    # one are kept (the fallback if the newest is damaged later)
     pt.write_checkpoint({"a": np.full(10, 2.0), "seq": 2}, {"seq": 2})
     assert pt.read_checkpoint()[1]["seq"] == 2
-    assert len(pt._checkpoint_names()) == 1
+    names = pt._checkpoint_names()
+    assert len(names) == runstore.KEEP_CHECKPOINTS == 2
+    assert names[-1] == pt.checkpoint_info()["name"]
+    assert all(pt.checkpoint_info(n)["complete"] for n in names)
 
 
 _WRITER = textwrap.dedent("""

@@ -93,12 +93,23 @@ def open_point(run_dir, point_id: str):
         store = RunStore.open(store_path)
     except (FileNotFoundError, ValueError) as exc:
         raise ExportError(f"{run_dir}: not a granflow run folder or run store ({exc})") from None
-    points = store.points()
+    points = store.point_dirs()
     if point_id not in points:
         raise ExportError(f"no point {point_id!r} in {store_path}; it has: "
                           f"{', '.join(points) or '(none)'}")
     folder = store_path.parent if store_path.name == "store.zarr" else store_path
-    return folder, store, store.point(point_id)
+    point = store.point(point_id) if store.has_point(point_id) else None
+    # what an export reads (snapshots, box, a checkpoint's spins), read back whole first, so
+    # that a damaged store is named, not exported wrong or failed with a traceback
+    probs = point.problems(series=False) if point is not None else \
+        [(f"points/{point_id}/zarr.json", "missing")]
+    if probs:
+        from granflow.store import StoreDamaged
+
+        raise ExportError(f"{StoreDamaged.from_problems(store_path, probs)}; `granflow run SPEC "
+                          f"--out RUN --resume` computes the damaged points again (and keeps "
+                          f"the others)")
+    return folder, store, point
 
 
 def run_spec(folder: Path, store):

@@ -49,29 +49,89 @@ def _versions() -> dict:
     return out
 
 
+def store_path_of(out_dir) -> Path:
+    """The run store of a run folder, absolute (Dask workers open it by this path)."""
+    return Path(out_dir).resolve() / "store.zarr"
+
+
+def plan_tasks(spec, spec_ref: dict, store_path) -> list[dict]:
+    """Every task of a run: the points (warm-start chains with ``run.warm_start``) and the
+    stress ramps."""
+    from granflow.runner.ramp import plan_ramps
+
+    point_tasks = plan(spec, spec_ref, str(store_path))
+    tasks = chain_tasks(point_tasks) if spec.run.warm_start else list(point_tasks)
+    return tasks + plan_ramps(spec, spec_ref, str(store_path))
+
+
+def check_run_folder(spec, spec_ref: dict, out_dir, *, resume: bool) -> None:
+    """Before any work, reading only: the run folder's store is not in use by another
+    ``granflow run`` (StoreLocked naming it), and a resume reuses only points computed from
+    what the spec and engine give now (ResumeRefused naming the keys)."""
+    from granflow.runner.resume import check_resume
+    from granflow.store.lock import check_free
+
+    store_path = store_path_of(out_dir)
+    check_free(store_path)
+    if resume and store_path.exists():
+        check_resume(spec.to_dict(), plan_tasks(spec, spec_ref, store_path), store_path,
+                     folder=Path(out_dir))
+
+
+def take_lock(out_dir, say):
+    """The store lock of a run folder (granflow.store.lock), saying so when a stale one of a
+    process that no longer runs is taken over."""
+    from granflow.store.lock import acquire
+
+    lock = acquire(store_path_of(out_dir))
+    h = lock.taken_over
+    if h:
+        say(f"took over the store lock {lock.path}: its holder (pid {h.get('pid')} on host "
+            f"{h.get('host')}, since {h.get('since')}) no longer runs")
+    return lock
+
+
 def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, workers: int = 0,
-            scheduler: str | None = None, say=print, checkpoint_seconds: float | None = None):
-    """Run every DEM point of ``spec`` into ``out_dir/store.zarr``; returns (reduced, results)."""
+            scheduler: str | None = None, say=print, checkpoint_seconds: float | None = None,
+            lock=None):
+    """Run every DEM point of ``spec`` into ``out_dir/store.zarr``; returns (reduced, results).
+
+    ``lock``: the store lock the caller holds (:func:`take_lock`); without one, run_dem takes
+    it (and checks the store as :func:`check_run_folder` does) and releases it at the end."""
+    if lock is None:
+        check_run_folder(spec, spec_ref, out_dir, resume=resume)
+        lock = take_lock(out_dir, say)
+        try:
+            return run_dem(spec, spec_ref, out_dir, resume=resume, workers=workers,
+                           scheduler=scheduler, say=say, checkpoint_seconds=checkpoint_seconds,
+                           lock=lock)
+        finally:
+            lock.release()
     from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
     from granflow.runner.executors import run_tasks
     from granflow.runner.progress import Progress
+    from granflow.runner.resume import check_resume, repair_store, stored_tasks
     from granflow.runner.thresholds import refine_targets
     from granflow.store import RunStore
 
     out_dir = Path(out_dir)
-    store_path = out_dir.resolve() / "store.zarr"   # absolute: Dask workers run elsewhere
+    store_path = store_path_of(out_dir)
     if store_path.exists() and not resume:
         shutil.rmtree(store_path)
     out_dir.mkdir(parents=True, exist_ok=True)
+    from granflow.runner.ramp import stress_summary
+
+    tasks = plan_tasks(spec, spec_ref, store_path)
+    point_tasks = [t for t in stored_tasks(tasks) if t.get("kind") != "ramp"]
     if store_path.exists():
+        # (checked before the lock was taken; again now that no other driver can write)
+        check_resume(spec.to_dict(), tasks, store_path, folder=out_dir)
         RunStore.open(str(store_path), mode="a")
+        repair_store(store_path, tasks, say)
     else:
         RunStore.create(str(store_path), spec.to_dict(), _versions())
-    from granflow.runner.ramp import plan_ramps, stress_summary
-
-    point_tasks = plan(spec, spec_ref, str(store_path))
-    tasks = chain_tasks(point_tasks) if spec.run.warm_start else list(point_tasks)
-    tasks += plan_ramps(spec, spec_ref, str(store_path))
+    for t in tasks + stored_tasks(tasks):
+        t["lock"] = lock.token
     if not workers and scheduler is None:
         # one process per core (the engine's time loop is serial), at most one per point
         workers = max(1, min(os.cpu_count() or 1, len(tasks)))

@@ -34,6 +34,14 @@ Modes (``scheduler`` / ``workers``):
   ``max(1, os.cpu_count() // N)``), closed at the end.  A script that uses it (or
   ``workers>1``) must guard its entry point with ``if __name__ == "__main__":``.
 
+Stopping from outside.  :func:`stop_on_signals` (``granflow run`` uses it) turns SIGTERM and
+SIGHUP to the parent -- as ``kill``, ``timeout``, a batch scheduler or a closed terminal send
+them, to the parent only -- into :class:`Stopped`, a KeyboardInterrupt, so they stop the
+sweep exactly as Ctrl-C does (below).  Local pool workers ignore SIGINT and SIGHUP (the
+parent stops them), and watch their parent: a worker whose parent died (SIGKILL, an
+out-of-memory kill) notices within ORPHAN_POLL seconds and exits at once, without writing
+(``os._exit``), so it never writes into a store that a later ``--resume`` also writes into.
+
 Ctrl-C (KeyboardInterrupt) in the parent: outstanding work is cancelled; local pool
 workers running a task get SIGTERM (see above), idle ones exit, whatever is alive after
 ``STOP_GRACE`` (30 s) is killed, and all of them (with the progress manager, or the
@@ -50,11 +58,13 @@ clean-up happens when a task fails for good.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
 import os
 import queue as queue_mod
 import signal
+import threading
 import time
 import uuid
 from collections import deque
@@ -64,8 +74,8 @@ from typing import Callable, Sequence
 
 from granflow.runner import progress as _progress
 
-__all__ = ["run_tasks", "TaskError", "SchedulerUnreachable", "THREAD_ENV_VARS",
-           "default_threads"]
+__all__ = ["run_tasks", "TaskError", "SchedulerUnreachable", "Stopped", "THREAD_ENV_VARS",
+           "default_threads", "stop_on_signals"]
 
 log = logging.getLogger("granflow.runner")
 
@@ -88,6 +98,71 @@ class TaskError(RuntimeError):
 
 class SchedulerUnreachable(ConnectionError):
     """The Dask scheduler did not answer within the connect timeout."""
+
+
+class Stopped(KeyboardInterrupt):
+    """A stop signal (SIGTERM, SIGHUP) in the parent, raised like Ctrl-C's KeyboardInterrupt;
+    ``.signum`` is the signal."""
+
+    def __init__(self, signum: int, message: str | None = None):
+        self.signum = int(signum)
+        super().__init__(message or f"stopped by {signal.Signals(self.signum).name}")
+
+
+#: the signals :func:`stop_on_signals` turns into :class:`Stopped`
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+_stopping: list = []   # the signal being handled: a second one does not cut the clean-up short
+
+
+def _raise_stopped(signum, frame):
+    if _stopping:
+        return
+    _stopping.append(signum)
+    raise Stopped(signum)
+
+
+_raise_stopped.granflow_stops = True   # drive_task keeps this handler (it checkpoints through it)
+
+
+@contextlib.contextmanager
+def stop_on_signals():
+    """While the block runs (in the main thread; elsewhere a no-op), SIGTERM and SIGHUP
+    raise :class:`Stopped` -- the sweep then stops as on Ctrl-C: points checkpoint, workers
+    end, the parent exits -- instead of killing the parent alone."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {}
+    _stopping.clear()
+    try:
+        for s in STOP_SIGNALS:
+            old[s] = signal.signal(s, _raise_stopped)
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        _stopping.clear()
+
+
+#: seconds between a worker's checks that its parent is alive
+ORPHAN_POLL = 1.0
+#: exit status of a worker that found its parent gone
+ORPHAN_EXIT = 75
+
+
+def _watch_parent(ppid: int, poll: float = ORPHAN_POLL) -> None:
+    """In a worker process: a daemon thread that ends the process at once (``os._exit``, no
+    clean-up, nothing written) when its parent ``ppid`` is gone -- the worker is then
+    re-parented, so ``os.getppid()`` changes."""
+    def watch():
+        while True:
+            if os.getppid() != ppid:
+                os._exit(ORPHAN_EXIT)
+            time.sleep(poll)
+
+    threading.Thread(target=watch, name="granflow-parent-watch", daemon=True).start()
 
 
 def default_threads(workers: int) -> int:
@@ -193,15 +268,28 @@ def _run_serial(fn, tasks, threads, rec: _Recorder) -> None:
 # ----------------------------------------------------------------------------- local pool
 # The worker initializer is builtins.exec on this source, so that the thread variables are
 # in the environment before the worker imports numpy (granflow.runner imports it).
+# SIGINT and SIGHUP reach the workers too when a terminal signals the process group (Ctrl-C,
+# hang-up): they ignore both, the parent stops them with SIGTERM (a running point
+# checkpoints).  The parent watch ends a worker whose parent died.
 _WORKER_INIT = """
 import os, signal
 os.environ.update(ENV)
 signal.signal(signal.SIGINT, signal.SIG_IGN)
+if hasattr(signal, "SIGHUP"):
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
 from granflow.runner import executors
+executors._watch_parent(PPID)
 executors._WORKER.update(started=STARTED, ended=ENDED, busy=False)
 signal.signal(signal.SIGTERM, executors._on_sigterm)
 """
-_IGNORE_SIGINT = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN)"
+_MANAGER_INIT = """
+import signal
+signal.signal(signal.SIGINT, signal.SIG_IGN)
+if hasattr(signal, "SIGHUP"):
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+from granflow.runner import executors
+executors._watch_parent(PPID)
+"""
 
 # In a worker process: "started" (shared array: task index -> pid of the process that
 # started it), "ended" (task index -> 1 once fn returned or raised), "busy".
@@ -326,13 +414,22 @@ def _run_pool(fn, tasks, k: int, threads: int, retries: int, rec: _Recorder) -> 
         if rec.progress is not None:
             from multiprocessing.managers import SyncManager
 
-            manager = SyncManager(ctx=ctx)
-            manager.start(exec, (_IGNORE_SIGINT,))
+            starting = SyncManager(ctx=ctx)
+            try:
+                starting.start(exec, (_MANAGER_INIT, {"PPID": os.getpid()}))
+            except BaseException:        # interrupted while it starts: end its process
+                proc = getattr(starting, "_process", None)
+                if proc is not None and proc.is_alive():
+                    proc.terminate()
+                    proc.join(5)
+                raise
+            manager = starting
             q = manager.Queue()
         while todo:
             pool = ProcessPoolExecutor(
                 max_workers=k, mp_context=ctx, initializer=exec,
-                initargs=(_WORKER_INIT, {"ENV": env, "STARTED": started, "ENDED": ended}))
+                initargs=(_WORKER_INIT, {"ENV": env, "STARTED": started, "ENDED": ended,
+                                         "PPID": os.getpid()}))
             inflight = {}
             lost: list = []  # task indices whose futures broke with the pool
             while (todo or inflight) and not lost:

@@ -206,9 +206,17 @@ class Progress:
 
     # ------------------------------------------------------------------ output
     def _write(self, text: str) -> None:
+        # A reader that went away (``granflow run 2>&1 | head``): the first such write raises
+        # BrokenPipeError, so the run stops as on SIGTERM (its workers checkpoint and end)
+        # instead of computing on for nobody; later writes (close()) are dropped.
+        if getattr(self, "_broken", False):
+            return
         try:
             self.stream.write(text)
             self.stream.flush()
+        except BrokenPipeError:
+            self._broken = True
+            raise
         except (OSError, ValueError):
             pass
 

@@ -204,10 +204,13 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     store = None
     point = None
     if task.get("store"):
+        from granflow.runner.resume import dependency_record
         from granflow.store import RunStore
 
+        check_lock(task)
         store = RunStore.open(task["store"], mode="a")
-        point = store.point(task["id"], attrs={"index": task["index"], "value": task["value"]})
+        point = store.point(task["id"], attrs={"index": task["index"], "value": task["value"]},
+                            depends=dependency_record(spec.to_dict(), task))
         if point.is_done:
             return point.result
     scene = build_scene(spec, task["index"])
@@ -264,6 +267,7 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     res["index"] = task["index"]
     res["warm_start"] = warm is not None
     if point is not None:
+        check_lock(task)
         series = pr.series()
         point.write_series("series", series)
         prof = pr.sampler.averages()
@@ -284,14 +288,46 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     return res
 
 
+class Superseded(RuntimeError):
+    """The driver that gave this task no longer holds the run store's lock (it ended, or died
+    and another driver took the store over): the task stops without writing."""
+
+
+def check_lock(task: dict) -> None:
+    """Raise Superseded unless the store lock still holds the token the task was given
+    (``task["lock"]``; tasks without one -- a direct call, a test -- are not checked)."""
+    token = task.get("lock")
+    if not token or not task.get("store"):
+        return
+    from granflow.store.lock import holder, holds
+
+    if not holds(task["store"], token):
+        h = holder(task["store"])
+        who = "no granflow run holds it" if h is None else \
+            f"pid {h.get('pid')} on host {h.get('host')} holds it"
+        raise Superseded(f"task {task['id']!r}: the driver that started it no longer holds "
+                         f"the lock of {task['store']} ({who}); stopping without writing")
+
+
+def _say_skip(task):
+    def on_skip(name, where, reason):
+        import sys
+
+        print(f"granflow: {task['id']}: checkpoint {name} is damaged ({where}: {reason}); "
+              f"trying the one before it", file=sys.stderr, flush=True)
+    return on_skip
+
+
 def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_fresh=None):
-    """Advance a point-like run ``pr`` to its end: restore its checkpoint from the store if
-    there is one, checkpoint every ``checkpoint_seconds`` of wall time and on Ctrl-C/SIGTERM
-    (then raise KeyboardInterrupt), report progress."""
+    """Advance a point-like run ``pr`` to its end: restore its newest usable checkpoint from
+    the store if there is one (a damaged one is skipped for the one before it), checkpoint
+    every ``checkpoint_seconds`` of wall time and on Ctrl-C/SIGTERM (then raise
+    KeyboardInterrupt), report progress.  With ``task["lock"]``, stop without writing
+    (:class:`Superseded`) as soon as the driver no longer holds the store."""
     from granflow.runner.progress import report
 
     if point is not None:
-        ck = point.read_checkpoint()
+        ck = point.latest_good_checkpoint(_say_skip(task))
         if ck is not None:
             state, ex = ck
             pr.restore(_unflatten(state))
@@ -302,11 +338,14 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
 
     def checkpoint():
         if point is not None:
+            check_lock(task)
             point.write_checkpoint(_flatten(pr.state()), {**extra(), "step": int(pr.eng.step)})
 
     span = task.get("progress_span", (0.0, 1.0))
     old = None
-    if hasattr(signal, "SIGTERM"):
+    if hasattr(signal, "SIGTERM") and not getattr(signal.getsignal(signal.SIGTERM),
+                                                  "granflow_stops", False):
+        # (granflow run's own handler, executors.stop_on_signals, raises Stopped: kept)
         try:
             def _term(signum, frame):
                 raise _Stop()
@@ -321,14 +360,19 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
         while not pr.finished:
             # short slices for the progress display, a checkpoint every ``interval`` seconds
             pr.advance(deadline=time.monotonic() + slice_s)
+            check_lock(task)
             report(span[0] + span[1] * pr.fraction, f"{task['id']} step {pr.eng.step}")
             if not pr.finished and time.monotonic() - last >= interval:
                 checkpoint()
                 last = time.monotonic()
-    except (KeyboardInterrupt, _Stop):
+    except (KeyboardInterrupt, _Stop) as exc:
         checkpoint()
-        raise KeyboardInterrupt(f"point {task['id']} interrupted at step {pr.eng.step}; "
-                                f"checkpoint written, rerun with --resume")
+        msg = (f"point {task['id']} interrupted at step {pr.eng.step}; checkpoint written, "
+               f"rerun with --resume")
+        if getattr(exc, "signum", None):      # executors.Stopped: keep which signal it was
+            exc.args = (msg,)
+            raise
+        raise KeyboardInterrupt(msg) from None
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)

@@ -6,6 +6,7 @@ from granflow.spec.schema import (
     CONFIGS,
     FILE_STEM,
     REQUIRED,
+    RESUME_SCOPES,
     RULES,
     SECTIONS,
     SIZE_MEANING,
@@ -33,6 +34,50 @@ def _default_text(f: Field) -> str:
 
 def _applies_text(f: Field) -> str:
     return "all" if f.applies_to is None else ", ".join(f.applies_to)
+
+
+#: the resume column of the key tables (the scopes of schema.RESUME_SCOPES, in short)
+_RESUME_SHORT = {"point": "blocks", "size": "blocks (its entry)", "value": "own value",
+                 "ramp": "blocks ramps", "free": "free"}
+
+
+def _resume_section(w) -> None:
+    w("## What `granflow run --resume` checks")
+    w("")
+    w("A resume continues a run as if it had never been interrupted, bit for bit, so it")
+    w("refuses what it cannot honour. Every point of the run store (`store.zarr`) records,")
+    w("when it is created, the resolved spec entries it depends on (with a SHA-256 of them)")
+    w("and a SHA-256 of the engine source (`granflow/dem/*.py`). `--resume` compares them")
+    w("with what the spec and the installed engine give now, before anything is written;")
+    w("if any differ it stops with exit status 2 and one line naming each key with its old")
+    w("and new value (or the engine hashes), and the two ways on: run again without")
+    w("`--resume` into a new folder (`--out NEW`), or undo the edit. The run folder is left")
+    w("byte for byte as it was. Points of stores written before these records existed are")
+    w("compared with the spec the store was created with, and their engine is not checked.")
+    w("")
+    w("The *resume* column of the tables below says what a change of each key does:")
+    w("")
+    w("| resume | scope |")
+    w("|---|---|")
+    for scope, text in RESUME_SCOPES.items():
+        w(f"| {_RESUME_SHORT[scope]} | {_cell(text)} |")
+    w("")
+    w("\"Physics\" includes the bits: `run.backend`, `material.precision`, `run.loop` and")
+    w("`run.neighbour_skin` block, because they change the last bits of a trajectory and a")
+    w("resumed point would mix two of them; `run.threads` does not (the serial loop runs on")
+    w("one thread, the parallel loop is bitwise the same for every thread count), nor does")
+    w("the executor (`--workers`, `--scheduler`). `output.snapshot_stresses` and")
+    w("`output.snapshot_contacts` block: they decide what a point stores with each snapshot;")
+    w("`run.warm_steady_fraction` counts only with `run.warm_start = true`.")
+    w("")
+    w("A resume also reads back what it keeps: a point whose checkpoint is damaged (a file")
+    w("cut short or deleted, a full disk) continues from the previous checkpoint (the two")
+    w("newest are kept) or starts again, and a finished point whose stored data is damaged")
+    w("is computed again; each case is said in one line. Two `granflow run` processes never")
+    w("write into one store: the driver holds `store.zarr.lock` (its pid and host) while it")
+    w("runs, a second one stops with a message naming the holder, and the lock of a process")
+    w("that no longer runs on this host is taken over (docs/cluster.md).")
+    w("")
 
 
 def schema_reference_markdown() -> str:
@@ -95,16 +140,18 @@ def schema_reference_markdown() -> str:
     w("after merging (file, then profile, then `overrides`), and an error caused by a profile")
     w("value names the profile.")
     w("")
+    _resume_section(w)
     for sec in SECTIONS:
         w(f"## [{sec.name}]")
         w("")
         w(sec.doc)
         w("")
-        w("| key | type | unit | default | allowed | applies to | meaning |")
-        w("|---|---|---|---|---|---|---|")
+        w("| key | type | unit | default | allowed | applies to | resume | meaning |")
+        w("|---|---|---|---|---|---|---|---|")
         for f in sec.fields:
             w(f"| `{f.name}` | {f.type_text()} | {_cell(f.unit)} | {_cell(_default_text(f))} | "
-              f"{_cell(f.allowed_text())} | {_cell(_applies_text(f))} | {_cell(f.doc)} |")
+              f"{_cell(f.allowed_text())} | {_cell(_applies_text(f))} | "
+              f"{_RESUME_SHORT[f.resume]} | {_cell(f.doc)} |")
         w("")
     w("## Cross-field rules")
     w("")

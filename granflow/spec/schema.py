@@ -100,7 +100,9 @@ class Field:
     Ints are accepted where floats are expected; bools are never numbers.  ``min``/``max``
     bound every number (for lists: every element), ``min_inclusive``/``max_inclusive``
     say whether the bound itself is allowed.  ``applies_to`` restricts the key to some
-    configurations: elsewhere it must not be given and it resolves to ``None``.
+    configurations: elsewhere it must not be given and it resolves to ``None``.  ``resume``
+    says what a change of the key does to ``granflow run --resume`` (:data:`RESUME_SCOPES`;
+    set in :data:`RESUME_SCOPE`).
     """
 
     name: str
@@ -118,6 +120,7 @@ class Field:
     odd: bool = False
     pattern: str | None = None
     applies_to: tuple[str, ...] | None = None
+    resume: str = "point"
 
     def applies(self, config: str | None) -> bool:
         return self.applies_to is None or config is None or config in self.applies_to
@@ -447,6 +450,83 @@ SECTIONS: tuple[Section, ...] = (
         ),
     ),
 )
+
+
+# ---------------------------------------------------------------------------------------------
+# What a change of each key does to a resume (granflow run --resume, granflow.runner.resume).
+# Each point of the store records the keys of its scope with their values (and a hash of the
+# engine source, granflow/dem/*.py); a resume with a spec whose recorded entries differ is
+# refused before anything is written.  A resume promises the results of an uninterrupted run,
+# bit for bit, so "physics" here is everything that can change a bit of a stored point:
+# backend, precision, time loop and neighbour skin (the serial loop sums forces in neighbour-
+# list order) included.
+# ---------------------------------------------------------------------------------------------
+
+#: the scopes, with their meaning (rendered into docs/spec.md)
+RESUME_SCOPES: dict[str, str] = {
+    "point": "a change stops the resume: the key is part of every DEM point and stress ramp "
+             "(its physics, the bits of its results, or what it stores)",
+    "size": "a change of an entry stops the resume for the points of that entry: a point is "
+            "one entry of geometry.sizes (point ids s<index>-<value>), so appending a size "
+            "adds points, changing or inserting one changes the points of that index",
+    "value": "a point's own sweep value; a changed list only adds or drops points (with "
+             "run.warm_start a point also depends on the values before it in its chain)",
+    "ramp": "blocks the stress-controlled ramps (not the rate-controlled points)",
+    "free": "never blocks: recomputed from the stored points at every run (NGF model, "
+            "thresholds, figures, names) or without effect on a point's bits",
+}
+
+#: keys whose scope is not "point", and why
+RESUME_SCOPE: dict[str, str] = {
+    "experiment.name": "free",            # bookkeeping
+    "experiment.description": "free",
+    "geometry.sizes": "size",
+    "geometry.outer_radius_over_R": "size",
+    "sweep.mode": "free",                 # follows experiment.config, which blocks
+    "sweep.v_tilde": "value",
+    "sweep.mu_wall": "value",
+    "sweep.tan_theta": "value",
+    "sweep.refine_bounds": "free",        # which further points run, not what one computes
+    "run.ekin_flow": "free",              # flowing / arrested classification, thresholds
+    "run.ekin_arrest": "free",
+    "run.threads": "free",                # serial loop: one thread; parallel loop: bitwise
+                                          # the same for every thread count (no atomics)
+    "stress.mu_applied": "ramp",
+    "stress.ramps": "free",               # which ramps run (a ramp's direction is its id)
+    "stress.hold_time": "ramp",
+    "stress.flow_displacement_over_d": "ramp",
+    "stress.start_v_tilde": "ramp",       # as resolved (0 = the largest sweep.v_tilde)
+    "stress.wall_inertia_factor": "ramp",
+    "stress.servo_factor": "ramp",
+    "ngf.mu_s": "free",                   # the NGF model is recomputed at every run
+    "ngf.b": "free",
+    "ngf.A": "free",
+    "ngf.flowcurve_mu_wall": "free",
+    "ngf.grid_spacing": "free",
+    "ngf.locus_points": "free",
+    "ngf.locus_size_min": "free",
+    "ngf.locus_size_max": "free",
+    "output.dir": "free",
+    "output.figures": "free",
+    # output.snapshot_stresses / snapshot_contacts stay "point": they decide what a point
+    # stores with each snapshot, and a point cannot be half with and half without them.
+    # run.warm_steady_fraction is "point" but counts only with run.warm_start = true.
+}
+
+
+def _apply_resume_scopes(sections: tuple[Section, ...]) -> tuple[Section, ...]:
+    from dataclasses import replace
+
+    known = {f"{s.name}.{f.name}" for s in sections for f in s.fields}
+    unknown = set(RESUME_SCOPE) - known
+    bad = {v for v in RESUME_SCOPE.values() if v not in RESUME_SCOPES}
+    if unknown or bad:  # pragma: no cover - guards edits of this file
+        raise AssertionError(f"RESUME_SCOPE: unknown keys {sorted(unknown)}, scopes {sorted(bad)}")
+    return tuple(Section(s.name, s.doc, tuple(replace(f, resume=RESUME_SCOPE.get(f"{s.name}.{f.name}", "point"))
+                                              for f in s.fields)) for s in sections)
+
+
+SECTIONS = _apply_resume_scopes(SECTIONS)
 
 SECTION_BY_NAME: dict[str, Section] = {s.name: s for s in SECTIONS}
 

@@ -7,7 +7,7 @@ checkpoints that the runner hands it.
 
 from granflow.store.info import describe
 from granflow.store.rle import RLECodec, rle_decode, rle_encode
-from granflow.store.runstore import PointStore, RunStore, StoreMismatchError, software_meta
+from granflow.store.runstore import PointStore, RunStore, StoreDamaged, StoreMismatchError, software_meta
 
-__all__ = ["PointStore", "RLECodec", "RunStore", "StoreMismatchError", "describe", "rle_decode", "rle_encode",
-           "software_meta"]
+__all__ = ["PointStore", "RLECodec", "RunStore", "StoreDamaged", "StoreMismatchError", "describe", "rle_decode",
+           "rle_encode", "software_meta"]

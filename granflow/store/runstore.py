@@ -2,10 +2,10 @@
 
 Layout (``[attrs]``; arrays listed with their dimension names)::
 
-    <run>.zarr/                        [granflow_store={"format": 1}, spec, meta, created,
+    <run>.zarr/                        [granflow_store={"format": 1, "chunks": "all"}, spec, meta, created,
                                         + keys the driver adds with update_attrs, e.g. results]
       points/                          (plain group, written once by create())
-        <point_id>/                    [params, status="running"|"done", result]
+        <point_id>/                    [params, depends, status="running"|"done", result]
           series/<name>/               [dim, columns, n]    <col> (dim,)        one time series
           fields/                      <field> (*dims)  and  <dim> (dim,) coordinates
           snapshots/                   [n, chunk]
@@ -13,7 +13,7 @@ Layout (``[attrs]``; arrays listed with their dimension names)::
                                        <key> (frame, grain, i, j) per-grain per-frame arrays
                                        <key> (grain,)            per-grain constants (radius, kind)
           checkpoints/                 [latest]
-            c00000007/                 [complete, entries, extra, lengths, step]  <key> arrays
+            c00000006/, c00000007/     [complete, entries, extra, lengths, step, digests]  <key> arrays
 
 Each ``series/<name>``, ``fields`` and ``snapshots`` group is one xarray Dataset::
 
@@ -35,18 +35,31 @@ into place, so each file is always either its old or its new version. On top of 
 * a checkpoint records the committed lengths of all series and of the snapshots, and
   ``resume()`` truncates back to them, so rows written after the checkpoint are not
   duplicated when the run is repeated from it.
+* the two newest complete checkpoints are kept (KEEP_CHECKPOINTS), each with a digest of
+  every array; a checkpoint whose arrays no longer match their digests (a file cut short
+  or deleted, a full disk) is skipped for the previous one (latest_good_checkpoint).
+
+Damage.  Every chunk of every array is written, even one that holds only the fill value
+(zarr's ``array.write_empty_chunks``, set on import; stores created so are marked
+``granflow_store.chunks = "all"``), so a chunk file that is missing is damage, not
+"never written".  :meth:`RunStore.problems` and :meth:`PointStore.problems` read every
+committed row back and name each array (or group metadata) that cannot be read;
+:class:`StoreDamaged` carries one of them.
 
 Concurrency. Several processes (Dask workers) may write *different* points of one store
 at once: a worker only ever writes files under ``points/<its id>/`` (creating a point
 creates the root/``points`` metadata only if missing, with an exclusive create, never
 rewriting it), and the store-level attributes are written only by the driver process
 (RunStore.create / update_attrs). No consolidated metadata is kept, since that would be
-one shared file rewritten by everybody. One point must have one writer at a time.
+one shared file rewritten by everybody. One point must have one writer at a time;
+``granflow run`` makes sure of it with a lock beside the store (granflow.store.lock).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
+import itertools
 import json
 import math
 import os
@@ -64,12 +77,17 @@ from zarr.codecs import BloscCodec
 
 from granflow.store.rle import RLECodec
 
-__all__ = ["PointStore", "RunStore", "StoreMismatchError", "software_meta"]
+# Write every chunk, also one equal to the fill value: then a chunk file that is missing
+# means damage (zarr would otherwise read it back silently as NaN / 0).
+zarr.config.set({"array.write_empty_chunks": True})
+
+__all__ = ["PointStore", "RunStore", "StoreDamaged", "StoreMismatchError", "software_meta"]
 
 FORMAT_KEY = "granflow_store"
 FORMAT_VERSION = 1
 SNAPSHOT_CHUNK = 16  # frames per chunk of the snapshot arrays
 SERIES_CHUNK = 4096  # samples per chunk of a series column
+KEEP_CHECKPOINTS = 2  # complete checkpoints kept per point (the newest and its predecessor)
 _GRAIN_DIMS = ("i", "j", "k", "l")  # names of trailing per-grain component dims
 
 # Test hook: called with a stage name at the steps of write_checkpoint, so a test can
@@ -84,6 +102,77 @@ def _stage(name: str) -> None:
 
 class StoreMismatchError(ValueError):
     """An existing store or point was created with different spec/attrs."""
+
+
+class StoreDamaged(ValueError):
+    """Part of a run store cannot be read back as it was written (a killed write, a full
+    disk, a file cut short or deleted).  ``where`` names the array or group (a path inside
+    the store), ``reason`` what is wrong with it."""
+
+    def __init__(self, store, where: str, reason: str, more: int = 0):
+        self.store, self.where, self.reason, self.more = str(store), where, reason, more
+        extra = f" (and {more} more damaged part{'s' if more > 1 else ''})" if more else ""
+        super().__init__(f"{self.store} is damaged: {where}: {reason}{extra}")
+
+    @classmethod
+    def from_problems(cls, store, problems: list[tuple[str, str]]) -> "StoreDamaged":
+        where, reason = problems[0]
+        return cls(store, where, reason, len(problems) - 1)
+
+
+def _why(exc: BaseException) -> str:
+    """One line for an exception met while reading damaged data."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if len(text) > 160:
+        text = text[:157] + "..."
+    return f"{type(exc).__name__}: {text}" if type(exc).__name__ not in text else text
+
+
+def _digest(a: np.ndarray) -> str:
+    """Content digest of an array (dtype, shape and bytes), for checkpoints."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.blake2b(digest_size=16)
+    h.update(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _children(directory: Path) -> list[str]:
+    """Names of the zarr nodes directly under ``directory`` (sub-folders with a zarr.json),
+    from the file system, so that one damaged node does not hide its siblings."""
+    try:
+        return sorted(d.name for d in directory.iterdir() if (d / "zarr.json").is_file())
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+
+
+def _array_problem(base: Path, path: str, arr: zarr.Array, rows: int | None,
+                   all_chunks: bool) -> str | None:
+    """What is wrong with array ``arr`` (at ``path`` under the store folder ``base``) in its
+    first ``rows`` rows (None: all of it), or None.  ``all_chunks``: every chunk was written,
+    so a missing chunk file is damage."""
+    shape = tuple(arr.shape)
+    if rows is not None and shape:
+        if rows > shape[0]:
+            return f"{rows} rows are committed but the array holds {shape[0]}"
+        shape = (int(rows),) + shape[1:]
+    chunks = tuple(arr.chunks)
+    if all_chunks:
+        grid = [range(-(-s // c)) for s, c in zip(shape, chunks)]
+        for idx in itertools.product(*grid):
+            key = arr.metadata.encode_chunk_key(idx)
+            if not (base / path / key).is_file():
+                return f"chunk {key} is missing"
+    try:
+        if not shape:
+            arr[...]
+        elif shape[0]:
+            step = chunks[0] * max(1, 64 // max(1, chunks[0]))   # bounded memory
+            for a in range(0, shape[0], step):
+                arr[a:min(shape[0], a + step)]
+    except Exception as exc:  # a codec's error on a cut-short chunk, a bad file
+        return f"unreadable ({_why(exc)})"
+    return None
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -195,6 +284,8 @@ class RunStore:
         fmt = attrs.get(FORMAT_KEY)
         if not isinstance(fmt, dict) or fmt.get("format") != FORMAT_VERSION:
             raise ValueError(f"{self.path} is a zarr store but not a granflow run store (format {FORMAT_VERSION})")
+        #: every chunk was written (stores of this version): a missing chunk file is damage
+        self.all_chunks = fmt.get("chunks") == "all"
 
     # -- creation / opening
     @classmethod
@@ -225,7 +316,7 @@ class RunStore:
                 return store
             else:
                 raise FileExistsError(f"{path} exists; pass exist_ok=True to resume it or overwrite=True to replace it")
-        attrs = {FORMAT_KEY: {"format": FORMAT_VERSION}, "spec": spec, "meta": _jsonable(dict(meta or {})),
+        attrs = {FORMAT_KEY: {"format": FORMAT_VERSION, "chunks": "all"}, "spec": spec, "meta": _jsonable(dict(meta or {})),
                  "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
         root = zarr.open_group(zarr.storage.LocalStore(path), mode="w-", zarr_format=3, attributes=attrs)
         root.create_group("points")
@@ -273,27 +364,69 @@ class RunStore:
     def has_point(self, point_id: str) -> bool:
         return (self.path / "points" / _check_name(point_id, "point id") / "zarr.json").is_file()
 
-    def point(self, point_id: str, attrs: Mapping[str, Any] | None = None) -> PointStore:
+    def point(self, point_id: str, attrs: Mapping[str, Any] | None = None,
+              depends: Mapping[str, Any] | None = None) -> PointStore:
         """The point ``points/<point_id>``, created (status 'running') if missing in mode 'a'.
 
         ``attrs`` (the point's parameters) are stored on creation; for an existing point
         they must equal the stored ones (StoreMismatchError otherwise), so that a resumed
-        sweep cannot silently reuse a point id for different parameters.
+        sweep cannot silently reuse a point id for different parameters.  ``depends`` (what
+        the point's results depend on: spec entries and their hash, the engine source's
+        hash; granflow.runner.resume) is stored on creation too; for an existing point that
+        recorded one, the two must be equal (StoreMismatchError naming the keys).
         """
         _check_name(point_id, "point id")
         params = _jsonable(dict(attrs)) if attrs is not None else None
+        deps = _jsonable(dict(depends)) if depends is not None else None
         if not self.has_point(point_id):
             if self.mode == "r":
                 raise KeyError(f"no point {point_id!r} in {self.path}")
+            new = {"params": params or {}, "status": "running", "result": None}
+            if deps is not None:
+                new["depends"] = deps
             zarr.open_group(self._store, path="points", mode="r+", zarr_format=3).create_group(
-                point_id, attributes={"params": params or {}, "status": "running", "result": None})
+                point_id, attributes=new)
         pt = PointStore(self, point_id)
         if params is not None:
             diff = _diff(pt.attrs, params)
             if diff:
                 raise StoreMismatchError(
                     f"point {point_id!r} exists with different attrs (differs at: {', '.join(diff)})")
+        if deps is not None:
+            old = pt.depends
+            diff = _diff(old, deps) if old is not None else []
+            if diff:
+                raise StoreMismatchError(
+                    f"point {point_id!r} was computed with different inputs (differs at: "
+                    f"{', '.join(diff[:10])}); rerun into a new folder, or undo the change")
         return pt
+
+    def delete_point(self, point_id: str) -> None:
+        """Remove the point ``points/<point_id>`` and everything under it (to compute it
+        again from the start); the caller must be its only writer."""
+        if self.mode == "r":
+            raise PermissionError("store opened read-only")
+        shutil.rmtree(self.path / "points" / _check_name(point_id, "point id"), ignore_errors=True)
+
+    def point_dirs(self) -> list[str]:
+        """Ids of the points from the file system (a point whose metadata is damaged is
+        listed too, unlike :meth:`points`)."""
+        return _children(self.path / "points")
+
+    def problems(self) -> list[tuple[str, str]]:
+        """Every damaged part of the store, as ``(path inside the store, what is wrong)``:
+        group metadata that does not parse, and arrays whose committed rows cannot be read
+        back or (in stores that write every chunk) miss a chunk file.  Reads everything."""
+        out: list[tuple[str, str]] = []
+        for sub in ("", "points"):
+            try:
+                zarr.open_group(self._store, path=sub, mode="r", zarr_format=3).attrs.asdict()
+            except Exception as exc:
+                out.append((f"{sub + '/' if sub else ''}zarr.json", f"unreadable ({_why(exc)})"))
+                return out
+        for pid in self.point_dirs():
+            out += PointStore(self, pid).problems(checkpoints="all")
+        return out
 
     def __repr__(self) -> str:
         return f"RunStore({str(self.path)!r}, mode={self.mode!r})"
@@ -331,6 +464,12 @@ class PointStore:
     def attrs(self) -> dict[str, Any]:
         """The point's parameters, as given to RunStore.point()."""
         return self._group().attrs.get("params", {})
+
+    @property
+    def depends(self) -> dict[str, Any] | None:
+        """What the point's results depend on, as recorded when it was created (None for
+        points of older stores): ``{"spec": {key: value}, "spec_sha256", "engine_sha256"}``."""
+        return self._group().attrs.get("depends")
 
     @property
     def status(self) -> str:
@@ -573,15 +712,21 @@ class PointStore:
 
     # -- checkpoints
     def _checkpoint_names(self) -> list[str]:
+        """Checkpoint groups on disk (complete or not), oldest first, from the file system."""
+        return [k for k in _children(self.run.path / self.path / "checkpoints") if re.fullmatch(r"c\d{8}", k)]
+
+    def _latest_name(self) -> str | None:
         if not self._has("checkpoints"):
-            return []
-        return sorted(k for k in self._group("checkpoints").group_keys() if re.fullmatch(r"c\d{8}", k))
+            return None
+        return self._group("checkpoints").attrs.get("latest")
 
     def write_checkpoint(self, state: Mapping[str, Any], extra: Mapping[str, Any] | None = None) -> str:
         """Write a crash-safe checkpoint; returns its name (``c<seq>``).
 
         ``state``: name -> numpy array or scalar (numbers/bools), restored bitwise.
-        ``extra``: JSON-able. The committed series/snapshot lengths are recorded too.
+        ``extra``: JSON-able. The committed series/snapshot lengths are recorded too, and a
+        digest of every array.  The previous complete checkpoint is kept (KEEP_CHECKPOINTS),
+        older ones and leftovers of interrupted writes are deleted.
         """
         entries: dict[str, str] = {}
         arrays: dict[str, np.ndarray] = {}
@@ -605,46 +750,237 @@ class PointStore:
             z[...] = a
         _stage("arrays-written")
         g.update_attributes({"complete": True, "entries": entries, "extra": extra,
-                             "lengths": self.lengths(), "step": step})
+                             "lengths": self.lengths(), "step": step,
+                             "digests": {k: _digest(a) for k, a in arrays.items()}})
         _stage("before-pointer")
         ck.update_attributes({"latest": name})  # the commit: one atomically replaced file
         _stage("after-pointer")
+        keep = set(self.checkpoint_names()[:KEEP_CHECKPOINTS])
         for o in old:  # older checkpoints, and leftovers of crashed writes
-            del ck[o]
+            if o not in keep:
+                self._drop(o)
         return name
 
-    def checkpoint_info(self) -> dict[str, Any] | None:
-        """Attributes of the current checkpoint (name, step, extra, lengths) or None."""
-        if not self._has("checkpoints"):
-            return None
-        latest = self._group("checkpoints").attrs.get("latest")
-        if latest is None:
-            return None
-        return {"name": latest, **self._group(f"checkpoints/{latest}").attrs.asdict()}
+    def _drop(self, name: str) -> None:
+        try:
+            del self._group("checkpoints")[name]
+        except Exception:  # damaged metadata: remove the files
+            shutil.rmtree(self.run.path / self.path / "checkpoints" / name, ignore_errors=True)
 
-    def read_checkpoint(self) -> tuple[dict[str, Any], dict[str, Any]] | None:
-        """The current checkpoint as ``(state, extra)``, or None if there is none."""
-        info = self.checkpoint_info()
-        if info is None:
-            return None
-        if not info.get("complete"):  # cannot happen through write_checkpoint
-            raise RuntimeError(f"{self.path}/checkpoints/{info['name']} is incomplete")
-        g = self._group(f"checkpoints/{info['name']}")
+    def checkpoint_names(self) -> list[str]:
+        """The committed, complete checkpoints, newest first: the ``latest`` one and the
+        complete ones before it (a checkpoint written after ``latest`` was never committed)."""
+        latest = None
+        try:
+            latest = self._latest_name()
+        except Exception:  # damaged pointer: every complete checkpoint is a candidate
+            pass
+        out = []
+        for k in reversed(self._checkpoint_names()):
+            if latest is not None and k > latest:
+                continue
+            try:
+                if self._group(f"checkpoints/{k}").attrs.get("complete"):
+                    out.append(k)
+            except Exception:
+                out.append(k)  # unreadable metadata: listed, so that it is reported
+        return out
+
+    def checkpoint_info(self, name: str | None = None) -> dict[str, Any] | None:
+        """Attributes of checkpoint ``name`` (default: the current one) -- name, step, extra,
+        lengths -- or None if there is none."""
+        if name is None:
+            name = self._latest_name()
+            if name is None:
+                return None
+        return {"name": name, **self._group(f"checkpoints/{name}").attrs.asdict()}
+
+    def checkpoint_problem(self, name: str) -> tuple[str, str] | None:
+        """``(path, what is wrong)`` if checkpoint ``name`` cannot be restored as written:
+        metadata that does not parse, an array missing or unreadable, or one whose content no
+        longer matches the digest recorded when it was written; else None."""
+        base = f"{self.path}/checkpoints/{name}"
+        try:
+            info = self.checkpoint_info(name)
+        except Exception as exc:
+            return f"{base}/zarr.json", f"unreadable ({_why(exc)})"
+        if not info.get("complete"):
+            return base, "incomplete (its write was interrupted)"
+        g = self._group(f"checkpoints/{name}")
+        digests = info.get("digests") or {}
+        for k in info.get("entries", {}):
+            try:
+                a = np.asarray(g[k][...])
+            except Exception as exc:
+                what = "missing" if isinstance(exc, (KeyError, FileNotFoundError)) or \
+                    type(exc).__name__ in ("ArrayNotFoundError", "NodeNotFoundError",
+                                           "PathNotFoundError") else f"unreadable ({_why(exc)})"
+                return f"{base}/{k}", what
+            if k in digests and _digest(a) != digests[k]:
+                return f"{base}/{k}", "its content does not match the digest written with it"
+        return None
+
+    def read_checkpoint(self, name: str | None = None) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        """Checkpoint ``name`` (default: the current one) as ``(state, extra)``, or None if
+        there is none; StoreDamaged if it cannot be restored as written."""
+        if name is None:
+            name = self._latest_name()
+            if name is None:
+                return None
+        bad = self.checkpoint_problem(name)
+        if bad is not None:
+            raise StoreDamaged(self.run.path, *bad)
+        info = self.checkpoint_info(name)
+        g = self._group(f"checkpoints/{name}")
         state: dict[str, Any] = {}
         for k, how in info["entries"].items():
             a = np.asarray(g[k][...])  # zarr hands 0-d arrays back as numpy scalars
             state[k] = a if how == "ndarray" else a[()] if how == "numpy" else a.item()
         return state, info["extra"]
 
-    def resume(self) -> tuple[dict[str, Any], dict[str, Any]] | None:
-        """Prepare to continue an interrupted point: truncate series and snapshots to the
-        lengths recorded in the current checkpoint (to empty if there is none) and return
-        read_checkpoint(). Rows written after the checkpoint will be written again."""
+    def rows_problem(self, lengths: Mapping[str, Any]) -> tuple[str, str] | None:
+        """The first damaged part among the rows a checkpoint with these ``lengths`` keeps
+        (series rows and snapshot frames up to them), or None."""
+        probs = self.problems(fields=False, checkpoints=None, lengths=lengths, grains=False)
+        return probs[0] if probs else None
+
+    def latest_good_checkpoint(self, on_skip: Callable[[str, str, str], None] | None = None):
+        """The newest checkpoint that can be restored, and whose kept rows can be read, as
+        ``(state, extra)`` (None if there is none).  Damaged newer ones are deleted and the
+        ``latest`` pointer is moved to the one returned; ``on_skip(name, path, reason)`` is
+        called for each one skipped.  Without a usable one, every checkpoint is deleted."""
+        names = self.checkpoint_names()
+        for name in names:
+            bad = self.checkpoint_problem(name)
+            if bad is None:
+                bad = self.rows_problem(self.checkpoint_info(name).get("lengths") or {})
+            if bad is None:
+                if name != names[0] or self._pointer() != name:
+                    self._set_latest(name)
+                    for o in self._checkpoint_names():
+                        if o > name:
+                            self._drop(o)
+                return self.read_checkpoint(name)
+            if on_skip is not None:
+                on_skip(name, *bad)
+        if names:
+            shutil.rmtree(self.run.path / self.path / "checkpoints", ignore_errors=True)
+        return None
+
+    def _pointer(self) -> str | None:
+        try:
+            return self._latest_name()
+        except Exception:
+            return None
+
+    def _set_latest(self, name: str | None) -> None:
+        """Point ``latest`` at ``name`` (also when the group's metadata is damaged: it is
+        then written anew, atomically, keeping the checkpoint groups under it)."""
+        try:
+            self._group("checkpoints").update_attributes({"latest": name})
+        except Exception:
+            meta = self.run.path / self.path / "checkpoints" / "zarr.json"
+            tmp = meta.with_name(f"zarr.json.{os.getpid()}.partial")
+            tmp.write_text(json.dumps({"zarr_format": 3, "node_type": "group",
+                                       "attributes": {"latest": name}}))
+            os.replace(tmp, meta)
+
+    # -- damage
+    def problems(self, *, series: bool = True, fields: bool = True, snapshots: bool = True,
+                 checkpoints: str | None = "latest", lengths: Mapping[str, Any] | None = None,
+                 grains: bool = True) -> list[tuple[str, str]]:
+        """Damaged parts of the point, as ``(path inside the store, what is wrong)``.
+
+        Reads back the committed rows of the series (``lengths["series"][name]`` rows when
+        given) and snapshots (``lengths["snapshots"]`` frames; ``grains``: also the
+        per-grain constants), the fields, and the checkpoints (``"latest"``, ``"all"`` the
+        committed ones, None: none)."""
+        out: list[tuple[str, str]] = []
+        base = self.run.path
+        allc = self.run.all_chunks
+
+        def group(sub):
+            path = f"{self.path}/{sub}" if sub else self.path
+            try:
+                g = self._group(sub)
+                g.attrs.asdict()
+                return g
+            except Exception as exc:
+                out.append((f"{path}/zarr.json", f"unreadable ({_why(exc)})"))
+                return None
+
+        def array(g, sub, k, rows):
+            path = f"{self.path}/{sub}/{k}"
+            try:
+                arr = g[k]
+            except Exception as exc:
+                out.append((path, f"metadata unreadable ({_why(exc)})"))
+                return
+            bad = _array_problem(base, path, arr, rows, allc)
+            if bad is not None:
+                out.append((path, bad))
+
+        if group("") is None:
+            return out
+        lengths = lengths or {}
+        if series:
+            want = lengths.get("series")
+            for name in _children(base / self.path / "series"):
+                if want is not None and name not in want:
+                    continue
+                g = group(f"series/{name}")
+                if g is None:
+                    continue
+                n = int(g.attrs.get("n", 0)) if want is None else int(want[name])
+                if want is not None and n > int(g.attrs.get("n", 0)):
+                    out.append((f"{self.path}/series/{name}/zarr.json",
+                                f"{n} rows expected, {g.attrs.get('n', 0)} committed"))
+                    continue
+                for k in g.attrs.get("columns", []):
+                    array(g, f"series/{name}", k, n)
+        if fields and self._has("fields"):
+            g = group("fields")
+            if g is not None:
+                for k in _children(base / self.path / "fields"):
+                    array(g, "fields", k, None)
+        if snapshots and self._has("snapshots"):
+            g = group("snapshots")
+            if g is not None:
+                n = int(g.attrs.get("n", 0)) if lengths.get("snapshots") is None else int(lengths["snapshots"])
+                for k in _children(base / self.path / "snapshots"):
+                    try:
+                        per_frame = g[k].metadata.dimension_names[0] == "frame"
+                    except Exception as exc:
+                        out.append((f"{self.path}/snapshots/{k}", f"metadata unreadable ({_why(exc)})"))
+                        continue
+                    if per_frame or grains:
+                        array(g, "snapshots", k, n if per_frame else None)
+        if checkpoints and (base / self.path / "checkpoints").is_dir():
+            names = self.checkpoint_names()
+            for name in names[:1] if checkpoints == "latest" else names:
+                bad = self.checkpoint_problem(name)
+                if bad is not None:
+                    out.append(bad)
+        return out
+
+    def check(self, **kw: Any) -> None:
+        """Raise StoreDamaged naming the first damaged part (:meth:`problems`), if any."""
+        probs = self.problems(**kw)
+        if probs:
+            raise StoreDamaged.from_problems(self.run.path, probs)
+
+    def resume(self, on_skip: Callable[[str, str, str], None] | None = None
+               ) -> tuple[dict[str, Any], dict[str, Any]] | None:
+        """Prepare to continue an interrupted point: take the newest usable checkpoint
+        (:meth:`latest_good_checkpoint`; ``on_skip`` hears of damaged ones), truncate series
+        and snapshots to the lengths it recorded (to empty if there is none) and return it.
+        Rows written after the checkpoint will be written again."""
         # Temporary files of writes a kill interrupted (LocalStore writes <key>.<uuid>.partial
         # and renames it); safe to remove because this process is the point's only writer.
         for f in (self.run.path / self.path).rglob("*.partial"):
             f.unlink(missing_ok=True)
-        info = self.checkpoint_info()
+        ck = self.latest_good_checkpoint(on_skip)
+        info = self.checkpoint_info() if ck is not None else None
         lengths = info["lengths"] if info else {"series": {}, "snapshots": 0}
         self.truncate({s: lengths["series"].get(s, 0) for s in self.series_names()}, lengths["snapshots"])
-        return self.read_checkpoint()
+        return ck
