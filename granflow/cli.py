@@ -209,9 +209,11 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
     if not ngf_only:
         (out / "report.md").write_text(report(spec, results, time.perf_counter() - t0))
     (out / "spec.resolved.toml").write_text(format_spec(spec))
+    say(f"done in {time.perf_counter() - t0:.1f} s")
     if say is _progress:
-        _summary(ngf)
-    say(f"done in {time.perf_counter() - t0:.1f} s: {out}/results.json")
+        from granflow.runner.summary import end_of_run
+
+        print("\n".join(end_of_run(results, out, [name for name, _ in figs])), flush=True)
     return out
 
 
@@ -354,12 +356,6 @@ def _cmd_fit(args) -> int:
         path = write_fit(res, Path(args.out))
         _progress(f"fit written: {path}")
     return 0
-
-
-def _summary(ngf: dict) -> None:
-    print(f"{'size':>10} {'mu_wall (threshold)':>20}")
-    for t in ngf["thresholds"]:
-        print(f"{t['size']:>10g} {t['mu_wall']:>20.10f}")
 
 
 def _versions() -> dict:

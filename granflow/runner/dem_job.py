@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import os
 import shutil
-
-import numpy as np
 from pathlib import Path
 
+import numpy as np
+
+from granflow.runner.summary import SIZE_NAME, point_table, report_table
 from granflow.runner.sweep import (CHUTE_START_MU, chain_tasks, cost_summary, flatten_results,
                                    plan, point_id, reduce_results, run_task)
 
@@ -251,9 +252,14 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
 def report(spec, dem: dict, seconds: float) -> str:
     """report.md: what ran, the headline numbers, the figures."""
     cfg = spec.experiment.config
+    sizes = ", ".join(f"{s:g}" for s in spec.geometry.sizes)
+    n_ramps = len(dem.get("ramps") or [])
     lines = [f"# {spec.experiment.name} ({cfg}{', profile ' + spec.profile if spec.profile else ''})",
-             "", spec.experiment.description, "",
-             f"{len(dem['points'])} DEM points in {seconds:.0f} s.", ""]
+             "", f"As run: {SIZE_NAME.get(cfg, 'size')} = {sizes}; {len(dem['points'])} DEM "
+             f"points{f' and {n_ramps} stress ramps' if n_ramps else ''}, "
+             f"{sum(p.get('seconds', 0.0) for p in dem['points']):.0f} s of point wall time "
+             f"(this call: {seconds:.0f} s). The spec's description: "
+             f"{spec.experiment.description}.", ""]
     if "mu_I" in dem:
         lines += ["| I | mu | +- | fit 0.272 + 1.168 I |", "|---|---|---|---|"]
         for p in dem["mu_I"]:
@@ -261,14 +267,9 @@ def report(spec, dem: dict, seconds: float) -> str:
                          f"{spec.ngf.mu_s + spec.ngf.b * p['I']:.4f} |")
         lines += ["", "![Fig. 1b](fig1b_mu_I.png)", ""]
     if "thresholds" in dem:
-        lines += ["| size | DEM mu_wall | +- | NGF |", "|---|---|---|---|"]
-        for t in dem["thresholds"]:
-            mw = "n/a" if t.get("mu_wall") is None else f"{t['mu_wall']:.4f}"
-            er = "n/a" if t.get("mu_wall_err") is None else f"{t['mu_wall_err']:.4f}"
-            ng = t.get("ngf_mu_wall")
-            lines.append(f"| {t['size']:g} | {mw} | {er} | "
-                         f"{'n/a' if ng is None else f'{ng:.4f}'} |")
-        lines += ["", "![locus](dem_locus.png)", ""]
+        lines += report_table(dem)
+        lines += ["![locus](dem_locus.png)", ""]
+    lines += point_table(dem)
     if dem.get("stress"):
         lines += ["Stress-controlled ramps (docs/stress.md): thresholds bracketed by the held "
                   "steps; the rate-controlled plateau of the same size for comparison.", "",

@@ -1,0 +1,157 @@
+"""What a finished run found, in words and a table: the end of ``granflow run`` and report.md.
+
+Per size: the DEM threshold with its error (the plateau of a boundary-driven flow curve, the
+chute's or inclined plane's bracket), the NGF threshold of the cell as simulated and the
+paper's root (A of the spec), and how far apart they are in error bars.  Gaps beyond
+:data:`FLAG_SIGMA` are flagged.  Pure formatting of results.json dicts: no physics here.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: a DEM-NGF gap larger than this many error bars is flagged
+FLAG_SIGMA = 3.0
+
+SIZE_NAME = {"planar_gravity": "ell/d", "annular": "R/d", "chute": "W/d", "inclined": "H/d",
+             "planar_shear": "H/d"}
+
+
+def _f(x, spec: str = ".3f") -> str:
+    return "n/a" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+def threshold_rows(results: dict) -> list[dict]:
+    """One row per size: DEM threshold or bracket, NGF cell and paper values, the gap."""
+    cfg = results.get("config")
+    rows = []
+    for t in results.get("thresholds") or []:
+        cell, paper = t.get("ngf_mu_wall_cell"), t.get("ngf_mu_wall")
+        ref = cell if cell is not None else paper
+        row = {"size": t["size"], "ngf_cell": cell, "ngf_paper": paper, "flag": False}
+        if cfg in ("chute", "inclined"):
+            lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
+            row["dem"] = f"[{_f(lo)}, {_f(hi)}]"
+            if ref is None or lo is None and hi is None:
+                row["gap"] = "n/a"
+            elif (lo is None or lo <= ref) and (hi is None or ref <= hi):
+                row["gap"] = "NGF inside the bracket"
+            else:
+                side = "below" if lo is not None and ref < lo else "above"
+                row["gap"] = f"NGF {side} the bracket"
+                row["flag"] = True
+            if t.get("consistent") is False:
+                row["gap"] += "; " + t.get("message", "inconsistent targets")
+                row["flag"] = True
+        elif t.get("mu_wall") is None:
+            ub = t.get("mu_wall_upper_bound")
+            row["dem"] = f"not reached (<= {_f(ub)})"
+            row["gap"] = t.get("message", "")
+            row["flag"] = True
+        else:
+            mu, err = t["mu_wall"], t.get("mu_wall_err")
+            row["dem"] = f"{_f(mu)} +- {_f(err)}"
+            if ref is None:
+                row["gap"] = "n/a"
+            else:
+                d = mu - ref
+                n = abs(d) / err if err else math.inf
+                row["gap"] = f"{d:+.3f} ({n:.1f} error bars)"
+                row["flag"] = n > FLAG_SIGMA
+        rows.append(row)
+    return rows
+
+
+def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
+    """Lines printed when ``granflow run`` ends: the thresholds, mu(I), where things are."""
+    cfg = results.get("config")
+    ngf = results.get("ngf") or {}
+    lines = []
+    rows = threshold_rows(results)
+    if rows:
+        size = SIZE_NAME.get(cfg, "size")
+        lines.append(f"flow thresholds (mu_wall; NGF with mu_s = {ngf.get('mu_s')}, "
+                     f"A = {ngf.get('A')}):")
+        lines.append(f"  {size:>7}  {'DEM':<24} {'NGF this cell':>13} {'NGF paper':>10}  "
+                     "DEM - NGF (this cell)")
+        for r in rows:
+            lines.append(f"  {r['size']:>7g}  {r['dem']:<24} {_f(r['ngf_cell']):>13} "
+                         f"{_f(r['ngf_paper']):>10}  {r['gap']}{'  <-- !' if r['flag'] else ''}")
+    elif results.get("ngf", {}).get("thresholds") and "points" not in results:
+        lines.append("NGF flow thresholds (no DEM run):")
+        for t in ngf["thresholds"]:
+            lines.append(f"  {t['size']:>7g}  {t['mu_wall']:.4f}")
+    if results.get("mu_I"):
+        mu_s, b = ngf.get("mu_s", 0.272), ngf.get("b", 1.168)
+        lines.append(f"mu(I) (planar shear; the paper's fit mu_s + b I = {mu_s} + {b} I):")
+        lines.append(f"  {'I':>7}  {'mu':<16} {'fit':>6}  DEM - fit")
+        for p in results["mu_I"]:
+            fit = mu_s + b * p["I"]
+            n = abs(p["mu"] - fit) / p["mu_err"] if p.get("mu_err") else math.inf
+            lines.append(f"  {p['I']:>7.4f}  {p['mu']:.4f} +- {p['mu_err']:.4f}  {fit:>6.4f}  "
+                         f"{p['mu'] - fit:+.4f} ({n:.1f} error bars)")
+    flagged = [r for r in rows if r["flag"]]
+    if flagged:
+        lines.append(f"{len(flagged)} size(s) marked <-- ! : DEM and NGF differ by more than "
+                     f"{FLAG_SIGMA:g} error bars, or no threshold could be given (report.md)")
+    lines.append(f"results: {out_dir}/results.json")
+    if (results.get("points") or []):
+        lines.append(f"report:  {out_dir}/report.md")
+        lines.append(f"store:   {out_dir}/store.zarr   (granflow info / render / export)")
+    pngs = sorted(f for f in files if f.endswith(".png"))
+    if pngs:
+        lines.append(f"figures: {out_dir}/ " + ", ".join(pngs))
+    return lines
+
+
+def report_table(results: dict) -> list[str]:
+    """The thresholds as a markdown table with the gaps flagged (report.md)."""
+    rows = threshold_rows(results)
+    if not rows:
+        return []
+    ngf = results.get("ngf") or {}
+    size = SIZE_NAME.get(results.get("config"), "size")
+    out = [f"Flow thresholds: DEM against NGF (mu_s = {ngf.get('mu_s')}, A = {ngf.get('A')}) "
+           "in the cell as simulated (eq. 6 on the finite cell) and the paper's root.", "",
+           f"| {size} | DEM | NGF, this cell | NGF, paper | DEM - NGF (this cell) |",
+           "|---|---|---|---|---|"]
+    for r in rows:
+        flag = " **(!)**" if r["flag"] else ""
+        out.append(f"| {r['size']:g} | {r['dem']} | {_f(r['ngf_cell'])} | {_f(r['ngf_paper'])} "
+                   f"| {r['gap']}{flag} |")
+    flagged = [r for r in rows if r["flag"]]
+    if flagged:
+        out += ["", f"**(!)**: DEM and NGF differ by more than {FLAG_SIGMA:g} error bars, or no "
+                "threshold could be given: " + ", ".join(f"{size} = {r['size']:g}" for r in flagged)
+                + "."]
+    return out + [""]
+
+
+def point_table(results: dict) -> list[str]:
+    """Per point (report.md): mu_wall against NGF in the same cell at the same speed, the
+    first layer's speed at the moving wall against NGF's (docs/walls.md), steadiness."""
+    pts = [p for p in results.get("points") or [] if p.get("walls")]
+    if not pts:
+        return []
+    cfg = results.get("config")
+    chute = cfg == "chute"
+    head = ("| point | target mu_wall | mu_wall | E_kin | first layers / v_centre | steady |"
+            if chute else
+            "| point | v_tilde | mu_wall | NGF, same cell and v_tilde | first layer / v_wall "
+            "(NGF) | steady |")
+    out = ["Points (first layer: the mean speed within 1 d of the wall, docs/walls.md).", "",
+           head, "|---|---|---|---|---|---|"]
+    for p in sorted(pts, key=lambda p: (p["size"], p["value"])):
+        w = p["walls"]
+        mu = f"{_f(p.get('mu_wall'), '.4f')} +- {_f(p.get('mu_wall_err'), '.4f')}"
+        if chute:
+            v = w.get("v_first_over_v_centre") or [None, None]
+            out.append(f"| {p.get('id')} | {p['value']:g} | {mu} | {_f(p.get('ekin'), '.3g')} | "
+                       f"{_f(v[0], '.2f')}, {_f(v[1], '.2f')} | {p.get('steady')} |")
+        else:
+            first = w.get("v_first_top_over_v_wall", w.get("v_first_over_v_wall"))
+            out.append(f"| {p.get('id')} | {_f(p.get('v_tilde'), '.3g')} | {mu} | "
+                       f"{_f(p.get('ngf_cell_mu_wall'), '.4f')} | {_f(first, '.2f')} "
+                       f"({_f(p.get('ngf_cell_v_first_over_v_wall'), '.2f')}) | "
+                       f"{p.get('steady')} |")
+    return out + [""]

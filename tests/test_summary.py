@@ -1,0 +1,56 @@
+"""The end of a run and report.md's tables (granflow.runner.summary) say what was found."""
+
+from granflow.runner.summary import end_of_run, point_table, report_table, threshold_rows
+
+NGF = {"mu_s": 0.272, "A": 0.9, "thresholds": [{"size": 11.75, "mu_wall": 0.3483}]}
+
+
+def _boundary(mu, err, cell=0.3483, reached=True):
+    t = {"size": 11.75, "mu_wall": mu if reached else None, "mu_wall_err": err if reached else None,
+         "ngf_mu_wall_cell": cell, "ngf_mu_wall": 0.3483, "plateau_reached": reached,
+         "message": "plateau reached" if reached else "still on the rate-dependent branch",
+         "mu_wall_upper_bound": 0.36}
+    return {"config": "planar_gravity", "ngf": NGF, "thresholds": [t], "points": [{}]}
+
+
+def test_agreement_is_not_flagged_and_labels_dem_and_ngf():
+    lines = end_of_run(_boundary(0.345, 0.004), "runs/x", ["dem_locus.png", "a.csv"])
+    text = "\n".join(lines)
+    assert "DEM" in text and "NGF this cell" in text and "NGF paper" in text
+    assert "0.345 +- 0.004" in text and "-0.003 (0.8 error bars)" in text
+    assert "<-- !" not in text
+    assert "runs/x/report.md" in text and "runs/x/store.zarr" in text
+    assert "dem_locus.png" in text and "a.csv" not in text
+
+
+def test_a_gap_of_more_than_three_error_bars_is_flagged():
+    (row,) = threshold_rows(_boundary(0.300, 0.004))
+    assert row["flag"] and "12.1 error bars" in row["gap"]
+    table = "\n".join(report_table(_boundary(0.300, 0.004)))
+    assert "**(!)**" in table and "ell/d = 11.75" in table
+
+
+def test_an_unreached_plateau_is_a_bound_and_a_message():
+    (row,) = threshold_rows(_boundary(None, None, reached=False))
+    assert row["dem"] == "not reached (<= 0.360)" and row["flag"]
+    assert "rate-dependent" in row["gap"]
+
+
+def test_chute_bracket_against_ngf():
+    res = {"config": "chute", "ngf": NGF, "points": [{}],
+           "thresholds": [{"size": 10.0, "mu_wall_lower": 0.40, "mu_wall_upper": 0.46,
+                           "ngf_mu_wall_cell": 0.448, "ngf_mu_wall": 0.451, "consistent": True},
+                          {"size": 20.0, "mu_wall_lower": 0.40, "mu_wall_upper": 0.46,
+                           "ngf_mu_wall_cell": 0.375, "ngf_mu_wall": 0.379, "consistent": True}]}
+    a, b = threshold_rows(res)
+    assert a["gap"] == "NGF inside the bracket" and not a["flag"]
+    assert b["gap"] == "NGF below the bracket" and b["flag"]
+
+
+def test_point_table_compares_with_ngf_at_the_same_speed():
+    res = {"config": "planar_gravity", "points": [
+        {"id": "s0-0.001", "size": 11.75, "value": 1e-3, "v_tilde": 1e-3, "mu_wall": 0.3426,
+         "mu_wall_err": 0.0025, "ngf_cell_mu_wall": 0.3507, "steady": True,
+         "ngf_cell_v_first_over_v_wall": 0.887, "walls": {"v_first_top_over_v_wall": 0.796}}]}
+    (line,) = [ln for ln in point_table(res) if ln.startswith("| s0")]
+    assert line == "| s0-0.001 | 0.001 | 0.3426 +- 0.0025 | 0.3507 | 0.80 (0.89) | True |"
