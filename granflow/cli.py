@@ -182,6 +182,13 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
     t0 = time.perf_counter()
     say(f"run {spec.experiment.name} ({spec.experiment.config}"
         f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
+    if not ngf_only:
+        from granflow.runner.advice import run_warnings, silence_engine_warnings
+        from granflow.scenes.build import material_from_spec
+
+        for msg in run_warnings(spec, material_from_spec(spec)):
+            say(f"warning: {msg}")
+        silence_engine_warnings()
     ngf, tables = run_ngf(spec, progress=say)
     results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
                "profile": spec.profile, "spec": spec.to_dict(), "ngf": ngf,

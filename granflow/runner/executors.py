@@ -277,7 +277,8 @@ os.environ.update(ENV)
 signal.signal(signal.SIGINT, signal.SIG_IGN)
 if hasattr(signal, "SIGHUP"):
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
-from granflow.runner import executors
+from granflow.runner import advice, executors
+advice.apply_in_worker()
 executors._watch_parent(PPID)
 executors._WORKER.update(started=STARTED, ended=ENDED, busy=False)
 signal.signal(signal.SIGTERM, executors._on_sigterm)

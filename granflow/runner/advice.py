@@ -1,0 +1,80 @@
+"""Warnings about a run, said once before it starts, in words: what, why it matters for this
+run, what to do.
+
+The engine checks its own limits whenever a state is set (:mod:`granflow.dem.limits`), which
+in a sweep is once per point and per worker process, each time with a Python source line.  A
+``granflow run`` says instead, once, what those checks would find for its spec, and only where
+it matters for what the run measures (a time step that lets a few grains of a static packing
+rattle at ~1e-4 P d^2 spoils an arrest criterion of 1e-7, not a flow curve); the engine's own
+warnings are then switched off in its processes (:func:`silence_engine_warnings`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+
+from granflow.dem.limits import (LARGE_NETWORK, OVER_DAMPED, PAPER_MAX_DT_OVER_TAUC,
+                                 UNDER_DAMPED, GranflowWarning, check_precision,
+                                 stable_dt_bound)
+
+#: the environment variable that tells worker processes the driver has said the warnings
+ENV = "GRANFLOW_ENGINE_WARNINGS"
+
+#: configurations whose thresholds come from a kinetic-energy arrest criterion
+ARREST_CONFIGS = ("chute", "inclined")
+
+
+def run_warnings(spec, material) -> list[str]:
+    """The warnings of this spec, one line each."""
+    cfg = spec.experiment.config
+    out = []
+    tc = math.sqrt(math.pi / 4 * (math.pi**2 + math.log(material.e) ** 2) / (4 * material.kn))
+    c = float(spec.run.dt_over_tau_c)
+    rmin = 0.5 * (1.0 - float(spec.material.polydispersity))
+    large = stable_dt_bound(material, rmin, network=LARGE_NETWORK) / tc
+    if cfg in ARREST_CONFIGS and c > large:
+        out.append(f"run.dt_over_tau_c = {c:g} is above {large:.4f}, where a few grains of a "
+                   f"dense packing of thousands keep rattling (kinetic energy up to ~1e-4 P d^2) "
+                   f"instead of coming to rest; this run decides arrest from E_kin < "
+                   f"{spec.run.ekin_arrest:g} P d^2, so set run.dt_over_tau_c <= "
+                   f"{math.floor(large * 100) / 100:g}")
+    if c > PAPER_MAX_DT_OVER_TAUC * (1 + 1e-9):
+        out.append(f"run.dt_over_tau_c = {c:g} is beyond the paper's largest step "
+                   f"({PAPER_MAX_DT_OVER_TAUC:g}, section 2.1): the rheology changes by more "
+                   "than its error bars there (docs/accuracy.md)")
+    g = float(spec.loading.g_p_over_sqrt_mkn)
+    if g <= UNDER_DAMPED and (cfg in ARREST_CONFIGS or list(spec.stress.mu_applied or [])):
+        out.append(f"loading.g_p_over_sqrt_mkn = {g:g} is at or below {UNDER_DAMPED:g}: the "
+                   "servo wall is under-damped and its oscillations keep the grains moving "
+                   "(section 4.3), so this run's arrests would not happen; use the paper's 100")
+    if g > OVER_DAMPED:
+        out.append(f"loading.g_p_over_sqrt_mkn = {g:g} is above {OVER_DAMPED:g}: the servo wall "
+                   "is over-damped and the wall pressure lags P_wall for hundreds of time units "
+                   "(section 4.3; check P_meas in the results); use the paper's 100")
+    if spec.material.precision == "float32":
+        for msg in check_precision("float32", material, _box_lengths(spec), 1.0):
+            out.append(f"material.precision = \"float32\": {msg}")
+    return out
+
+
+def _box_lengths(spec):
+    g = spec.geometry
+    if spec.experiment.config == "annular":
+        R = max(g.sizes)
+        return (2.0 * R * max(g.outer_radius_ratios()) + 8.0,) * 2
+    height = g.height_over_d or max(g.sizes)
+    return (float(g.length_over_d or 60.0), float(max(height, max(g.sizes))) + 8.0)
+
+
+def silence_engine_warnings() -> None:
+    """The driver has said the warnings: its engines and its worker processes stay quiet."""
+    os.environ[ENV] = "off"
+    warnings.filterwarnings("ignore", category=GranflowWarning)
+
+
+def apply_in_worker() -> None:
+    """In a worker process: stay quiet if the driver said so (executors' initializer)."""
+    if os.environ.get(ENV) == "off":
+        warnings.filterwarnings("ignore", category=GranflowWarning)
