@@ -1,7 +1,18 @@
-"""The ``granflow`` command: parse, call, print (nothing physical lives here).
+"""granflow: the DEM and the nonlocal granular fluidity model of Liu & Henann, Soft Matter 2018.
 
-    granflow check SPEC [--profile NAME]
-    granflow run SPEC [--profile NAME] [--out DIR] [--resume] [--workers N] [--scheduler ADDR]
+Run an experiment (a TOML spec in experiments/) at reduced size on a laptop, or full size on
+a cluster; every figure of the paper comes out of `granflow run`:
+
+    granflow run experiments/annular.toml --profile quick      # the demo, ~1-2 min
+    granflow run experiments/planar_gravity.toml --profile paper1 --workers 2
+    granflow run SPEC --set run.dt_over_tau_c=0.05 --set 'geometry.sizes=[11, 26]'
+    granflow check SPEC --profile quick                        # the resolved spec
+
+Commands:
+
+    granflow check SPEC [--profile NAME] [--set KEY=VALUE ...]
+    granflow run SPEC [--profile NAME] [--set KEY=VALUE ...] [--out DIR] [--resume]
+                 [--workers N] [--scheduler ADDR] [--quiet | --verbose]
     granflow fit RUN_DIR [RUN_DIR ...] [--out DIR]
     granflow accuracy STUDY.toml [--out DIR]
     granflow info STORE
@@ -36,8 +47,18 @@ class UsageError(Exception):
     """Bad input found after argument parsing: printed as one line, exit status 2."""
 
 
+#: -1 quiet (warnings only), 0 normal, 1 verbose (``granflow run --quiet/--verbose``)
+_VERBOSITY = 0
+
+
 def _progress(msg: str) -> None:
-    print(f"[granflow {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+    """A time-stamped line on stderr; a table (a message of several lines) starts on the
+    line after its time stamp, so its columns line up."""
+    if _VERBOSITY < 0 and not msg.startswith("warning:"):
+        return
+    stamp = f"[granflow {time.strftime('%H:%M:%S')}]"
+    text = f"{stamp}\n{msg}" if "\n" in msg else f"{stamp} {msg}"
+    print(text, file=sys.stderr, flush=True)
 
 
 # ------------------------------------------------------------------------- --json output
@@ -124,10 +145,32 @@ def _check_out(path, flag: str = "--out", *, folder: bool = True) -> Path:
     return path
 
 
+def parse_sets(items) -> dict:
+    """``--set KEY=VALUE`` pairs as spec overrides, VALUE read as a TOML value (a bare word
+    that is not one, e.g. ``layer``, is taken as a string)."""
+    import tomllib
+
+    out = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        key, text = key.strip(), text.strip()
+        if not sep or not key or not text:
+            raise UsageError(f"--set {item!r}: write KEY=VALUE, e.g. --set run.dt_over_tau_c=0.05")
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            if any(c in text for c in "[]{}\"',="):
+                raise UsageError(f"--set {key}={text}: not a TOML value (numbers, true/false, "
+                                 f"\"strings\", [lists])") from None
+            value = text
+        out[key] = value
+    return out
+
+
 def _load(args):
     from granflow.spec import load_spec
 
-    return load_spec(args.spec, profile=args.profile)
+    return load_spec(args.spec, profile=args.profile, overrides=parse_sets(getattr(args, "set", None)))
 
 
 def _cmd_check(args) -> int:
@@ -145,7 +188,16 @@ def _cmd_run(args) -> int:
     if args.workers < 0:
         raise UsageError(f"--workers must be >= 0 (0 = one per core), got {args.workers}")
     _check_out(out, "--out" if args.out else "the run folder (output.dir)")
-    ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile}
+    ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile,
+           "overrides": parse_sets(args.set)}
+    global _VERBOSITY
+    _VERBOSITY = -1 if args.quiet else 1 if args.verbose else 0
+    if args.quiet:
+        from granflow.runner.progress import QUIET_ENV
+
+        os.environ[QUIET_ENV] = "1"
+    if args.verbose:
+        os.environ["GRANFLOW_PACKING_DEBUG"] = "1"
     _cmd_run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
                   scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress)
     return 0
@@ -191,8 +243,8 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
         silence_engine_warnings()
     ngf, tables = run_ngf(spec, progress=say)
     results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
-               "profile": spec.profile, "spec": spec.to_dict(), "ngf": ngf,
-               "software": _versions()}
+               "profile": spec.profile, "overrides": dict(ref.get("overrides") or {}),
+               "spec": spec.to_dict(), "ngf": ngf, "software": _versions()}
     figs = ngf_figures(ngf) if spec.output.figures else []
     if not ngf_only:
         dem, _ = run_dem(spec, ref, out, resume=resume, workers=workers,
@@ -510,14 +562,27 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
 
+    from granflow import __version__
+
+    p.add_argument("--version", action="version", version=f"granflow {__version__}")
+    set_help = ("override one spec entry, after the profile: KEY=VALUE with VALUE a TOML value, "
+                "e.g. --set run.dt_over_tau_c=0.05 --set 'geometry.sizes=[11, 26]' (validated "
+                "like the file; recorded in the run's spec and report); repeatable")
     c = sub.add_parser("check", help="validate a TOML experiment spec and print it resolved")
     c.add_argument("spec")
     c.add_argument("--profile", default=None, help="apply [profiles.NAME] overrides")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
     c.set_defaults(func=_cmd_check)
 
     r = sub.add_parser("run", help="run an experiment spec: DEM sweep, thresholds, NGF, figures")
     r.add_argument("spec")
     r.add_argument("--profile", default=None, help="apply [profiles.NAME] overrides")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
+    v = r.add_mutually_exclusive_group()
+    v.add_argument("--quiet", action="store_true",
+                   help="print only warnings, errors and the final table")
+    v.add_argument("--verbose", action="store_true",
+                   help="also print the packing preparation and each point's result line")
     r.add_argument("--out", default=None, help="run folder (default: runs/<name>[-<profile>])")
     r.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from its store's checkpoints")

@@ -260,6 +260,9 @@ def report(spec, dem: dict, seconds: float) -> str:
              f"{sum(p.get('seconds', 0.0) for p in dem['points']):.0f} s of point wall time "
              f"(this call: {seconds:.0f} s). The spec's description: "
              f"{spec.experiment.description}.", ""]
+    if dem.get("overrides"):
+        lines += ["Entries set on the command line (`--set`, after the profile): "
+                  + ", ".join(f"`{k} = {v!r}`" for k, v in dem["overrides"].items()) + ".", ""]
     if "mu_I" in dem:
         lines += ["| I | mu | +- | fit 0.272 + 1.168 I |", "|---|---|---|---|"]
         for p in dem["mu_I"]:

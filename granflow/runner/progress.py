@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import sys
 import threading
 import time
@@ -70,6 +71,13 @@ def reporting(sink: Callable[[float, str], None] | None):
         yield
     finally:
         _local.sink = old
+
+
+#: share of a sweep's cost that must be done before an ETA is shown
+ETA_MIN_WORK = 0.03
+
+#: set to "1" (``granflow run --quiet``): no progress lines
+QUIET_ENV = "GRANFLOW_QUIET"
 
 
 def format_duration(seconds: float | None) -> str:
@@ -145,11 +153,15 @@ class Progress:
         return w / el if el > 0 and w > 0 else None
 
     def eta(self) -> float | None:
-        """Seconds left: remaining cost / measured rate (0 when all done, None unknown)."""
+        """Seconds left: remaining cost / measured rate (0 when all done, None unknown).
+
+        Unknown until ``ETA_MIN_WORK`` of the cost is done: the first seconds of a sweep go
+        to packings and compilation, which would make an early rate (and the ETA) several
+        times too pessimistic."""
         if self.n_done >= self.total:
             return 0.0
         r = self.rate()
-        if r is None:
+        if r is None or self.work_done() < ETA_MIN_WORK * self.total_cost:
             return None
         return max(0.0, self.total_cost - self.work_done()) / r
 
@@ -221,6 +233,8 @@ class Progress:
             pass
 
     def _emit(self, line: str, status: bool) -> None:
+        if os.environ.get(QUIET_ENV) == "1":
+            return
         if not self.tty:
             self._write(line + "\n")
             return

@@ -260,12 +260,13 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
             point.truncate(n_snapshots=0)
         setup()
 
-    drive_task(pr, task, point, extra=lambda: {"snapshots": counters["snapshots"]},
-               on_restore=on_restore, on_fresh=fresh)
+    start = drive_task(pr, task, point, extra=lambda: {"snapshots": counters["snapshots"]},
+                       on_restore=on_restore, on_fresh=fresh)
     res = pr.result()
     res["id"] = task["id"]
     res["index"] = task["index"]
     res["warm_start"] = warm is not None
+    res.update(start)
     if point is not None:
         check_lock(task)
         series = pr.series()
@@ -318,19 +319,38 @@ def _say_skip(task):
     return on_skip
 
 
+def _process_name() -> str:
+    """``host:pid`` of this process (who wrote a checkpoint, who resumed from it)."""
+    import socket
+
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
 def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_fresh=None):
     """Advance a point-like run ``pr`` to its end: restore its newest usable checkpoint from
     the store if there is one (a damaged one is skipped for the one before it), checkpoint
     every ``checkpoint_seconds`` of wall time and on Ctrl-C/SIGTERM (then raise
     KeyboardInterrupt), report progress.  With ``task["lock"]``, stop without writing
-    (:class:`Superseded`) as soon as the driver no longer holds the store."""
+    (:class:`Superseded`) as soon as the driver no longer holds the store.
+
+    Returns the record of where this run started: ``{"resumed_from": step}`` -- the engine
+    step of the checkpoint it continued from, 0 for a fresh start -- and, when resumed,
+    ``"resumed_fraction"`` (the fraction of the run the checkpoint held),
+    ``"resumed_by"`` (``host:pid`` of this process) and ``"resumed_checkpoint_by"`` (that of
+    the process that wrote the checkpoint; every checkpoint's extra records it as ``"by"``).
+    The point's result carries it (:func:`run_task`), so a test or a user can tell a point
+    that continued from one that silently started over."""
     from granflow.runner.progress import report
 
+    start = {"resumed_from": 0}
     if point is not None:
         ck = point.latest_good_checkpoint(_say_skip(task))
         if ck is not None:
             state, ex = ck
             pr.restore(_unflatten(state))
+            start = {"resumed_from": int(ex.get("step", pr.eng.step)),
+                     "resumed_fraction": float(pr.fraction),
+                     "resumed_checkpoint_by": ex.get("by"), "resumed_by": _process_name()}
             if on_restore is not None:
                 on_restore(ex)
         elif on_fresh is not None:
@@ -339,7 +359,8 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
     def checkpoint():
         if point is not None:
             check_lock(task)
-            point.write_checkpoint(_flatten(pr.state()), {**extra(), "step": int(pr.eng.step)})
+            point.write_checkpoint(_flatten(pr.state()), {**extra(), "step": int(pr.eng.step),
+                                                          "by": _process_name()})
 
     span = task.get("progress_span", (0.0, 1.0))
     old = None
@@ -361,7 +382,7 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
             # short slices for the progress display, a checkpoint every ``interval`` seconds
             pr.advance(deadline=time.monotonic() + slice_s)
             check_lock(task)
-            report(span[0] + span[1] * pr.fraction, f"{task['id']} step {pr.eng.step}")
+            report(span[0] + span[1] * pr.fraction, f"step {pr.eng.step}")
             if not pr.finished and time.monotonic() - last >= interval:
                 checkpoint()
                 last = time.monotonic()
@@ -376,6 +397,7 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
+    return start
 
 
 # ---------------------------------------------------------------------- warm-start chains
