@@ -48,16 +48,24 @@ def annulus():
     return _ngf_curve("annular", 11.0, outer_ratio=4.0)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_plateau_recovers_the_threshold_when_the_sweep_reaches_it(planar, seed):
+def test_plateau_recovers_the_threshold_when_the_sweep_reaches_it(planar):
+    """Over 40 noise realisations: the plateau is found (the tests are at 2-3 sigma, so a few
+    realisations are flagged: a bound and a message instead of a number), and where it is,
+    the truth is within 3 error bars but for the odd one."""
     mu_c, mu_of_v = planar
     v = np.array([1e-4, 3e-4, 1e-3, 3e-3])
     sig = np.full(v.size, 0.004)
-    mu = mu_of_v(v) + np.random.default_rng(seed).normal(0.0, sig)
-    p = plateau(v, mu, sig)
-    assert p.reached, p.message
-    assert abs(p.mu_c - mu_c) < 3.0 * p.err, (p.mu_c, p.err, mu_c)
-    assert p.err < 0.01
+    found = within = 0
+    for seed in range(40):
+        mu = mu_of_v(v) + np.random.default_rng(seed).normal(0.0, sig)
+        p = plateau(v, mu, sig)
+        if p.reached:
+            found += 1
+            within += abs(p.mu_c - mu_c) < 3.0 * p.err
+            assert p.err < 0.01
+        else:
+            assert p.mu_c is None and p.mu_upper == mu[0] and "add slower" in p.message
+    assert found >= 34 and within >= found - 1, (found, within)
 
 
 @pytest.mark.parametrize("seed", range(4))

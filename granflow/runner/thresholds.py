@@ -4,9 +4,10 @@ Boundary-driven (planar shear with gravity, annulus): the rate-independent plate
 mu_wall as v_tilde -> 0 (:func:`plateau`).  Near the threshold the flow curve is linear,
 v_tilde ~ s (mu_wall - mu_c), so mu_c is the intercept of a weighted straight line through the
 slowest points (those within a decade of the slowest).  The plateau counts as *reached* only
-when the data show it: the slowest point lies within ``max(2 sigma, tol)`` of the intercept
-and a line describes the slow points (chi^2 test).  Otherwise the sweep has not gone slow
-enough: no threshold is reported, only the bound mu_c <= mu_wall(slowest) and a message.
+when the data show it: the two slowest points agree within their errors, the slowest lies
+within ``max(2 sigma, tol)`` of the intercept, and a line describes the slow points (chi^2
+test).  Otherwise the sweep has not gone slow enough: no threshold is reported, only the
+bound mu_c <= mu_wall(slowest) and a message.
 
 Gravity-driven (chute) and the inclined plane: per size, from each target's mean kinetic
 energy per grain <E_kin> and its median-filtered mean (section 4.3, :func:`ekin_measures`):
@@ -59,11 +60,12 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
     Points need a finite, positive error bar (a point without one is not used, and the
     message says how many were left out).  Of the slow points (v_tilde <= ``decade`` times
     the slowest), a weighted line gives the intercept, fitted with the constraint slope >= 0
-    that every flow curve obeys: a negative fitted slope within 2 sigma of zero gives the
-    weighted mean of the slow points ("flat").  The plateau is reached when the slowest point
-    is within max(2 sigma, ``tol``) of it (sigma combining both error bars) and, with three
-    or more points, the fit describes them (chi^2 p-value >= 1e-4: block-averaged error bars
-    are rough).  A significantly negative slope (mu_wall falling as the wall slows) is not a
+    that every flow curve obeys: a negative fitted slope within 3 sigma of zero gives the
+    weighted mean of the slow points ("flat").  The plateau is reached when the two slowest
+    points agree within max(3 sigma, ``tol``), the slowest point is within max(2 sigma,
+    ``tol``) of the intercept (sigma combining the error bars) and, with three or more
+    points, the fit describes them (chi^2 p-value >= 1e-4: block-averaged error bars are
+    rough).  A significantly negative slope (mu_wall falling as the wall slows) is not a
     flow curve's plateau and is reported as such.
     """
     from scipy.stats import chi2 as chi2_dist
@@ -92,7 +94,7 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
     a, s, cov, chi2 = _line(v, m, e)
     s_err = math.sqrt(cov[1, 1])
     dof = v.size - 2
-    if -2.0 * s_err < s < 0.0:
+    if -3.0 * s_err < s < 0.0:
         # a flow curve does not fall as the wall slows (slope >= 0): a slope below zero
         # within its error is noise, and the least-squares fit with slope >= 0 is the flat one
         w = 1.0 / e**2
@@ -112,6 +114,16 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
                        f"the slow points do not lie on a line (chi^2 = {chi2:.1f} for {dof} "
                        "degrees of freedom): the sweep is on the curved, rate-dependent branch; "
                        "add slower wall speeds" + note, int(v.size), upper, s)
+    # the plateau shows in the data: the two slowest points agree within their errors
+    o = np.argsort(v)
+    step = abs(float(m[o[1]] - m[o[0]]))
+    allowed2 = max(3.0 * math.hypot(float(e[o[0]]), float(e[o[1]])), tol)
+    if step > allowed2:
+        return Plateau(None, None, False, method,
+                       f"the two slowest points (v_tilde = {v[o[0]]:.3g}, {v[o[1]]:.3g}) differ "
+                       f"by {step:.3f} (more than {allowed2:.3f}): mu_wall still changes with "
+                       "the wall speed, the sweep is on the rate-dependent branch; add slower "
+                       "wall speeds" + note, int(v.size), upper, s)
     rise = upper - mu_c
     allowed = max(2.0 * math.hypot(err, float(e[np.argmin(v)])), tol)
     if method == "line" and rise > allowed:
