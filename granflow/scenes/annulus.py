@@ -65,7 +65,9 @@ As in the planar preparation, friction ``mu_prep`` (0.2) is used while preparing
 preparation runs serially on the CPU in float64, so it is deterministic (set
 ``GRANFLOW_PACKING_DEBUG=1`` to see its progress).  Prepared packings are cached as ``.npz``
 under :func:`~granflow.scenes.packing.cache_dir` ``/packings``, keyed by a hash of every
-parameter and :data:`ANNULUS_VERSION`.
+parameter, :data:`ANNULUS_VERSION` and the bytes of the code that makes it
+(:data:`ANNULUS_SOURCES`: this module and the engine), prepared by one process at a time
+(:func:`~granflow.scenes.packing.cached_packing`).
 
 :func:`annular_engine` returns a (pooled, :meth:`granflow.dem.Engine.acquire`) engine with
 the packing loaded, the inner ring turning at v_wall / R and the outer ring under the servo.
@@ -84,11 +86,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from granflow import units
-from granflow.scenes.packing import cache_dir
+from granflow.scenes.packing import ENGINE_SOURCES, cache_dir, cached_packing, source_hash
 from granflow.scenes.prepared import PreparedGrains
 
 #: bump when the preparation changes, so that cached packings are not reused
 ANNULUS_VERSION = 2   # 2: prepared under the semi-implicit servo
+#: the code that makes an annular packing: its cache key hashes these files' bytes
+ANNULUS_SOURCES = ("scenes/annulus.py",) + ENGINE_SOURCES
 
 #: smallest inner radius R (in d) accepted: below it the inner ring has < 10 grains
 MIN_R = 4.0
@@ -164,7 +168,8 @@ class AnnularParams:
         return int(round(self.phi_guess * area / mean_area))
 
     def key(self) -> str:
-        blob = json.dumps({"version": ANNULUS_VERSION, **asdict(self)}, sort_keys=True)
+        blob = json.dumps({"version": ANNULUS_VERSION, "source": source_hash(*ANNULUS_SOURCES),
+                           **asdict(self)}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -327,20 +332,21 @@ def annular_packing(R: float, outer_ratio: float, seed: int = 0, *, cache: bool 
     """The prepared annular packing for these parameters (see :class:`AnnularParams`), from
     the cache when there is one.  ``progress``: a callable taking a message string."""
     p = AnnularParams(R=R, outer_ratio=outer_ratio, seed=int(seed), **params)
+
+    def load(path):
+        pk = AnnularPacking.load(path)
+        return pk if pk.params == p else None
+
+    return cached_packing(annular_cache_path(p), load,
+                          lambda: prepare_annular_packing(p, progress=progress), cache=cache,
+                          progress=progress)
+
+
+def annular_cache_path(p: AnnularParams):
+    """Where the annular packing of parameters ``p`` is cached."""
     n = "auto" if p.n_grains is None else p.n_grains
-    path = (cache_dir() / "packings"
+    return (cache_dir() / "packings"
             / f"annular-R{p.R:g}-Ro{p.outer_ratio:g}-N{n}-s{p.seed}-{p.key()}.npz")
-    if cache and path.exists():
-        try:
-            pk = AnnularPacking.load(path)
-            if pk.params == p:
-                return pk
-        except Exception:  # a damaged cache file: rebuild it
-            pass
-    pk = prepare_annular_packing(p, progress=progress)
-    if cache:
-        pk.save(path)
-    return pk
 
 
 def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:

@@ -287,24 +287,49 @@ def settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: float
     servo (g_p = 100 sqrt(m k_n)) follows at only P_wall L / g_p ~ 1e-3 d per time unit, so a
     planar-with-gravity run would start with a top wall that has lost contact.  As in the
     packing preparation, a lighter servo first (above the explicit stability bound 2 dt k_n L),
-    then the paper's, until static at P_wall within ``p_tol``.  Cached next to the packing.
+    then the paper's, until static at P_wall within ``p_tol``.  Cached next to the packing
+    (:func:`gravity_cache_path`), prepared by one process at a time.
     """
+    from granflow.scenes.packing import cached_packing
+
+    kw = dict(dt_over_tauc=dt_over_tauc, p_wall=p_wall, g_p_factor=g_p_factor,
+              ke_stop=ke_stop, p_tol=p_tol)
+    return cached_packing(gravity_cache_path(pk, G, material, **kw), Packing.load,
+                          lambda: _settle_under_gravity(pk, G, material, max_time=max_time,
+                                                        progress=progress, **kw),
+                          cache=cache, progress=progress)
+
+
+#: the code that settles a packing under gravity (in the cache key, beside the packing's key)
+GRAVITY_SOURCES = ("scenes/channel.py::settle_under_gravity",
+                   "scenes/channel.py::_settle_under_gravity")
+
+
+def gravity_cache_path(pk: Packing, G: float, material, *, dt_over_tauc: float = 0.1,
+                       p_wall: float = 1.0, g_p_factor: float = 100.0, ke_stop: float = 1e-6,
+                       p_tol: float = 0.02):
+    """Where :func:`settle_under_gravity` caches its packing: keyed by the packing's key (which
+    hashes the packing's and the engine's sources), the arguments, and the source of the
+    settling (:data:`GRAVITY_SOURCES`)."""
     import hashlib
     import json as _json
 
-    from granflow.dem import Engine
-    from granflow.scenes.packing import cache_dir
+    from granflow.scenes.packing import cache_dir, source_hash
 
     key = hashlib.sha256(_json.dumps([pk.params.key(), float(G), dt_over_tauc, p_wall,
                                       g_p_factor, ke_stop, p_tol, material.kn, material.e,
-                                      material.mu_surf, material.kt_over_kn],
+                                      material.mu_surf, material.kt_over_kn,
+                                      source_hash(*GRAVITY_SOURCES)],
                                      sort_keys=True).encode()).hexdigest()[:16]
-    path = cache_dir() / "packings" / f"gravity-N{pk.n_free}-{key}.npz"
-    if cache and path.exists():
-        try:
-            return Packing.load(path)
-        except Exception:  # a damaged cache file: rebuild it
-            pass
+    return cache_dir() / "packings" / f"gravity-N{pk.n_free}-{key}.npz"
+
+
+def _settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: float,
+                          p_wall: float, g_p_factor: float, ke_stop: float, p_tol: float,
+                          max_time: float, progress=None) -> Packing:
+    """The settling of :func:`settle_under_gravity` (no cache)."""
+    from granflow.dem import Engine
+
     say = progress or (lambda msg: None)
     dt = dt_over_tauc * material.tau_c()
     eff = pk.effects(friction=material.mu_surf > 0, gravity=True)
@@ -343,8 +368,6 @@ def settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: float
                         "wall_pressure": P, "ke_per_grain": ke})
     say(f"packing N={pk.n_free}: settled under gravity G = {G:.4g} in {t:.0f} time units, "
         f"wall pressure {P:.4f}")
-    if cache:
-        out.save(path)
     return out
 
 

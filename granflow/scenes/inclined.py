@@ -21,7 +21,8 @@ sqrt(m / P_wall) and energies in P_wall d^2, so the chute's kinetic-energy crite
 
 Preparation: the planar packing of the channel of gap H (the same cached packing, n = round(3806
 / 3600 L H) grains) loses its top wall and settles under the normal gravity (0, -G cos(theta))
-until the mean kinetic energy per grain is below ``ke_stop``; the settled layer is cached too.
+until the mean kinetic energy per grain is below ``ke_stop``; the settled layer is cached too
+(keyed by the parameters and the bytes of this module, the packing's and the engine's code).
 
 Protocol (as the chute's, section 4.3, and the h_stop measurements of Silbert et al. and
 Weinhart et al.): start flowing at a larger tilt (:data:`START_TAN` for :data:`START_TIME`, from
@@ -47,11 +48,15 @@ import numpy as np
 
 from granflow import units
 from granflow.scenes.channel import channel_grains
-from granflow.scenes.packing import Packing, bulk_packing_fraction, cache_dir, planar_packing
+from granflow.scenes.packing import (Packing, bulk_packing_fraction, cache_dir, cached_packing,
+                                     planar_packing, source_hash)
 from granflow.scenes.prepared import SceneGrains
 
 #: bump when the layer preparation changes, so that cached layers are not reused
 LAYER_VERSION = 1
+#: the code that settles a layer: its cache key hashes this file's bytes (beside the packing's
+#: key, which hashes the packing's and the engine's sources)
+LAYER_SOURCES = ("scenes/inclined.py",)
 
 #: the flowing start (prelude): tilt and duration in sqrt(m / P_wall)
 START_TAN = 0.45
@@ -218,9 +223,12 @@ class InclinedScene(SceneGrains):
 
 
 def _layer_path(pk: Packing, G_n: float, material, dt_over_tauc: float, ke_stop: float) -> str:
+    """The cache file name of a settled layer: keyed by the packing's key (which hashes the
+    packing's and the engine's sources), the settling's arguments and :data:`LAYER_SOURCES`."""
     key = hashlib.sha256(json.dumps([LAYER_VERSION, pk.params.key(), float(G_n), dt_over_tauc,
                                      ke_stop, material.kn, material.e, material.mu_surf,
-                                     material.kt_over_kn], sort_keys=True).encode()).hexdigest()
+                                     material.kt_over_kn, source_hash(*LAYER_SOURCES)],
+                                    sort_keys=True).encode()).hexdigest()
     return f"inclined-N{pk.n_free}-{key[:16]}.npz"
 
 
@@ -230,21 +238,29 @@ def settle_layer(pk: Packing, material, *, p_wall: float = 1.0, dt_over_tauc: fl
     """The channel packing ``pk`` without its top wall, settled under the normal gravity
     (0, -P_wall L / M) to a mean kinetic energy per grain below ``ke_stop`` (P_wall d^2).
 
-    Cached next to the packings.  The result's ``y_top`` is the free-surface height.
+    Cached next to the packings (prepared by one process at a time).  The result's ``y_top``
+    is the free-surface height.
     """
+    keep = pk.kind != 2
+    radius = pk.radius[keep]
+    M = float(np.sum(np.pi * radius[pk.kind[keep] == 0] ** 2))
+    G_n = normal_gravity(pk.L, M, p_wall)
+    path = cache_dir() / "packings" / _layer_path(pk, G_n, material, dt_over_tauc, ke_stop)
+    return cached_packing(path, Packing.load,
+                          lambda: _settle_layer(pk, material, G_n, dt_over_tauc=dt_over_tauc,
+                                                ke_stop=ke_stop, max_time=max_time,
+                                                progress=progress),
+                          cache=cache, progress=progress)
+
+
+def _settle_layer(pk: Packing, material, G_n: float, *, dt_over_tauc: float, ke_stop: float,
+                  max_time: float, progress=None) -> Packing:
+    """The settling of :func:`settle_layer` (no cache)."""
     from granflow.dem import Engine
 
     keep = pk.kind != 2
     x, radius, kind = pk.x[keep], pk.radius[keep], pk.kind[keep]
     free = kind == 0
-    M = float(np.sum(np.pi * radius[free] ** 2))
-    G_n = normal_gravity(pk.L, M, p_wall)
-    path = cache_dir() / "packings" / _layer_path(pk, G_n, material, dt_over_tauc, ke_stop)
-    if cache and path.exists():
-        try:
-            return Packing.load(path)
-        except Exception:  # a damaged cache file: rebuild it
-            pass
     say = progress or (lambda msg: None)
     dt = dt_over_tauc * material.tau_c()
     top = float(x[free, 1].max() + radius.max())
@@ -276,8 +292,6 @@ def settle_layer(pk: Packing, material, *, p_wall: float = 1.0, dt_over_tauc: fl
     out.info["phi_bulk"] = bulk_packing_fraction(out)
     say(f"layer N={pk.n_free}: settled under G cos(theta) = {G_n:.4g} in {t:.0f} time units, "
         f"surface at {surf:.2f} d, phi = {out.info['phi_bulk']:.4f}")
-    if cache:
-        out.save(path)
     return out
 
 

@@ -31,8 +31,12 @@ the packing is a starting state, not a measurement).  The preparation uses the f
 preparation always runs on the CPU in float64, serially, so it is deterministic; set
 ``GRANFLOW_PACKING_DEBUG=1`` to see its progress chunk by chunk.  Prepared packings are
 cached as ``.npz`` under ``$GRANFLOW_CACHE`` (default ``~/.cache/granflow``)/``packings``,
-keyed by a hash of every parameter and of :data:`PACKING_VERSION` (not of the engine's
-version: a cached packing made by an older engine is still a valid starting state).
+keyed by a hash of every parameter, of :data:`PACKING_VERSION` and of the bytes of the code
+that makes the packing (:func:`source_hash` of :data:`PACKING_SOURCES`: this module, the
+engine ``granflow/dem/*.py`` and ``granflow/units.py``), so that an edit of the preparation
+or of the engine never reuses a packing the edited code would not make.  A packing that
+several processes need at once is prepared by one of them, under a lock; the others wait for
+it and load it (:func:`cached_packing`).
 
 The result is a :class:`Packing`: free grains first, then the bottom wall (kind 1), then the top
 wall (kind 2) -- the order :meth:`granflow.dem.Engine.set_state` wants -- with the bounds, the
@@ -43,6 +47,8 @@ servo).
 
 from __future__ import annotations
 
+import ast
+import glob
 import hashlib
 import json
 import math
@@ -53,13 +59,25 @@ from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from pathlib import Path
 
+try:
+    import fcntl
+except ImportError:  # (not POSIX: no lock, each process prepares its own)
+    fcntl = None
+
 import numpy as np
 
 from granflow import units
 from granflow.scenes.prepared import PreparedGrains
 
-#: bump when the preparation changes, so that cached packings are not reused
+#: bump when the preparation changes, so that cached packings are not reused (the cache keys
+#: also hash the preparation's source, :data:`PACKING_SOURCES`, so an edit needs no bump)
 PACKING_VERSION = 3   # 2: polydisperse wall rows; 3: prepared under the semi-implicit servo
+
+#: what the engine's trajectories depend on (package-relative paths, globs allowed), in
+#: every packing's cache key
+ENGINE_SOURCES = ("dem/*.py", "units.py")
+#: the code that makes a planar packing: its cache key hashes these files' bytes
+PACKING_SOURCES = ("scenes/packing.py",) + ENGINE_SOURCES
 
 #: wall constructions of the channel cells (``PackingParams.wall``).
 #:
@@ -124,9 +142,10 @@ class PackingParams:
         if self.wall == "row":
             fields.pop("wall")
             fields.pop("wall_layer")
-        # (length None and the row wall's entries are left out so that packings cached before
-        # those options existed stay valid)
-        blob = json.dumps({"version": PACKING_VERSION, **fields}, sort_keys=True)
+        # (length None and the row wall's entries are left out, as before those options
+        # existed)
+        blob = json.dumps({"version": PACKING_VERSION, "source": source_hash(*PACKING_SOURCES),
+                           **fields}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -276,6 +295,103 @@ def cache_dir() -> Path:
     return Path(root)
 
 
+# ---------------------------------------------------------------------- the cache
+_SOURCE_HASHES: dict = {}
+
+
+def _package_root() -> Path:
+    return Path(__file__).resolve().parents[1]
+
+
+def _read_source(path: Path) -> bytes:
+    """The bytes of one source file (a test hook: a test may substitute edited bytes)."""
+    return path.read_bytes()
+
+
+def _function_source(data: bytes, name: str) -> bytes:
+    """The source lines of the top-level function ``name`` (decorators included)."""
+    tree = ast.parse(data)
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name == name:
+            first = min([node.lineno] + [d.lineno for d in node.decorator_list])
+            lines = data.splitlines(keepends=True)
+            return b"".join(lines[first - 1:node.end_lineno])
+    raise ValueError(f"no function {name!r} in the source")
+
+
+def source_hash(*parts: str) -> str:
+    """SHA-256 (16 hex digits) of the names and bytes of package source files.
+
+    ``parts``: paths relative to the ``granflow`` package, globs allowed (``"dem/*.py"``),
+    or ``"path.py::function"`` for the source of one top-level function of that file.
+    Computed once per process for each combination."""
+    if parts in _SOURCE_HASHES:
+        return _SOURCE_HASHES[parts]
+    root = _package_root()
+    h = hashlib.sha256()
+    for part in parts:
+        rel, _, func = part.partition("::")
+        files = sorted(glob.glob(str(root / rel))) if any(c in rel for c in "*?[") \
+            else [str(root / rel)]
+        if not files:
+            raise FileNotFoundError(f"no source file matches granflow/{rel}")
+        for f in files:
+            data = _read_source(Path(f))
+            if func:
+                data = _function_source(data, func)
+            h.update(Path(f).relative_to(root).as_posix().encode() + b"::" + func.encode()
+                     + b"\0" + data + b"\0")
+    out = h.hexdigest()[:16]
+    _SOURCE_HASHES[parts] = out
+    return out
+
+
+def _try_load(path: Path, load):
+    if not path.exists():
+        return None
+    try:
+        return load(path)
+    except Exception:  # a damaged cache file: rebuild it
+        return None
+
+
+def cached_packing(path, load, build, *, cache: bool = True, progress=None):
+    """The packing cached at ``path``, or ``build()``'s, saved there.
+
+    ``load(path)``: the packing in the file, or None when it is not the one wanted (a damaged
+    file counts as missing).  The preparation runs under an exclusive lock (``fcntl.flock`` on
+    ``<path>.lock``, next to the file): of several processes that need the same packing at
+    once (the workers of ``granflow run --workers N``), one prepares it and the others wait
+    for the lock, then load the file it wrote.  ``cache=False``: ``build()``, nothing read or
+    written."""
+    if not cache:
+        return build()
+    path = Path(path)
+    pk = _try_load(path, load)
+    if pk is not None:
+        return pk
+    if fcntl is None:
+        pk = build()
+        pk.save(path)
+        return pk
+    say = progress or (lambda msg: None)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a+b") as fh:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            say(f"waiting for another process to prepare the packing {path.name}")
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            pk = _try_load(path, load)         # prepared while this process waited
+            if pk is None:
+                pk = build()
+                pk.save(path)
+            return pk
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def wall_surface(x: np.ndarray, radius: np.ndarray, L: float, side: int,
                  samples_per_d: int = 16) -> float:
     """Height of a wall's surface facing the flow: ``side`` +1 for a bottom wall (flow above),
@@ -328,18 +444,19 @@ def planar_packing(n_grains: int, seed: int = 0, *, cache: bool = True, progress
     """The prepared packing for these parameters (see :class:`PackingParams`), from the cache
     when there is one.  ``progress``: a callable taking a message string (or None)."""
     p = PackingParams(n_grains=int(n_grains), seed=int(seed), **params)
-    path = cache_dir() / "packings" / f"planar-N{p.n_grains}-s{p.seed}-{p.key()}.npz"
-    if cache and path.exists():
-        try:
-            pk = Packing.load(path)
-            if pk.params == p:
-                return pk
-        except Exception:  # a damaged cache file: rebuild it
-            pass
-    pk = prepare_planar_packing(p, progress=progress)
-    if cache:
-        pk.save(path)
-    return pk
+
+    def load(path):
+        pk = Packing.load(path)
+        return pk if pk.params == p else None
+
+    return cached_packing(planar_cache_path(p), load,
+                          lambda: prepare_planar_packing(p, progress=progress), cache=cache,
+                          progress=progress)
+
+
+def planar_cache_path(p: PackingParams) -> Path:
+    """Where the planar packing of parameters ``p`` is cached."""
+    return cache_dir() / "packings" / f"planar-N{p.n_grains}-s{p.seed}-{p.key()}.npz"
 
 
 def _box(p: PackingParams, radius: np.ndarray):

@@ -1,0 +1,45 @@
+"""Session set-up shared by every test.
+
+**The packing cache.**  The tests never read or write the user's packing cache
+(``~/.cache/granflow``, which the user's runs use): for the whole session ``$GRANFLOW_CACHE``
+points to ``granflow-cache`` under pytest's temporary directory, set in ``os.environ`` so
+that the subprocesses the tests start (``granflow run``, Dask workers, spawned pool workers)
+use it too.  It starts empty, as on CI, and each packing is prepared once per session.  (Set
+``GRANFLOW_TEST_CACHE=DIR`` to keep the tests' packings in DIR between sessions; the cache keys
+hash the preparation and engine sources, so a kept packing is the one a fresh session would
+prepare.  DIR may not be the user's cache.)
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+#: the user's cache, which the tests must not use
+USER_CACHE = Path.home() / ".cache" / "granflow"
+
+
+def _session_cache(tmp_path_factory) -> Path:
+    keep = os.environ.get("GRANFLOW_TEST_CACHE")
+    if keep:
+        d = Path(keep).expanduser().resolve()
+        user = {USER_CACHE.resolve()}
+        if os.environ.get("GRANFLOW_CACHE"):
+            user.add(Path(os.environ["GRANFLOW_CACHE"]).expanduser().resolve())
+        if d in user:
+            raise pytest.UsageError(f"GRANFLOW_TEST_CACHE={keep} is the user's packing cache; "
+                                    f"give the tests a directory of their own")
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+    return tmp_path_factory.mktemp("granflow-cache", numbered=False)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def granflow_cache(tmp_path_factory):
+    """The session's packing cache (``$GRANFLOW_CACHE`` for this process and its children)."""
+    d = _session_cache(tmp_path_factory)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("GRANFLOW_CACHE", str(d))
+        yield d
