@@ -61,7 +61,12 @@ def plan_tasks(spec, spec_ref: dict, store_path) -> list[dict]:
     from granflow.runner.ramp import plan_ramps
 
     point_tasks = plan(spec, spec_ref, str(store_path))
-    tasks = chain_tasks(point_tasks) if spec.run.warm_start else list(point_tasks)
+    if spec.sweep.adaptive:
+        tasks = chain_tasks(point_tasks, adaptive=float(spec.sweep.target_error))
+    elif spec.run.warm_start:
+        tasks = chain_tasks(point_tasks)
+    else:
+        tasks = list(point_tasks)
     return tasks + plan_ramps(spec, spec_ref, str(store_path))
 
 
@@ -141,7 +146,9 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     if checkpoint_seconds is not None:
         for t in tasks:
             t["checkpoint_seconds"] = checkpoint_seconds
-    say("cost: " + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
+    adaptive = bool(spec.run.adaptive or spec.sweep.adaptive)
+    say(("cost, at most (an adaptive protocol stops earlier): " if adaptive else "cost: ")
+        + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
     prog = Progress(tasks)
     raw = run_tasks(run_task, tasks, scheduler=scheduler, workers=workers, progress=prog)
     results, ramps = flatten_results(raw)

@@ -28,10 +28,16 @@ import numpy as np
 from granflow import units
 from granflow.measure import ProfileSampler, block_error, steady_start
 from granflow.measure.sampler import CART_COMPONENTS
+from granflow.runner.stopping import MIN_ROWS
 from granflow.runner.thresholds import ekin_measures
 
 #: servo damping during the start-up (first half of the steady phase), times the spec's g_p
 STARTUP_GP_FACTOR = 0.1
+
+#: why a phase of a point ended: "fixed" (the spec's window), "steady" (stationary),
+#: "arrested" (the chute's packing at rest), "target" (the error target), "cap" (the spec's
+#: window reached before the adaptive criterion)
+STOP_REASONS = ("fixed", "steady", "cap", "arrested", "target")
 
 SERIES = ("t", "step", "mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap")
 
@@ -57,8 +63,17 @@ def plan_steps(scene, value: float, run) -> dict:
     n_steady = every * max(1, int(math.ceil(t_steady / dt / every)))
     n_total = int(scene.packing.n_total)
     cost = (n_steady + n_avg) * n_total
-    return {"n_steady": n_steady, "n_average": n_avg, "every": every, "snapshots": n_snap,
-            "grain_steps": float(cost), "seconds_estimate": cost * SECONDS_PER_GRAIN_STEP}
+    out = {"n_steady": n_steady, "n_average": n_avg, "every": every, "snapshots": n_snap,
+           "grain_steps": float(cost), "seconds_estimate": cost * SECONDS_PER_GRAIN_STEP}
+    if getattr(run, "adaptive", False):
+        # the spec's windows are the caps; the floors are fractions of them (whole intervals)
+        fs = float(getattr(run, "adaptive_min_fraction", 0.1))
+        out.update(adaptive=True, target_error=float(getattr(run, "target_error", 0.0) or 0.0),
+                   n_steady_min=every * max(2, int(round(fs * n_steady / every))),
+                   rows_average_min=max(MIN_ROWS, int(round(fs * n_snap))),
+                   arrest=float(getattr(run, "ekin_arrest", 0.0) or 0.0))
+        out["n_startup"] = every * (out["n_steady_min"] // every // 2)
+    return out
 
 
 class PointRun:
@@ -89,6 +104,10 @@ class PointRun:
             self.sampler = ProfileSampler(z0, dz, n, length=scene.L, periodic_x=scene.L)
         self.rows: list[list[float]] = []
         self.done_steps = 0
+        self.adaptive = bool(self.plan.get("adaptive", False))
+        # step at which the steady phase ended (fixed protocol: known in advance)
+        self.steady_end = None if self.adaptive else self.n_prelude + self.plan["n_steady"]
+        self.stopped = {"steady": "fixed", "average": "fixed"}
         self._servo_phase = None
         self._set_servo_phase()
         self.wall_seconds = 0.0
@@ -103,11 +122,28 @@ class PointRun:
     # ----------------------------------------------------------------- running
     @property
     def total_steps(self) -> int:
+        """Steps of the fixed protocol: the adaptive one's cap."""
         return self.n_prelude + self.plan["n_steady"] + self.plan["n_average"]
 
     @property
+    def averaging(self) -> bool:
+        return self.steady_end is not None and self.done_steps > self.steady_end
+
+    @property
+    def n_average_rows(self) -> int:
+        """Rows of the averaging phase so far (each one a snapshot)."""
+        if self.steady_end is None:
+            return 0
+        return max(0, (self.done_steps - self.steady_end) // self.plan["every"])
+
+    @property
     def finished(self) -> bool:
-        return self.done_steps >= self.total_steps
+        if not self.adaptive:
+            return self.done_steps >= self.total_steps
+        return (self.steady_end is not None
+                and self.n_average_rows >= self.plan["snapshots"]) or self._average_done
+
+    _average_done = False
 
     @property
     def fraction(self) -> float:
@@ -132,13 +168,62 @@ class PointRun:
                 self.eng.run(every)
                 self.done_steps += every
                 self._set_servo_phase()
-                self._sample(averaging=self.done_steps - self.n_prelude > self.plan["n_steady"])
+                self._sample(averaging=self.averaging)
+                if self.adaptive:
+                    self._adapt()
             self.wall_seconds += time.perf_counter() - t0
             k += 1
             if max_chunks is not None and k >= max_chunks:
                 return
             if deadline is not None and time.monotonic() >= deadline:
                 return
+
+    def _adapt(self) -> None:
+        """The adaptive protocol's decisions after a row (granflow.runner.stopping): end the
+        steady phase when the series since the start-up servo are stationary (or the chute's
+        packing has arrested), end the averaging when the error target is met."""
+        from granflow.runner.stopping import MIN_ROWS, error_reached, is_steady
+
+        pl = self.plan
+        every = pl["every"]
+        s = self.series()
+        gravity = self.scene.config in ("chute", "inclined")
+        arrest = pl.get("arrest", 0.0)
+        if self.steady_end is None:
+            done = self.done_steps - self.n_prelude
+            k0 = max(0, (self.n_startup - self.n_prelude) // every)
+            mu, ke = s["mu_wall"][k0:], s["ekin"][k0:]
+            if done >= pl["n_steady"]:
+                self.steady_end, self.stopped["steady"] = self.done_steps, "cap"
+            elif done >= pl["n_steady_min"]:
+                if gravity and arrest > 0 and ke.size >= MIN_ROWS // 4 and \
+                        np.all(ke[-(MIN_ROWS // 4):] < arrest):
+                    self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
+                elif (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity else
+                      is_steady(mu, ke)):
+                    self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
+            return
+        rows = self.n_average_rows
+        if rows >= pl["snapshots"]:
+            self.stopped["average"] = "cap"
+            return
+        if rows < pl["rows_average_min"]:
+            return
+        win = slice(len(s["t"]) - rows, None)
+        target = pl.get("target_error", 0.0)
+        if gravity:
+            ke = s["ekin"][win]
+            if arrest > 0 and np.all(ke < arrest):
+                self._average_done, self.stopped["average"] = True, "arrested"
+            elif target > 0 and error_reached(ke, target, relative=True,
+                                              min_rows=pl["rows_average_min"]):
+                self._average_done, self.stopped["average"] = True, "target"
+        elif target > 0:
+            tau, P = s["tau_wall"][win], s["P_meas"][win]
+            mu = np.mean(tau) / np.mean(P)
+            if error_reached((tau - mu * P) / np.mean(P), target,
+                             min_rows=pl["rows_average_min"]):
+                self._average_done, self.stopped["average"] = True, "target"
 
     def _sample(self, averaging: bool) -> None:
         eng = self.eng
@@ -157,6 +242,11 @@ class PointRun:
     def state(self) -> dict:
         st = {"engine": self.eng.state(), "rows": np.asarray(self.rows, dtype=float),
               "done_steps": np.int64(self.done_steps), "wall_seconds": self.wall_seconds}
+        if self.adaptive:
+            st["steady_end"] = np.int64(-1 if self.steady_end is None else self.steady_end)
+            st["average_done"] = np.int64(int(self._average_done))
+            st["stopped"] = np.array([STOP_REASONS.index(self.stopped["steady"]),
+                                      STOP_REASONS.index(self.stopped["average"])], np.int64)
         st.update({"sampler_" + k: v for k, v in self.sampler.state().items()})
         return st
 
@@ -165,6 +255,12 @@ class PointRun:
         rows = np.asarray(st["rows"], dtype=float)
         self.rows = [list(r) for r in rows.reshape(-1, len(SERIES))]
         self.done_steps = int(st["done_steps"])
+        if self.adaptive:
+            k = int(st.get("steady_end", -1))
+            self.steady_end = None if k < 0 else k
+            self._average_done = bool(int(st.get("average_done", 0)))
+            a, b = (int(i) for i in np.asarray(st.get("stopped", [0, 0])).ravel()[:2])
+            self.stopped = {"steady": STOP_REASONS[a], "average": STOP_REASONS[b]}
         self._servo_phase = None
         self._set_servo_phase()
         if self.n_prelude and self.done_steps >= self.n_prelude:
@@ -180,7 +276,7 @@ class PointRun:
     def result(self) -> dict:
         """Time averages with error bars, the steady-state check and config-specific numbers."""
         s = self.series()
-        n_avg_rows = self.plan["snapshots"]
+        n_avg_rows = self.n_average_rows if self.adaptive else self.plan["snapshots"]
         avg = slice(len(s["t"]) - n_avg_rows, None)
         scene = self.scene
         drv = scene.drive(self.value)
@@ -188,7 +284,11 @@ class PointRun:
                "v_wall": float(drv["v_wall"]), "gravity": list(map(float, drv["gravity"])),
                "n_grains": int(scene.n_free), "n_total": int(scene.packing.n_total),
                "phi_packing": float(scene.phi), "steps": int(self.done_steps),
-               "dt": float(scene.dt), "seconds": round(self.wall_seconds, 3)}
+               "grain_steps": float(self.done_steps) * int(scene.packing.n_total),
+               "dt": float(scene.dt), "seconds": round(self.wall_seconds, 3),
+               "stopped": dict(self.stopped), "average_rows": int(n_avg_rows)}
+        if self.adaptive and self.steady_end is not None:
+            out["steady_steps"] = int(self.steady_end - self.n_prelude)
         if scene.config not in ("chute", "inclined"):
             out["v_tilde"] = float(scene.v_tilde(drv["v_wall"]))
         for name in ("tau_wall", "P_meas", "P_bottom", "ekin", "gap"):

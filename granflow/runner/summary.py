@@ -90,6 +90,10 @@ def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
             n = abs(p["mu"] - fit) / p["mu_err"] if p.get("mu_err") else math.inf
             lines.append(f"  {p['I']:>7.4f}  {p['mu']:.4f} +- {p['mu_err']:.4f}  {fit:>6.4f}  "
                          f"{p['mu'] - fit:+.4f} ({n:.1f} error bars)")
+    cost = results.get("cost")
+    if cost and cost.get("points"):
+        lines.append(f"cost: {cost['points']} points, {cost['grain_steps']:.3g} grain-steps, "
+                     f"{cost['wall_s']:.0f} s of point wall time")
     flagged = [r for r in rows if r["flag"]]
     if flagged:
         lines.append(f"{len(flagged)} size(s) marked <-- ! : DEM and NGF differ by more than "

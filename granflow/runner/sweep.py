@@ -401,16 +401,23 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
 
 
 # ---------------------------------------------------------------------- warm-start chains
-def chain_tasks(tasks: list[dict]) -> list[dict]:
+def chain_tasks(tasks: list[dict], adaptive: float | None = None) -> list[dict]:
     """Warm-start continuation (``run.warm_start``): one chain task per size, its points from
     the most fluid value down (largest v_tilde or chute mu_wall), each starting from the
-    previous one's final state.  Chains of different sizes run in parallel."""
+    previous one's final state.  Chains of different sizes run in parallel.
+
+    ``adaptive`` (``sweep.adaptive``: the target error): the chain stops as soon as its
+    points resolve the plateau (:func:`granflow.runner.stopping.plateau_found`); its cost is
+    then at most the listed one."""
     chains = []
     for i in sorted({t["index"] for t in tasks}):
         pts = sorted((t for t in tasks if t["index"] == i), key=lambda t: -t["value"])
-        chains.append({"id": f"chain-s{i}", "kind": "chain", "index": i, "chain": pts,
-                       "value": math.nan, "grains": pts[0]["grains"],
-                       "steps": sum(t["steps"] for t in pts), "cost": sum(t["cost"] for t in pts)})
+        ch = {"id": f"chain-s{i}", "kind": "chain", "index": i, "chain": pts,
+              "value": math.nan, "grains": pts[0]["grains"],
+              "steps": sum(t["steps"] for t in pts), "cost": sum(t["cost"] for t in pts)}
+        if adaptive is not None:
+            ch["adaptive"] = float(adaptive)
+        chains.append(ch)
     return chains
 
 
@@ -430,17 +437,30 @@ def final_engine_state(task: dict, result: dict) -> dict | None:
 
 def run_chain(task: dict) -> dict:
     """Run a warm-start chain; returns {"kind": "chain", "results": [...]}, in chain order."""
+    from granflow.runner.stopping import plateau_found
+
     pts = task["chain"]
     results = []
     warm = None
+    stop = "exhausted"
     for k, sub in enumerate(pts):
         sub = dict(sub, progress_span=(k / len(pts), 1.0 / len(pts)))
-        for key in ("checkpoint_seconds", "slice_seconds"):
+        for key in ("checkpoint_seconds", "slice_seconds", "lock"):
             if key in task:
                 sub[key] = task[key]
         res = run_task(sub, warm=warm, keep_final=True)
         warm = final_engine_state(sub, res)
         results.append(res)
+        if "adaptive" in task:
+            done, _ = plateau_found([r["v_tilde"] for r in results],
+                                    [r["mu_wall"] for r in results],
+                                    [r["mu_wall_err"] for r in results], task["adaptive"])
+            if done:
+                stop = "plateau"
+                break
+    for r in results:
+        if "adaptive" in task:
+            r["sweep_stopped"] = stop     # "plateau": resolved; "exhausted": the list ran out
     return {"kind": "chain", "id": task["id"], "results": results}
 
 
@@ -465,6 +485,11 @@ def reduce_results(spec, results: list[dict]) -> dict:
     cfg = spec.experiment.config
     out: dict = {"points": [{k: v for k, v in r.items() if k not in ("profiles", "fields")}
                             for r in results]}
+    # what the answer cost (the points' own engine time; a resumed point counts its
+    # checkpointed time too)
+    out["cost"] = {"grain_steps": float(sum(r.get("grain_steps", 0.0) for r in results)),
+                   "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
+                   "points": len(results)}
     if cfg == "planar_shear":
         out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
                         "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],
@@ -479,6 +504,10 @@ def reduce_results(spec, results: list[dict]) -> dict:
         out["flow_curves"] = curves
         if cfg != "planar_shear":
             out["thresholds"] = boundary_thresholds(curves)
+            for t, i in zip(out["thresholds"], range(len(spec.geometry.sizes))):
+                stops = {r.get("sweep_stopped") for r in results if r["index"] == i} - {None}
+                if stops:
+                    t["sweep_stopped"] = stops.pop()
     else:
         out["thresholds"] = chute_bounds(spec, results)
     if cfg != "planar_shear":

@@ -322,6 +322,15 @@ SECTIONS: tuple[Section, ...] = (
             Field("refine_bounds", "bool", True, doc="Bisect between flowing and arrested targets (mu_wall, "
                   "tan_theta) to refine the upper and lower flow-threshold bounds (section 4.3).",
                   applies_to=_GR),
+            Field("adaptive", "bool", False, doc="Find the plateau instead of running every listed speed: "
+                  "per size, walk down sweep.v_tilde from the fastest value, each point warm-started from "
+                  "the previous one's end state (run.warm_steady_fraction of its steady phase), and stop "
+                  "once the slowest points are on a plateau resolved to sweep.target_error "
+                  "(granflow.runner.stopping.plateau_found); if the slowest listed speed is reached first, "
+                  "the threshold is flagged as not reached. Use with run.adaptive.", applies_to=_WS),
+            Field("target_error", "float", 0.01, doc="With sweep.adaptive: the threshold's target error "
+                  "(the plateau's error bar, and how far the slowest points may still differ).",
+                  min=0.0, max=1.0, min_inclusive=False, applies_to=_WS),
         ),
     ),
     Section(
@@ -365,6 +374,18 @@ SECTIONS: tuple[Section, ...] = (
             Field("warm_steady_fraction", "float", 0.5, doc="Warm-started points run this fraction of the "
                   "steady phase (steady_displacement_over_d or steady_time) before averaging; the first "
                   "point of a chain runs all of it.", min=0.0, max=1.0, min_inclusive=False),
+            Field("adaptive", "bool", False, doc="End each point when its answer is known instead of after "
+                  "the fixed windows (which reproduce the paper and stay the default): the steady phase "
+                  "ends when mu_wall(t) and E_kin(t) are stationary (the chute's: log E_kin, or the packing "
+                  "at rest), the averaging when run.target_error is met; the spec's windows are the caps, "
+                  "run.adaptive_min_fraction of them the floors (granflow/runner/stopping.py). Each point "
+                  "records why it stopped (steady, target, arrested, cap)."),
+            Field("target_error", "float", 0.0, doc="With run.adaptive: average until the block error of "
+                  "mu_wall (boundary-driven flows) or the relative block error of <E_kin> (chute, inclined "
+                  "plane) is at most this; 0 = average the whole window.", min=0.0, max=1.0),
+            Field("adaptive_min_fraction", "float", 0.1, doc="With run.adaptive: the floors of the steady "
+                  "and averaging phases, as fractions of the spec's windows (the averaging floor is also "
+                  "at least 32 sampling intervals).", min=0.01, max=1.0),
             Field("threads", "int", 0, doc="CPU threads for the engine; 0 = automatic.", min=0, max=4096),
             Field("neighbour_skin", "float", 0.2, "d", "Verlet-list skin: the lists are rebuilt when a grain "
                   "has moved skin/2; changes the cost, not the physics (docs/accuracy.md).", min=0.02, max=2.0),
@@ -739,6 +760,8 @@ class Sweep:
     mu_wall: tuple[float, ...] | None
     tan_theta: tuple[float, ...] | None
     refine_bounds: bool | None
+    adaptive: bool | None = None
+    target_error: float | None = None
 
 
 @dataclass(frozen=True)
@@ -756,6 +779,9 @@ class Run:
     median_filter_width: int | None
     warm_start: bool
     warm_steady_fraction: float
+    adaptive: bool
+    target_error: float
+    adaptive_min_fraction: float
     threads: int
     neighbour_skin: float
     backend: str
