@@ -49,7 +49,9 @@ def cell_dimensions(config: str, size: float, points: list[dict]) -> dict:
     """The simulated cell of one size from its points: planar H (between the wall surfaces),
     annular R_o (outer ring's mean radius), chute W (between the wall surfaces)."""
     if config == "annular":
-        return {"R": float(size), "R_o": _mean(p.get("gap") for p in points)}
+        R = _mean(p.get("R") for p in points)
+        return {"R": R if math.isfinite(R) else float(size),
+                "R_o": _mean(p.get("gap") for p in points)}
     gaps = []
     for p in points:
         lo, hi = wall_surfaces(p)
@@ -66,8 +68,9 @@ def cell_problem_as_simulated(config: str, size: float, dims: dict) -> Problem:
                        lambda z: 1.0 / (1.0 + np.asarray(z, float) / s),
                        lambda z: 1.0 + np.asarray(z, float) / s)
     if config == "annular":
-        return Problem(config, s, s, float(dims["R_o"]), "polar", NEUMANN, NEUMANN,
-                       lambda r: (s / np.asarray(r, float)) ** 2,
+        R = float(dims.get("R", s))
+        return Problem(config, R, R, float(dims["R_o"]), "polar", NEUMANN, NEUMANN,
+                       lambda r: (R / np.asarray(r, float)) ** 2,
                        lambda r: np.ones_like(np.asarray(r, float)))
     if config == "chute":
         W = float(dims["W"])

@@ -1,0 +1,96 @@
+"""Time to a threshold: the fixed protocol against the adaptive one, side by side in one call.
+
+Runs one experiment profile twice in this process's machine, one after the other, into
+OUT/fixed and OUT/adaptive: once as the profile says (fixed windows, every listed point),
+once with ``run.adaptive`` (steady phase until stationary, averaging to ``--target`` on
+mu_wall, or on E_kin's relative error for the chute) and ``sweep.adaptive`` (boundary-driven:
+walk down the speeds, stop at a resolved plateau).  Prints per size both thresholds with
+their errors and whether they agree within the combined error bars, the wall time of each
+run (the whole ``granflow run``: packings cached first, so neither pays for them) and their
+ratio, and writes OUT/comparison.json.
+
+    python tools/adaptive_vs_fixed.py experiments/planar_gravity.toml --profile quick \\
+        --target 0.01 --out runs/adaptive-pg-quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def _run(spec, profile, out, sets, workers):
+    cmd = [sys.executable, "-m", "granflow.cli", "run", str(spec), "--profile", profile,
+           "--out", str(out), "--workers", str(workers), "--quiet"]
+    for s in sets:
+        cmd += ["--set", s]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{p.stderr[-3000:]}")
+    return wall, json.loads((Path(out) / "results.json").read_text())
+
+
+def _threshold(t):
+    if t.get("mu_wall_lower") is not None or t.get("mu_wall_upper") is not None:
+        return t.get("mu_wall"), t.get("mu_wall_err"), (t.get("mu_wall_lower"),
+                                                        t.get("mu_wall_upper"))
+    return t.get("mu_wall"), t.get("mu_wall_err"), None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("spec")
+    ap.add_argument("--profile", default="quick")
+    ap.add_argument("--target", type=float, default=0.01,
+                    help="run.target_error and sweep.target_error of the adaptive run")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="applied to both runs")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from granflow.spec import load_spec
+
+    cfg = load_spec(a.spec, profile=a.profile).experiment.config
+    adaptive = ["run.adaptive=true", f"run.target_error={a.target}"]
+    if cfg in ("planar_gravity", "annular", "planar_shear"):
+        adaptive += ["sweep.adaptive=true", f"sweep.target_error={a.target}"]
+    # the fixed run goes first and prepares the packings; the adaptive run reuses them from
+    # the cache, so it does not pay for them (run the pair twice to see the fixed run without)
+    wf, rf = _run(a.spec, a.profile, out / "fixed", a.set, a.workers)
+    wa, ra = _run(a.spec, a.profile, out / "adaptive", a.set + adaptive, a.workers)
+    rows = []
+    for tf, ta in zip(rf.get("thresholds", []), ra.get("thresholds", [])):
+        mf, ef, bf = _threshold(tf)
+        ma, ea, ba = _threshold(ta)
+        agree = None
+        if mf is not None and ma is not None and ef and ea:
+            agree = abs(mf - ma) <= math.hypot(ef, ea) * 2.0
+        rows.append({"size": tf["size"], "fixed": mf, "fixed_err": ef, "fixed_bounds": bf,
+                     "adaptive": ma, "adaptive_err": ea, "adaptive_bounds": ba,
+                     "agree_2sigma": agree, "adaptive_stopped": ta.get("sweep_stopped")})
+    res = {"spec": a.spec, "profile": a.profile, "target": a.target, "config": cfg,
+           "fixed": {"wall_s": wf, "cost": rf.get("cost")},
+           "adaptive": {"wall_s": wa, "cost": ra.get("cost"), "sets": adaptive},
+           "speed_up": wf / wa, "thresholds": rows}
+    (out / "comparison.json").write_text(json.dumps(res, indent=1))
+    for r in rows:
+        print(f"size {r['size']:g}: fixed {r['fixed']} +- {r['fixed_err']} {r['fixed_bounds'] or ''}"
+              f" | adaptive {r['adaptive']} +- {r['adaptive_err']} {r['adaptive_bounds'] or ''}"
+              f" | agree (2 sigma): {r['agree_2sigma']}")
+    print(f"wall time: fixed {wf:.0f} s, adaptive {wa:.0f} s, ratio {wf / wa:.2f}; grain-steps "
+          f"{(rf.get('cost') or {}).get('grain_steps', float('nan')):.3g} vs "
+          f"{(ra.get('cost') or {}).get('grain_steps', float('nan')):.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
