@@ -192,14 +192,44 @@ def test_local_rheology_agrees_with_the_point_values(shear_points):
         assert abs(p["mu_local"] - p["mu"]) < 0.03
 
 
-def test_fluidity_times_mu_integrates_to_the_velocity_profile(shear_points):
-    """gamma_dot = g mu (eq. 2): integrating g mu across the bins recovers the measured
-    velocity difference between the outer bins."""
+def test_fluidity_agrees_with_the_ngf_solution_of_the_measured_mu_field(shear_points):
+    """The measured fluidity g = gamma_dot / mu (eq. 2: the shear rate of the velocity
+    profile over the stress ratio of the stress profile, 2 d bins) against the steady NGF
+    solution, eqs. (2)-(3) with the paper's mu_s, b, A, of the same point's measured mu-field
+    and pressure field (granflow.runner.ngf_cell.measured_fields: the shape of mu(z) and
+    P(z) on 2 d bins, Neumann at both wall surfaces) at the point's measured mu_wall; both in
+    the solver's unit g~ = g sqrt(m / P_meas).  Nothing of the DEM's kinematics enters the NGF
+    side, so this fails if the shear rate, the stress ratio, their bins or the units are off,
+    or if the DEM does not follow the model's local rheology.
+
+    Tolerance: the mean of g_DEM / g_NGF over the bulk bins (the two wall bins left out, as in
+    results.json's fields) within 20 %, every bulk bin within 30 %.  In this homogeneous cell
+    g_NGF is close to the local g_loc = sqrt(P/m) (mu - mu_s) / (b mu) (eq. 4), so a bin's
+    mu off mu_s + b I by 0.01-0.02 (the scatter of Fig. 1b's points about the paper's line)
+    moves it by 10-20 % at I ~ 0.1; measured: means 0.88 and 0.97, bins 0.77-1.16."""
+    from granflow.ngf.fields import NEUMANN, Problem
+    from granflow.ngf.steady import solve_steady
+    from granflow.runner.fields_job import wall_surfaces
+    from granflow.runner.ngf_cell import measured_field_problem, measured_fields
+
+    def ones(x):
+        return np.ones_like(np.asarray(x, float))
+
     for p in shear_points:
+        lo, hi = wall_surfaces(p)
+        base = Problem("planar_gravity", hi - lo, lo, hi, "cartesian", NEUMANN, NEUMANN,
+                       ones, ones)
+        problem = measured_field_problem(base, measured_fields("planar_shear", p))
+        sol = solve_steady(problem, p["mu_wall"], mu_s=0.272, b=1.168, A=0.90)
+        assert sol.flowing
         f = {k: np.asarray(v, float) for k, v in p["fields"].items()}
-        dv = np.trapezoid(f["g"] * f["mu"], f["coord"])
-        assert dv == pytest.approx(f["v"][-1] - f["v"][0], rel=0.05)
-        assert np.all(f["g"] > 0)
+        bulk = slice(1, -1)
+        g_dem = f["g"][bulk] * math.sqrt(M / p["P_meas"])
+        g_ngf = np.interp(f["coord"][bulk], sol.x, sol.g)
+        ratio = g_dem / g_ngf
+        assert ratio.size >= 5 and np.all(g_dem > 0)
+        assert abs(ratio.mean() - 1.0) < 0.20, (p["v_tilde"], ratio)
+        assert np.all(np.abs(ratio - 1.0) < 0.30), (p["v_tilde"], ratio)
 
 
 # ---------------------------------------------------------------------- stored contacts

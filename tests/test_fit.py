@@ -2,8 +2,9 @@
 
 The synthetic results.json files are built from the NGF model itself (mu = mu_s + b I and the
 analytic thresholds of granflow.ngf.thresholds) plus Gaussian noise of known sigma, so the
-fits must recover the generating parameters within their intervals.  No DEM is run.  The real
-``runs/*-quick`` folders are used only when present, and only for structure, never numbers.
+fits must recover the generating parameters within their intervals.  Real run folders for
+the structure (never the numbers): four reduced `granflow run`s made by the test itself
+(about 40 s), never the user's runs/ folders.
 """
 
 from __future__ import annotations
@@ -286,22 +287,70 @@ def test_bad_folders_give_clear_errors(tmp_path):
 
 
 # --------------------------------------------------------------------------- real runs
-REAL = [ROOT / "runs" / f"{c}-quick" for c in ("planar_shear", "planar_gravity", "annular",
-                                               "chute")]
+#: reduced `granflow run`s of the four fitted configurations (each a few 1e7 grain-steps,
+#: on the cells other tests use, so the session's packing cache has most of them): real
+#: results.json files as `granflow fit` gets them, for structure, never numbers
+REDUCED = {
+    "planar_shear": {"geometry.sizes": [10.0], "geometry.length_over_d": 10.0,
+                     "sweep.v_tilde": [0.05, 0.1], "run.dt_over_tau_c": 0.05,
+                     "run.steady_displacement_over_d": 10.0,
+                     "run.average_displacement_over_d": 10.0, "run.snapshots": 10},
+    "planar_gravity": {"geometry.sizes": [11.75], "geometry.length_over_d": 20.0,
+                       "geometry.height_over_d": 20.0, "sweep.v_tilde": [0.01, 0.03],
+                       "run.dt_over_tau_c": 0.1, "run.steady_displacement_over_d": 4.0,
+                       "run.average_displacement_over_d": 4.0, "run.snapshots": 10},
+    "annular": {"geometry.sizes": [6.0], "geometry.outer_radius_over_R": [2.0],
+                "sweep.v_tilde": [0.003, 0.01], "run.dt_over_tau_c": 0.1,
+                "run.steady_displacement_over_d": 2.0, "run.average_displacement_over_d": 2.0,
+                "run.snapshots": 10},
+    "chute": {"geometry.sizes": [10.0], "geometry.length_over_d": 12.0,
+              "sweep.mu_wall": [0.3, 0.6], "sweep.refine_bounds": False,
+              "run.dt_over_tau_c": 0.09, "run.steady_time": 5.0, "run.average_time": 5.0,
+              "run.snapshots": 10, "run.median_filter_width": 3},
+}
+NGF_LIGHT = {"ngf.locus_points": 10, "output.figures": False}
 
 
-@pytest.mark.skipif(not all((d / "results.json").is_file() for d in REAL),
-                    reason="the runs/*-quick folders are not there")
-def test_real_runs_structure():
-    try:
-        res = F.fit_runs(REAL, profile=False)
-    except ValueError as e:        # a folder being rewritten, or without usable points
-        pytest.skip(f"real runs not fittable right now: {e}")
-    assert [r["config"] for r in res["runs"]] == ["planar_shear", "planar_gravity", "annular",
-                                                  "chute"]
+@pytest.fixture(scope="module")
+def real_runs(tmp_path_factory):
+    """The four reduced runs, through `granflow run` (spec file + profile, as a user runs
+    them), each in its own folder."""
+    from granflow.cli import main
+
+    base = tmp_path_factory.mktemp("real-runs")
+    dirs = []
+    for cfg, ov in REDUCED.items():
+        spec = base / f"{cfg}.toml"
+        table = "\n".join(f'"{k}" = {json.dumps(v)}' for k, v in {**ov, **NGF_LIGHT}.items())
+        spec.write_text((ROOT / "experiments" / f"{cfg}.toml").read_text()
+                        + f"\n[profiles.fit]\n{table}\n")
+        out = base / f"{cfg}-fit"
+        assert main(["run", str(spec), "--profile", "fit", "--out", str(out), "--workers", "1",
+                     "--quiet"]) == 0
+        dirs.append(out)
+    return dirs
+
+
+def test_real_runs_structure(real_runs):
+    """`granflow fit` reads what `granflow run` writes: every configuration's points are
+    found, counted and reported (the numbers of runs this short are not tested)."""
+    res = F.fit_runs(real_runs, profile=False)
+    assert [r["config"] for r in res["runs"]] == list(REDUCED)
+    runs = {r["config"]: r for r in res["runs"]}
+    assert runs["planar_shear"]["n_mu_I"] == 2
+    assert res["mu_I"] is not None and res["mu_I"]["n"] == 2
+    for cfg in ("planar_gravity", "annular", "chute"):
+        written = json.loads((real_runs[list(REDUCED).index(cfg)] / "results.json")
+                             .read_text())["thresholds"]
+        assert len(written) == 1                         # one size
+        r = runs[cfg]
+        assert r["n_thresholds"] + r["n_skipped"] == 1, r   # used, or skipped with a note
+        if r["n_skipped"]:
+            assert any(cfg in n and "size" in n for n in res["notes"]), res["notes"]
     txt = F.format_fit(res)
     assert txt.startswith("granflow fit: 4 run folder(s)")
-    if res["mu_I"]:
-        assert res["mu_I"]["n"] >= 2 and "local rheology" in txt
+    assert "local rheology" in txt
     if res["thresholds"]:
         assert F.A_BOUNDS[0] <= res["thresholds"]["A"]["value"] <= F.A_BOUNDS[1]
+        used = [p for p in res["thresholds"]["points"]]
+        assert all(p.get("cell") for p in used if p["config"] != "chute")  # the cell as run

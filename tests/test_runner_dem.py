@@ -2,6 +2,7 @@
 interruption (bitwise), the annulus through the runner."""
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -156,8 +157,36 @@ def test_interrupted_point_resumes_bitwise(tmp_path, monkeypatch):
     np.testing.assert_array_equal(a.read_snapshot(19)["x"], b.read_snapshot(19)["x"])
 
 
+def _same_store_points(a_store: Path, b_store: Path, pids) -> None:
+    """The stored points of two runs are bitwise equal: series, profiles, snapshots."""
+    a, b = RunStore.open(str(a_store)), RunStore.open(str(b_store))
+    for pid in pids:
+        pa, pb = a.point(pid), b.point(pid)
+        assert pa.is_done and pb.is_done
+        sa, sb = pa.read_series("series"), pb.read_series("series")
+        assert sorted(sa) == sorted(sb)
+        for k in sa:
+            np.testing.assert_array_equal(sa[k], sb[k], err_msg=f"{pid} series {k}")
+        for k in ("v_x", "s_xy", "s_yy", "phi"):
+            np.testing.assert_array_equal(pa.read_field(k), pb.read_field(k),
+                                          err_msg=f"{pid} profile {k}")
+        assert pa.n_snapshots == pb.n_snapshots > 0
+        for k in (0, pa.n_snapshots - 1):
+            np.testing.assert_array_equal(pa.read_snapshot(k)["x"], pb.read_snapshot(k)["x"])
+        for k in ("mu_wall", "tau_wall", "P_meas", "steps", "gamma_dot"):
+            assert pa.result[k] == pb.result[k], (pid, k)
+
+
+def _writer_pid(info: dict | None) -> int | None:
+    """The pid of the process that wrote a checkpoint (its extra's ``by``, ``host:pid``)."""
+    by = ((info or {}).get("extra") or {}).get("by")
+    return int(by.rsplit(":", 1)[1]) if by else None
+
+
 def test_killed_run_resumes_from_checkpoint(tmp_path):
-    """kill -9 of `granflow run`, then `--resume`: same results as an uninterrupted run."""
+    """kill -9 of `granflow run` mid-point, then `--resume`: the killed process had
+    checkpointed the point part-way, the resumed run continued from that checkpoint (not from
+    the start), and its results are bitwise those of an uninterrupted run."""
     spec = tmp_path / "tiny.toml"
     text = SHEAR.read_text()
     text += """
@@ -172,34 +201,55 @@ def test_killed_run_resumes_from_checkpoint(tmp_path):
 """
     spec.write_text(text)
     env = dict(os.environ, GRANFLOW_CHECKPOINT_SECONDS="0.5")
-    cmd = [sys.executable, "-m", "granflow.cli", "run", str(spec), "--profile", "tiny"]
+    # (--workers 1: the point runs in the `granflow run` process that is killed)
+    cmd = [sys.executable, "-m", "granflow.cli", "run", str(spec), "--profile", "tiny",
+           "--workers", "1"]
     ref = tmp_path / "ref"
     subprocess.run(cmd + ["--out", str(ref)], env=env, check=True, capture_output=True)
+    total = RunStore.open(str(ref / "store.zarr")).point("s0-0.1").result["steps"]
+    assert RunStore.open(str(ref / "store.zarr")).point("s0-0.1").result["resumed_from"] == 0
     cut = tmp_path / "cut"
     proc = subprocess.Popen(cmd + ["--out", str(cut)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
+    seen = None
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            time.sleep(0.5)
+        while time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
             try:
                 pt = RunStore.open(str(cut / "store.zarr")).point("s0-0.1")
                 info = pt.checkpoint_info()
             except Exception:
                 continue
             if info is not None and info.get("step", 0) > 0:
+                seen = info
                 break
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
+    assert seen is not None, "the run wrote no checkpoint before it was killed"
+    assert proc.returncode == -signal.SIGKILL          # killed, not finished
     assert not (cut / "results.json").exists()
+    # what the killed process left: the point part-way, its checkpoint written by that process
+    left = RunStore.open(str(cut / "store.zarr")).point("s0-0.1")
+    assert not left.is_done
+    info = left.checkpoint_info()
+    assert _writer_pid(info) == proc.pid
+    assert 0 < seen["step"] <= info["step"] < total
     subprocess.run(cmd + ["--out", str(cut), "--resume"], env=env, check=True,
                    capture_output=True)
+    res = RunStore.open(str(cut / "store.zarr")).point("s0-0.1").result
+    assert res["resumed_from"] == info["step"]          # continued from that checkpoint
+    assert 0 < res["resumed_fraction"] < 1
+    assert int(res["resumed_checkpoint_by"].rsplit(":", 1)[1]) == proc.pid
+    assert int(res["resumed_by"].rsplit(":", 1)[1]) != proc.pid
+    assert res["steps"] == total
     a = json.loads((ref / "results.json").read_text())["mu_I"]
     b = json.loads((cut / "results.json").read_text())["mu_I"]
     assert a == b
+    _same_store_points(ref / "store.zarr", cut / "store.zarr", ["s0-0.1"])
 
 
 def test_annulus_through_the_runner(tmp_path):
@@ -214,8 +264,21 @@ def test_annulus_through_the_runner(tmp_path):
     RunStore.create(str(store), spec.to_dict(), {})
     (task,) = plan(spec, {"path": str(ann), "profile": None, "overrides": ov}, str(store))
     r = run_task(task)
-    assert 0.25 < r["mu_wall"] < 0.7
-    assert abs(r["P_meas"] - 1.0) < 0.25
+    # the outer ring's servo holds P_wall = 1 on average (within three block errors)
+    assert abs(r["P_meas"] - 1.0) < 3 * r["P_meas_err"], (r["P_meas"], r["P_meas_err"])
+    # angular momentum balance: the ring's torque, tau_wall 2 pi R^2, is carried across every
+    # circle, |sigma_rtheta(r)| r^2 = tau_wall R^2; compared with the measured stress field
+    # of the circles clear of the rings, within three errors (the field's error taken as the
+    # mean of its circles' errors: they are correlated)
+    p = r["profiles"]
+    rr, srt = np.asarray(p["coord"]), np.abs(np.asarray(p["s_rt"]))
+    inner = (rr > r["R"] + 1.5) & (rr < r["R_o"] - 1.5)
+    scale = (rr[inner] / r["R"]) ** 2
+    tau_field = float(np.mean(srt[inner] * scale))
+    field_err = float(np.mean(np.asarray(p["s_rt_err"])[inner] * scale))
+    err = math.hypot(r["tau_wall_err"], field_err)
+    assert abs(r["tau_wall"] - tau_field) < 3 * err, (r["tau_wall"], tau_field, err)
+    assert err < 0.25 * r["tau_wall"]
     assert r["v_tilde"] == pytest.approx(0.01)
     assert r["mu_field_mean_abs_dev"] < 0.1
     pt = RunStore.open(str(store)).point(task["id"])
@@ -246,9 +309,11 @@ def test_info_and_render_from_the_store(quick_run, tmp_path, capsys):
 
 
 def test_dask_sweep_with_a_killed_worker(tmp_path, monkeypatch):
-    """A reduced sweep through a real Dask scheduler and two workers on localhost; one worker
-    is killed mid-point: the point is retried on the other worker, resumes from its
-    checkpoint, and the results equal those of an uninterrupted serial run."""
+    """A reduced sweep through a real Dask scheduler and two workers on localhost; the worker
+    that holds a point which has checkpointed part-way is killed (SIGKILL, nanny and worker
+    process): the point is retried on the other worker, continues from the killed worker's
+    checkpoint (not from the start), and the results are bitwise those of an uninterrupted
+    serial run."""
     from test_executors import _DaskCluster
 
     from granflow.runner.dem_job import run_dem
@@ -273,19 +338,30 @@ def test_dask_sweep_with_a_killed_worker(tmp_path, monkeypatch):
     import threading
 
     killed = {}
+    workers = {p.pid: k for k, p in enumerate(cluster.procs) if k > 0}   # pgid -> worker
 
     def killer():
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not killed:
-            time.sleep(0.3)
+            time.sleep(0.2)
             try:
                 st = RunStore.open(str(store))
-                infos = [st.point(p).checkpoint_info() for p in st.points()]
+                infos = {p: st.point(p).checkpoint_info() for p in st.points()}
             except Exception:
                 continue
-            if any(i is not None for i in infos):
-                os.killpg(cluster.procs[1].pid, signal.SIGKILL)   # worker 0, mid-point
-                killed["at"] = time.monotonic()
+            for pid, info in infos.items():
+                writer = _writer_pid(info)
+                if not info or not info.get("step") or writer is None:
+                    continue
+                try:
+                    group = os.getpgid(writer)
+                except ProcessLookupError:
+                    continue
+                if group in workers:                    # a worker holds it, part-way
+                    os.killpg(group, signal.SIGKILL)
+                    killed.update(point=pid, step=info["step"], writer=writer,
+                                  worker=workers[group])
+                    return
 
     th = threading.Thread(target=killer, daemon=True)
     th.start()
@@ -295,9 +371,17 @@ def test_dask_sweep_with_a_killed_worker(tmp_path, monkeypatch):
     finally:
         th.join(timeout=5)
         cluster.close()
-    assert killed, "no checkpoint appeared: the worker was never killed"
+    assert killed, "no point checkpointed part-way: no worker was killed"
+    assert cluster.procs[killed["worker"]].returncode == -signal.SIGKILL
     a = {p["id"]: p for p in serial["points"]}
     b = {p["id"]: p for p in dask_res["points"]}
     assert sorted(a) == sorted(b) == ["s0-0.1", "s0-0.15"]
+    assert all(p["resumed_from"] == 0 for p in a.values())
+    hit = b[killed["point"]]
+    assert hit["resumed_from"] >= killed["step"] > 0          # continued, not restarted
+    assert 0 < hit["resumed_fraction"] < 1
+    assert int(hit["resumed_checkpoint_by"].rsplit(":", 1)[1]) == killed["writer"]
+    assert int(hit["resumed_by"].rsplit(":", 1)[1]) != killed["writer"]
     for pid in a:
         assert a[pid]["mu_wall"] == b[pid]["mu_wall"] and a[pid]["steps"] == b[pid]["steps"]
+    _same_store_points(tmp_path / "serial" / "store.zarr", store, sorted(a))

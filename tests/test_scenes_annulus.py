@@ -117,22 +117,44 @@ def test_same_seed_same_packing_and_cache_returns_it(pk, cache, monkeypatch):
 # ----------------------------------------------------------------------- a shear run
 def test_slow_shear_torque_opposes_rotation_and_ring_holds_pressure(pk):
     """v_tilde = 2e-3 over an inner-wall displacement of 2 d: the inner ring turns at
-    v_wall / R (tip speed v_wall), the grains' torque on it opposes the rotation with
-    tau_wall / P in 0.2..0.6, and the servo keeps the outer ring's pressure near P_wall."""
+    v_wall / R (tip speed v_wall), the grains' torque on it opposes the rotation and is
+    passed on to the outer ring: in every block the torques of the two rings on the grains
+    equal the change of the grains' angular momentum (orbital and spin), so tau_wall at R is
+    the outer ring's traction times (R_o / R)^2 up to that change; and the servo keeps the
+    outer ring's pressure near P_wall."""
     v_wall = units.GRAIN_MASS**-0.5 * 2e-3 * R  # v_tilde = (v_wall / R) sqrt(m / P) = 2e-3
     eng = annular_engine(pk, v_wall, dt_over_tauc=0.1)
     n = int(2.0 / v_wall / eng.dt_value)
+    free = pk.kind == 0
+    m = np.pi * pk.radius[free] ** 2
+
+    def spin_and_orbit():
+        st = eng.state()
+        x, v, om = st["x"][free], st["v"][free], st["om"][free]
+        return float(np.sum(m * (x[:, 0] * v[:, 1] - x[:, 1] * v[:, 0])
+                            + 0.5 * m * pk.radius[free] ** 2 * om))
+
     blocks = []
     for _ in range(6):
+        L0 = spin_and_orbit()
         eng.wall_sums(reset=True)
         eng.run(n // 6)
         s = eng.wall_sums()
-        blocks.append((s["torque"][0] / s["steps"], ring_pressure(s, outer_radius(eng, pk))))
-    T, P = np.array(blocks).T
+        time_ = s["steps"] * eng.dt_value
+        blocks.append((s["torque"][0] / s["steps"], s["torque"][1] / s["steps"],
+                       ring_pressure(s, outer_radius(eng, pk)),
+                       (spin_and_orbit() - L0) / time_))
+    T, T_out, P, dLdt = np.array(blocks).T
     assert np.all(T < 0)  # counter-clockwise wall, clockwise torque from the grains
+    # angular momentum balance of the grains, block by block: -(T + T_out) = dL/dt (to the
+    # velocity-Verlet end terms, ~1e-3 of the torque), and |dL/dt| << |T|
+    np.testing.assert_allclose(-(T + T_out), dLdt, rtol=0, atol=2e-3 * np.abs(T).mean())
+    assert np.all(np.abs(dLdt) < 0.02 * np.abs(T))
+    # so tau_wall at R is the outer ring's traction scaled by (R_o / R)^2
+    R_o = outer_radius(eng, pk)
     tau = torque_to_tau_wall(T[2:].mean(), pk.R)
-    assert 0.2 < tau / pk.params.p_wall < 0.6
-    assert 0.2 < tau / P[2:].mean() < 0.6
+    tau_out = torque_to_tau_wall(-T_out[2:].mean(), R_o)
+    assert tau == pytest.approx(tau_out * (R_o / pk.R) ** 2, rel=0.01)
     assert P.mean() == pytest.approx(1.0, abs=0.1)
     assert np.all(np.abs(P - 1.0) < 0.3)
     # the inner ring: rigid rotation with tip speed v_wall

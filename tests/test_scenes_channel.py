@@ -10,6 +10,8 @@ import pytest
 from granflow.runner.dem_point import PointRun, plan_steps
 from granflow.scenes.channel import PAPER_DENSITY, channel_grains, channel_scene
 
+MU_S, B = 0.272, 1.168                 # the paper's mu(I) fit, eq. (1)
+
 
 def _run(scene, value, steady, average, snapshots=20, **kw):
     """A point with the given wall displacements (or times for the chute)."""
@@ -71,7 +73,13 @@ def test_planar_shear_profiles_and_wall_traction(shear_scene):
     assert 0.8 < r["s_xx_over_s_yy"] < 1.2
     vx = np.asarray(p["v_x"])
     assert vx[mid][-1] > vx[mid][0] + 0.3 * r["v_wall"]
-    assert 0.25 < r["mu_wall"] < 0.45
+    # the local rheology of section 2.2 at the measured bulk I: mu_wall = mu_s + b I within
+    # three error bars (both measured: the wall traction's block error, the shear rate's)
+    err = math.hypot(r["mu_wall_err"], B * r["I_err"])
+    assert abs(r["mu_wall"] - (MU_S + B * r["I"])) < 3 * err, (r["mu_wall"], r["I"], err)
+    assert 0 < err < 0.03
+    # the servo holds the top wall at P_wall = 1 on average
+    assert abs(r["P_meas"] - 1.0) < 3 * r["P_meas_err"], (r["P_meas"], r["P_meas_err"])
     assert r["steady"]
     assert math.isfinite(r["mu_wall_err"]) and r["mu_wall_err"] > 0
 
@@ -86,8 +94,10 @@ def test_planar_gravity_pressure_profile():
     pr = _run(sc, 0.03, 100.0, 100.0, snapshots=100)
     r = pr.result()
     assert r["G"] == pytest.approx(1.0 / (sc.packing.info["phi_unloaded"] * 11.75))
-    assert 0.75 < r["P_meas"] < 1.3        # the top wall is loaded (it lost contact before
-    #                                         the packing was settled under gravity: 0.16)
+    # the servo holds the top wall at P_wall = 1 on average: within three block errors
+    # (a lid that lost contact, as before the packing was settled under gravity, read 0.16)
+    assert abs(r["P_meas"] - 1.0) < 3 * r["P_meas_err"], (r["P_meas"], r["P_meas_err"])
+    assert 0 < r["P_meas_err"] < 0.3
     assert r["P_profile_mean_rel_dev"] < 0.05
     # the bottom wall carries the top wall's load plus the weight of the grains
     weight = sc.free_mass * r["G"] / sc.L
@@ -131,5 +141,8 @@ def test_chute_flows_above_and_arrests_below_threshold():
     assert 0.7 < flowing["s_xx_over_s_yy"] < 1.3
     arrested = _run(sc, 0.25, 100.0, 40.0, snapshots=20).result()
     assert arrested["ekin_filtered"] < 1e-7
-    assert arrested["mu_wall"] == pytest.approx(0.25, abs=0.01)   # static: weight on walls
-    assert abs(arrested["P_meas"] - 1.0) < 0.05
+    # static: the walls carry the whole weight, 2 mu_wall P_wall L by construction of G, and
+    # the servo's wall is at rest at P_wall, so mu_wall is the target exactly (to round-off;
+    # the error bars are ~1e-13)
+    assert abs(arrested["mu_wall"] - 0.25) < max(3 * arrested["mu_wall_err"], 1e-9)
+    assert abs(arrested["P_meas"] - 1.0) < max(3 * arrested["P_meas_err"], 1e-9)

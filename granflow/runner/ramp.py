@@ -259,10 +259,11 @@ def run_ramp_task(task: dict) -> dict:
         if point.is_done:
             return point.result
     rr = ramp_for(build_scene(spec, task["index"]), spec, task["direction"])
-    drive_task(rr, task, point)
+    start = drive_task(rr, task, point)
     res = rr.result()
     res["id"] = task["id"]
     res["index"] = task["index"]
+    res.update(start)
     if point is not None:
         from granflow.runner.sweep import check_lock
 
