@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(BIN)/granflow run experiments/annular.toml --profile quick
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 docs: $(STAMP)
 	$(BIN)/python tools/gen_spec_docs.py

@@ -8,6 +8,10 @@ use it too.  It starts empty, as on CI, and each packing is prepared once per se
 ``GRANFLOW_TEST_CACHE=DIR`` to keep the tests' packings in DIR between sessions; the cache keys
 hash the preparation and engine sources, so a kept packing is the one a fresh session would
 prepare.  DIR may not be the user's cache.)
+
+**External programs.**  The ``lmp`` fixture is LAMMPS's executable: a test that takes it is
+skipped, with the reason, where LAMMPS is not installed, and fails there under
+``GRANFLOW_REQUIRE_LAMMPS=1`` (CI: ``.ci/run`` installs LAMMPS and sets it).
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ import os
 from pathlib import Path
 
 import pytest
+
+from _requirements import lammps_executable
 
 #: the user's cache, which the tests must not use
 USER_CACHE = Path.home() / ".cache" / "granflow"
@@ -43,3 +49,9 @@ def granflow_cache(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("GRANFLOW_CACHE", str(d))
         yield d
+
+
+@pytest.fixture
+def lmp() -> str:
+    """The path of LAMMPS's ``lmp`` (skip, or fail under GRANFLOW_REQUIRE_LAMMPS=1, without)."""
+    return lammps_executable()

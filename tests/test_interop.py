@@ -1,12 +1,12 @@
 """Exports (granflow/interop): LAMMPS dump and extended XYZ read back by minimal parsers of
 their own, the LAMMPS data file and deck against closed forms (masses, restitution of the
 damping), ``granflow export`` on a tiny run with its errors, and the exported deck run in
-LAMMPS where ``lmp`` is installed."""
+LAMMPS (the ``lmp`` fixture: skipped with the reason where LAMMPS is not installed; CI
+installs it and requires it)."""
 
 import io
 import math
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -346,8 +346,7 @@ def test_export_lammps_of_stored_point_matches_scene(tiny_run, tmp_path):
 
 
 # ------------------------------------------------------------------ LAMMPS itself
-@pytest.mark.skipif(shutil.which("lmp") is None, reason="lmp (LAMMPS) not installed")
-def test_exported_deck_runs_in_lammps_and_keeps_every_grain(tiny_run, tmp_path):
+def test_exported_deck_runs_in_lammps_and_keeps_every_grain(lmp, tiny_run, tmp_path):
     from granflow.interop import export_point
     from granflow.interop.lammps import read_wall_blocks
     from granflow.interop.state import params_from_scene
@@ -356,7 +355,7 @@ def test_exported_deck_runs_in_lammps_and_keeps_every_grain(tiny_run, tmp_path):
     folder, pid, spec = tiny_run
     export_point(folder, pid, "lammps", out=tmp_path)
     deck = tmp_path / f"{pid}-frame3.in"
-    r = subprocess.run(["lmp", "-in", deck.name, "-log", "log.lammps", "-screen", "none",
+    r = subprocess.run([lmp, "-in", deck.name, "-log", "log.lammps", "-screen", "none",
                         "-var", "nsteps", "300", "-var", "every", "100"], cwd=tmp_path,
                        capture_output=True, text=True, timeout=120)
     log = (tmp_path / "log.lammps").read_text()
