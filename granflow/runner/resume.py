@@ -37,6 +37,12 @@ ENGINE_SOURCES = "dem/*.py"
 
 _MISSING = object()
 
+#: spec keys added after stores with per-point records existed, with the value that is the
+#: behaviour of the code before them: a point recorded without the key was computed with it
+#: (a new key whose default changes what a point computes must not be listed here)
+ADDED_KEYS = {"run.adaptive": False, "run.target_error": 0.0, "run.adaptive_min_fraction": 0.1,
+              "sweep.adaptive": False, "sweep.target_error": 0.01}
+
 
 class ResumeRefused(StoreMismatchError):
     """``--resume`` of a store whose points were computed from other inputs."""
@@ -111,8 +117,12 @@ def _canonical(d: dict) -> str:
 
 
 def dependency_record(spec: dict, task: dict) -> dict[str, Any]:
-    """What a point stores as its ``depends`` when it is created."""
-    deps = json.loads(_canonical(point_dependencies(spec, task)))
+    """What a point stores as its ``depends`` when it is created.  Keys of
+    :data:`ADDED_KEYS` at their old-behaviour value are left out, so that the record of a
+    point computed before they existed and of one computed since are the same."""
+    deps = {k: v for k, v in point_dependencies(spec, task).items()
+            if not (k in ADDED_KEYS and v == ADDED_KEYS[k])}
+    deps = json.loads(_canonical(deps))
     return {"spec": deps, "spec_sha256": hashlib.sha256(_canonical(deps).encode()).hexdigest(),
             "engine_sha256": engine_source_hash()}
 
@@ -188,6 +198,8 @@ def check_resume(spec: dict, tasks: list[dict], store_path, *, folder=None) -> i
             old = dict(old, **{k: float(params["value"])})
         for k in sorted(set(old) | set(new)):
             a, b = old.get(k, _MISSING), new.get(k, _MISSING)
+            if (a is _MISSING or a is None) and k in ADDED_KEYS and b == ADDED_KEYS[k]:
+                continue      # a key added later, at the default that is the old behaviour
             if a != b:
                 d = diffs.setdefault(k, (a, b, []))
                 d[2].append(t["id"])

@@ -487,7 +487,9 @@ def reduce_results(spec, results: list[dict]) -> dict:
                             for r in results]}
     # what the answer cost (the points' own engine time; a resumed point counts its
     # checkpointed time too)
-    out["cost"] = {"grain_steps": float(sum(r.get("grain_steps", 0.0) for r in results)),
+    out["cost"] = {"grain_steps": float(sum(r.get("grain_steps") or
+                                            r.get("steps", 0) * r.get("n_total", 0)
+                                            for r in results)),
                    "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
                    "points": len(results)}
     if cfg == "planar_shear":
