@@ -113,7 +113,8 @@ class AnnularScene(SceneGrains):
         m2 = (r >= self.R) & (r <= self.R + 2.0 * layer) & np.isfinite(om)
         at = (float(np.polyval(np.polyfit(r[m2], om[m2], 1), self.R)) / om_wall
               if m2.sum() >= 3 and om_wall else math.nan)
-        return {"wall": "ring", "first_layer_d": layer, "v_first_over_v_wall": first,
+        return {"wall": self.packing.params.inner_wall, "first_layer_d": layer,
+                "v_first_over_v_wall": first,
                 "v_surface_over_v_wall": at, "slip": 1.0 - first,
                 "ring_grain_diameter": 2.0 * float(self.packing.wall_radius)}
 
@@ -133,13 +134,15 @@ class AnnularScene(SceneGrains):
 def annular_scene(R: float, outer_ratio: float, *, seed: int = 0, material=None,
                   dt_over_tauc: float = 0.01, p_wall: float = 1.0, g_p_factor: float = 100.0,
                   polydispersity: float = 0.2, wall_grain_diameter: float = 2.0, progress=None,
-                  cache: bool = True, engine_kw: dict | None = None) -> AnnularScene:
+                  cache: bool = True, engine_kw: dict | None = None, inner_wall: str = "ring",
+                  wall_layer: float = 1.5) -> AnnularScene:
     """Build (or load from the cache) the annulus of inner radius R and R_o = ratio R."""
     from granflow.dem import Material
 
     mat = material or Material()
     pk = annular_packing(R, outer_ratio, seed, cache=cache, progress=progress,
                          polydispersity=polydispersity, wall_grain_diameter=wall_grain_diameter,
+                         inner_wall=inner_wall, wall_layer=wall_layer,
                          kn=mat.kn, kt_over_kn=mat.kt_over_kn, e=mat.e, mu_surf=mat.mu_surf,
                          p_wall=p_wall, g_p_factor=g_p_factor)
     return AnnularScene("annular", float(R), pk, mat, dt_over_tauc * mat.tau_c(), p_wall,

@@ -94,6 +94,13 @@ ANNULUS_VERSION = 2   # 2: prepared under the semi-implicit servo
 #: the code that makes an annular packing: its cache key hashes these files' bytes
 ANNULUS_SOURCES = ("scenes/annulus.py",) + ENGINE_SOURCES
 
+#: inner wall constructions (``AnnularParams.inner_wall``): "ring", the paper's ring of
+#: touching 2 d grains (section 4.2, footnote); "layer", a ring set back by ``wall_layer``
+#: plus the packing's grains between it and R, frozen into the ring once the packing is
+#: prepared (the planar walls' "layer" construction, docs/walls.md): the first layer of
+#: grains slides less along it
+INNER_WALLS = ("ring", "layer")
+
 #: smallest inner radius R (in d) accepted: below it the inner ring has < 10 grains
 MIN_R = 4.0
 #: smallest gap R_o - R (in d) accepted
@@ -127,6 +134,8 @@ class AnnularParams:
     p_tol: float = 0.02               # |ring pressure / P_wall - 1| ending the relaxation
     g_p_factor: float = 100.0         # paper's g_p = 100 sqrt(m k_n)
     max_time: float = 600.0           # cap on each stage, in sqrt(m / P) (error if reached)
+    inner_wall: str = "ring"          # "ring": the paper's ring; "layer": ring + frozen layer
+    wall_layer: float = 1.5           # "layer": thickness (d) of the frozen layer
 
     def __post_init__(self):
         # floats in the key: R=26 and R=26.0 are the same cell
@@ -154,6 +163,26 @@ class AnnularParams:
             raise ValueError(f"phi_guess must be in [0.3, 0.9], got {self.phi_guess}")
         if not 0.0 <= self.outer_overlap < 0.5:
             raise ValueError("outer_overlap must be in [0, 0.5)")
+        if self.inner_wall not in INNER_WALLS:
+            raise ValueError(f"inner_wall must be one of {', '.join(INNER_WALLS)}, got "
+                             f"{self.inner_wall!r}")
+        if self.inner_wall == "layer" and not 0.0 < self.wall_layer < self.R - 2.0 * dw:
+            raise ValueError(f"wall_layer must be in (0, R - 2 wall grain diameters), got "
+                             f"{self.wall_layer}")
+
+    @property
+    def ring_R(self) -> float:
+        """Radius of the inner ring's outermost points: R, or with a frozen layer R minus its
+        thickness (the layer then fills the ring out to ~R)."""
+        return self.R - (self.wall_layer if self.inner_wall == "layer" else 0.0)
+
+    def layer_grains(self) -> int:
+        """Free grains frozen into the inner wall: those the band from ring_R to R holds at
+        phi_guess."""
+        if self.inner_wall != "layer":
+            return 0
+        mean_area = 0.25 * math.pi * (1.0 + self.polydispersity**2 / 3.0)
+        return int(round(self.phi_guess * math.pi * (self.R**2 - self.ring_R**2) / mean_area))
 
     @property
     def R_o_nominal(self) -> float:
@@ -168,8 +197,12 @@ class AnnularParams:
         return int(round(self.phi_guess * area / mean_area))
 
     def key(self) -> str:
+        fields = asdict(self)
+        if self.inner_wall == "ring":       # (the paper's ring: keys as before the option)
+            fields.pop("inner_wall")
+            fields.pop("wall_layer")
         blob = json.dumps({"version": ANNULUS_VERSION, "source": source_hash(*ANNULUS_SOURCES),
-                           **asdict(self)}, sort_keys=True)
+                           **fields}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -258,6 +291,42 @@ def _ring(rc: float, n: int, r: float) -> np.ndarray:
     return np.stack([rc * np.cos(a), rc * np.sin(a)], axis=1)
 
 
+def freeze_inner_layer(x, radius, kind, v, omega, n_layer: int):
+    """The ``"layer"`` inner wall: the ``n_layer`` free grains nearest to the centre join the
+    inner ring (kind 1); arrays back in the engine's order (free, inner, outer), wall grains
+    at rest.  The packing is static, so no force changes (as for the planar walls,
+    :func:`granflow.scenes.packing.freeze_layers`)."""
+    free = np.flatnonzero(kind == 0)
+    r = np.hypot(x[free, 0], x[free, 1])
+    low = np.sort(free[np.argsort(r, kind="stable")[:n_layer]])
+    keep = np.setdiff1d(free, low)
+    idx = np.concatenate([keep, np.flatnonzero(kind == 1), low, np.flatnonzero(kind == 2)])
+    new_kind = np.concatenate([np.zeros(keep.size, np.int32),
+                               np.ones(int(np.sum(kind == 1)) + n_layer, np.int32),
+                               np.full(int(np.sum(kind == 2)), 2, np.int32)])
+    v_out = np.array(v[idx], dtype=float)
+    om_out = np.array(omega[idx], dtype=float)
+    v_out[new_kind > 0] = 0.0
+    om_out[new_kind > 0] = 0.0
+    return np.ascontiguousarray(x[idx]), np.asarray(radius)[idx], new_kind, v_out, om_out
+
+
+def ring_surface(x, radius, samples: int = 4096) -> float:
+    """Radius of an inner wall's surface: along each direction, the wall grain farthest out
+    bounds the flow; the mean over directions of that grain's outermost radius |x_i| + r_i
+    (for a ring of equal grains on one circle: exactly its outermost points, R)."""
+    x = np.asarray(x, float)
+    r = np.asarray(radius, float)
+    th = 2.0 * np.pi * (np.arange(samples) + 0.5) / samples
+    e = np.stack([np.cos(th), np.sin(th)], axis=1)
+    along = e @ x.T                                      # (samples, grains)
+    across = e[:, 0:1] * x[None, :, 1] - e[:, 1:2] * x[None, :, 0]
+    cover = r[None, :] ** 2 - across**2
+    reach = np.where(cover >= 0.0, along + np.sqrt(np.maximum(cover, 0.0)), -np.inf)
+    owner = np.argmax(reach, axis=1)
+    return float(np.mean(np.hypot(x[owner, 0], x[owner, 1]) + r[owner]))
+
+
 def ring_count(rc: float, chord: float) -> int:
     """Fewest grains on a circle of radius rc whose neighbouring centres are <= chord apart."""
     return int(math.ceil(math.pi / math.asin(min(1.0, 0.5 * chord / rc)) - 1e-9))
@@ -269,7 +338,7 @@ def _lattice(p: AnnularParams, n: int, rng):
     d = rng.uniform(1.0 - p.polydispersity, 1.0 + p.polydispersity, n)
     radius = 0.5 * d[rng.permutation(n)]
     a = (1.0 + p.polydispersity) * 1.02
-    r_min = p.R + 0.5 * a + 0.02
+    r_min = p.ring_R + 0.5 * a + 0.02
     cell = a * a * math.sqrt(3.0) / 2.0
     r_max = math.sqrt(r_min**2 + 1.2 * n * cell / math.pi) + 2.0 * a
     while True:
@@ -358,13 +427,14 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
     debug = bool(os.environ.get("GRANFLOW_PACKING_DEBUG"))
     t_start = time.perf_counter()
     rng = np.random.default_rng(p.seed)
-    N = p.free_grain_count()
+    n_layer = p.layer_grains()
+    N = p.free_grain_count() + n_layer    # the layer's grains are prepared as free grains
     rw = 0.5 * p.wall_grain_diameter
     x, radius = _lattice(p, N, rng)
     dmin, dmax = 1.0 - p.polydispersity, 1.0 + p.polydispersity
 
-    # rings: inner centres on R - rw, touching; outer designed for the nominal R_o
-    rc_in = p.R - rw
+    # rings: inner centres on ring_R - rw, touching; outer designed for the nominal R_o
+    rc_in = p.ring_R - rw
     n_in = ring_count(rc_in, 2.0 * rw)
     rc_nominal = p.R_o_nominal + rw
     n_out = ring_count(rc_nominal, 2.0 * rw * (1.0 - p.outer_overlap))
@@ -431,9 +501,16 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
 
     st = eng.state()
     R_o = rc_start + float(st["w_dR"][1]) - rw
-    pk = AnnularPacking(x=np.ascontiguousarray(st["x"]), radius=Rad, kind=K, v=st["v"],
-                        omega=st["om"], R=p.R, R_o=R_o, params=p)
-    pk.info = {"n_grains": N, "n_inner": n_in, "n_outer": n_out,
+    xs, Rs, Ks, vs, oms = st["x"], Rad, K, st["v"], st["om"]
+    R_wall = p.R
+    if n_layer:
+        xs, Rs, Ks, vs, oms = freeze_inner_layer(xs, Rad, K, vs, oms, n_layer)
+        R_wall = ring_surface(xs[Ks == 1], Rs[Ks == 1])
+    pk = AnnularPacking(x=np.ascontiguousarray(xs), radius=Rs, kind=Ks, v=vs,
+                        omega=oms, R=R_wall, R_o=R_o, params=p)
+    N -= n_layer
+    pk.info = {"n_grains": N, "n_inner": n_in, "n_outer": n_out, "inner_wall": p.inner_wall,
+               "inner_layer_grains": n_layer,
                "R_o": R_o, "R_o_over_R": R_o / p.R, "R_o_start": rc_start - rw,
                "inner_chord": 2.0 * rc_in * math.sin(math.pi / n_in),
                "outer_chord": 2.0 * (R_o + rw) * math.sin(math.pi / n_out),

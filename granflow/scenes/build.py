@@ -46,7 +46,8 @@ def build_scene(spec, index: int, *, progress=None, cache: bool = True):
 
         ratio = spec.geometry.outer_radius_ratios()[index]
         return annular_scene(size, ratio, wall_grain_diameter=spec.geometry.wall_grain_diameter,
-                             **common)
+                             inner_wall=spec.geometry.wall or "ring",
+                             wall_layer=float(spec.geometry.wall_layer_over_d or 1.5), **common)
     if cfg == "inclined":
         from granflow.scenes.inclined import inclined_scene
 

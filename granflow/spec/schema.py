@@ -277,14 +277,21 @@ SECTIONS: tuple[Section, ...] = (
             Field("wall_grain_diameter", "float", 1.0, "d", "Diameter of the glued wall grains; 1 for the planar "
                   "and chute walls (section 2.2), 2 for the annulus (section 4.2, footnote ¶).",
                   min=0.1, max=10.0),
-            Field("wall", "str", "layer", doc="Construction of the planar and chute walls (section 2.2: "
-                  "\"a thin layer of touching glued grains\"): row = one straight row of touching grains; "
-                  "layer = that row plus the packing's own grains within geometry.wall_layer_over_d of it, "
-                  "frozen into the wall (a rough, disordered surface; docs/walls.md has the measured slip "
-                  "of each).", choices=("row", "layer"), applies_to=("planar_shear", "planar_gravity", "chute")),
+            Field("wall", "str", ByConfig({"planar_shear": "layer", "planar_gravity": "layer",
+                                            "chute": "layer", "annular": "ring"}),
+                  doc="Construction of the walls that drive or hold the flow (docs/walls.md). Planar "
+                  "cells and chute (section 2.2: \"a thin layer of touching glued grains\"): layer = a row of "
+                  "touching grains plus the packing's own grains within geometry.wall_layer_over_d of "
+                  "it, frozen into the wall (a rough, disordered surface; the default), row = the row "
+                  "alone. Annulus (the inner, driving wall): ring = the paper's ring of touching "
+                  "grains of geometry.wall_grain_diameter (section 4.2, footnote; the default), layer = "
+                  "that ring set back by geometry.wall_layer_over_d with the grains between it and R "
+                  "frozen into it.", choices=("layer", "row", "ring"),
+                  applies_to=("planar_shear", "planar_gravity", "chute", "annular")),
             Field("wall_layer_over_d", "float", 1.5, "d", "Thickness of the frozen layer of geometry.wall = "
                   "\"layer\" (grains counted at the packing's density; the flowing grains keep their "
-                  "number).", min=0.25, max=5.0, applies_to=("planar_shear", "planar_gravity", "chute")),
+                  "number).", min=0.25, max=5.0,
+                  applies_to=("planar_shear", "planar_gravity", "chute", "annular")),
         ),
     ),
     Section(
@@ -675,6 +682,19 @@ def _rule_median(v):
         return [("run.median_filter_width", f"run.median_filter_width = {w} exceeds run.snapshots = "
                  f"{r['snapshots']}: allowed median_filter_width <= snapshots")]
     return []
+def _rule_wall(v):
+    g = v["geometry"]
+    cfg = v["experiment"]["config"]
+    w = g.get("wall")
+    if w is None:
+        return []
+    allowed = ("ring", "layer") if cfg == "annular" else ("layer", "row")
+    if w not in allowed:
+        return [("geometry.wall", f"geometry.wall = \"{w}\" is not a wall of {cfg}: allowed "
+                 + " or ".join(f'"{a}"' for a in allowed))]
+    return []
+
+
 
 
 RULES: tuple[Rule, ...] = (
@@ -697,6 +717,8 @@ RULES: tuple[Rule, ...] = (
 # Typed, frozen result.  The field lists are checked against SECTIONS at import time, so the
 # table above stays the single source of truth.
 # ---------------------------------------------------------------------------------------------
+    Rule('geometry.wall: "layer" or "row" for the planar cells and the chute, "ring" or "layer" '
+         "for the annulus.", _rule_wall),
 
 
 @dataclass(frozen=True)
