@@ -12,7 +12,7 @@ Commands:
 
     granflow check SPEC [--profile NAME] [--set KEY=VALUE ...]
     granflow run SPEC [--profile NAME] [--set KEY=VALUE ...] [--out DIR] [--resume]
-                 [--workers N] [--scheduler ADDR] [--quiet | --verbose]
+                 [--workers N] [--scheduler ADDR] [--quiet | --verbose] [--yes]
     granflow fit RUN_DIR [RUN_DIR ...] [--out DIR]
     granflow accuracy STUDY.toml [--out DIR]
     granflow info STORE
@@ -198,9 +198,34 @@ def _cmd_run(args) -> int:
         os.environ[QUIET_ENV] = "1"
     if args.verbose:
         os.environ["GRANFLOW_PACKING_DEBUG"] = "1"
+    if not args.ngf_only and args.scheduler is None and not _confirm_long_run(spec, ref, args):
+        print("granflow: not started (nothing was prepared or written)", file=sys.stderr)
+        return 1
     _cmd_run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
                   scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress)
     return 0
+
+
+def _confirm_long_run(spec, ref: dict, args) -> bool:
+    """A run longer than an hour with the workers at hand (dem_job.long_run_notice) says what
+    it is and the faster ways first; on a terminal it asks (``--yes`` skips the question),
+    without one it goes on (batch jobs).  Before anything is prepared or written."""
+    from granflow.runner.dem_job import long_run_notice
+
+    lines = long_run_notice(spec, ref, args.workers)
+    if not lines:
+        return True
+    _progress("\n".join(lines))
+    try:
+        interactive = sys.stdin is not None and sys.stdin.isatty()
+    except (AttributeError, ValueError):
+        interactive = False
+    if args.yes or not interactive:
+        return True
+    sys.stderr.write("Start it? [y/N] ")
+    sys.stderr.flush()
+    answer = sys.stdin.readline().strip().lower()
+    return answer in ("y", "yes")
 
 
 def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, scheduler,
@@ -269,10 +294,23 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
         (out / "report.md").write_text(report(spec, results, time.perf_counter() - t0))
     (out / "spec.resolved.toml").write_text(format_spec(spec))
     say(f"done in {time.perf_counter() - t0:.1f} s")
-    if say is _progress:
+    # the end of the run: on the terminal (granflow run itself) and at the end of run.log
+    printed = say is _progress
+    logged = not ngf_only and (out / "run.log").exists()
+    if printed or logged:
+        from granflow.runner.dem_job import point_flags
         from granflow.runner.summary import end_of_run
 
-        print("\n".join(end_of_run(results, out, [name for name, _ in figs])), flush=True)
+        lines = end_of_run(results, out, [name for name, _ in figs])
+        at = next((i for i, ln in enumerate(lines) if ln.startswith("results:")), len(lines))
+        lines[at:at] = point_flags(results)
+        if logged:
+            from granflow.runner.runlog import append
+
+            append(out / "run.log", "\n# ---- end of run ----\n" + "\n".join(lines))
+            lines.append(f"log:     {out}/run.log")
+        if printed:
+            print("\n".join(lines), flush=True)
     return out
 
 
@@ -340,7 +378,15 @@ def _cmd_render(args) -> int:
     points = st.point_dirs()
     if not points:
         raise UsageError(f"{args.store} has no points yet")
-    pid = args.point or points[0]
+    pid = args.point
+    if pid is None:
+        pid = _first_with_snapshots(st, points)
+        if pid is None:
+            raise UsageError(f"no point of {args.store} has snapshots yet (points: "
+                             f"{', '.join(points)}); a point stores them in its averaging "
+                             f"phase, a stress ramp never")
+        print(f"granflow: rendering point {pid}, the first with snapshots (--point picks "
+              f"another)", file=sys.stderr)
     if pid not in points:
         raise UsageError(f"no point {pid!r} in {args.store}; it has: {', '.join(points)}")
     pt = st.point(pid) if st.has_point(pid) else None
@@ -350,7 +396,16 @@ def _cmd_render(args) -> int:
         raise _damaged(StoreDamaged.from_problems(args.store, probs))
     n = pt.n_snapshots
     if n == 0:
-        raise UsageError(f"point {pid!r} has no snapshots yet")
+        others = [p for p in points if p != pid and _has_snapshots(st, p)]
+        where = (f"; points with snapshots: {', '.join(others)}" if others else
+                 "; no point of this store has any yet")
+        if _is_ramp(pt):
+            raise UsageError(f"point {pid!r} is a stress ramp: it holds the series of its "
+                             f"held steps (t, mu_applied, tau_wall, P_meas, travel, ekin) and "
+                             f"their results (`granflow info`, results.json \"ramps\", "
+                             f"stress_ramps.png), no snapshots{where}")
+        raise UsageError(f"point {pid!r} has no snapshots yet (a point stores them in its "
+                         f"averaging phase){where}")
     box = tuple(map(tuple, pt.read_field("box")))
     periodic = tuple(bool(p) for p in pt.read_field("periodic"))
     first = pt.read_snapshot(0)
@@ -369,10 +424,29 @@ def _cmd_render(args) -> int:
         f = pt.read_snapshot(k)
         t = float(np.asarray(f.get("t", f.get("time", 0.0))))
         out = Path(args.out) if args.out else stem.with_name(f"{stem.name}-frame{k % n}.png")
-        render_snapshot(f["x"], f["radius"], f["kind"], f["v"], title=f"{pid}, t = {t:.1f}",
+        from granflow.plots.snapshot import TIME_LABEL
+
+        render_snapshot(f["x"], f["radius"], f["kind"], f["v"],
+                        title=f"{pid}, ${TIME_LABEL} = {t:.1f}$",
                         path=out, **{k2: kw[k2] for k2 in ("box", "periodic")})
     print(out)
     return 0
+
+
+def _is_ramp(pt) -> bool:
+    """A stress ramp's group (granflow.runner.ramp: id ramp-s<i>-<direction>)."""
+    return "direction" in (pt.attrs or {}) or str(pt.id).startswith("ramp-")
+
+
+def _has_snapshots(st, pid) -> bool:
+    try:
+        return st.has_point(pid) and st.point(pid).n_snapshots > 0
+    except Exception:     # a damaged point: not the one to pick
+        return False
+
+
+def _first_with_snapshots(st, points):
+    return next((p for p in points if _has_snapshots(st, p)), None)
 
 
 def _cmd_export(args) -> int:
@@ -592,6 +666,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scheduler", default=None,
                    help="Dask scheduler address tcp://HOST:PORT (docs/cluster.md)")
     r.add_argument("--ngf-only", action="store_true", help="skip the DEM sweep")
+    r.add_argument("--yes", "-y", action="store_true",
+                   help="start a long run (over an hour with the workers at hand) without "
+                        "asking; without a terminal granflow never asks")
     r.set_defaults(func=_cmd_run)
 
     i = sub.add_parser("info", help="what a run store holds, and its compression ratio")
@@ -600,7 +677,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     rd = sub.add_parser("render", help="draw a stored snapshot as the paper's panels (a) do")
     rd.add_argument("store")
-    rd.add_argument("--point", default=None, help="point id (default: the first)")
+    rd.add_argument("--point", default=None,
+                    help="point id (default: the first point that has snapshots)")
     rd.add_argument("--frame", type=int, default=None, help="snapshot index (default: last)")
     rd.add_argument("--movie", action="store_true", help="an animation of all snapshots")
     rd.add_argument("--fps", type=float, default=10.0)

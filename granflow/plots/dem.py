@@ -64,12 +64,31 @@ def plot_dem_flowcurves(config: str, curves: list, ngf: dict | None, path,
 
 def plot_dem_locus(config: str, thresholds: list, ngf: dict | None, path) -> None:
     """Flow-threshold locus: DEM thresholds (or the chute's bounds), NGF analytic curve."""
+    fig = dem_locus_figure(config, thresholds, ngf)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+
+
+def dem_locus_figure(config: str, thresholds: list, ngf: dict | None):
+    """The figure of :func:`plot_dem_locus`; its axes span the data and the model curve (a
+    log size axis when the sizes cover more than a decade)."""
     fig, ax = plt.subplots(figsize=(4.5, 4))
+    xs, ys = [], []          # every drawn point, data and model: the axes span them all
     if ngf and ngf.get("locus"):
         loc = ngf["locus"]
         ax.plot([p["mu_wall"] for p in loc], [p["size"] for p in loc], "k-",
                 label=f"NGF analytic {EQ.get(config, '')}")
+        xs += [p["mu_wall"] for p in loc]
+        ys += [p["size"] for p in loc]
     sizes = [t["size"] for t in thresholds]
+    ys += sizes
+    for t in thresholds:
+        for k in ("mu_wall_lower", "mu_wall_upper", "mu_wall_upper_bound", "ngf_mu_wall_cell"):
+            if t.get(k) is not None:
+                xs.append(t[k])
+        if t.get("mu_wall") is not None:
+            e = t.get("mu_wall_err") or 0.0
+            xs += [t["mu_wall"] - e, t["mu_wall"] + e]
     if config in ("chute", "inclined"):
         for t in thresholds:
             lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
@@ -96,13 +115,25 @@ def plot_dem_locus(config: str, thresholds: list, ngf: dict | None, path) -> Non
                 mfc="none", mec="k", ms=7, label="NGF, the cell as simulated")
     if ngf:
         ax.axvline(ngf["mu_s"], color="0.6", ls=":", label=r"$\mu_s$")
+        xs.append(ngf["mu_s"])
     ax.set_xlabel(MU_LABEL.get(config, r"$\mu_{\rm wall}$"))
     ax.set_ylabel(SIZE_LABEL.get(config, "size"))
-    if sizes:
-        ax.set_ylim(0, max(max(sizes) * 1.3, 10))
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    ys = [y for y in ys if y is not None and np.isfinite(y) and y > 0]
+    if ys:
+        lo, hi = min(ys), max(ys)
+        if hi / lo > 8:      # sizes over decades (the model's locus): a log axis
+            ax.set_yscale("log")
+            ax.set_ylim(lo / 1.25, hi * 1.25)
+        else:
+            pad = 0.1 * (hi - lo) or 0.2 * hi
+            ax.set_ylim(max(0.0, lo - pad), hi + pad)
+    if xs:
+        pad = 0.06 * (max(xs) - min(xs)) or 0.02
+        ax.set_xlim(min(xs) - pad, max(xs) + pad)
     ax.set_title(f"flow threshold locus, {config}", fontsize=10)
-    ax.legend(fontsize=8)
-    _save(fig, path)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    return fig
 
 
 def plot_dem_profiles(config: str, profiles: list, path) -> None:

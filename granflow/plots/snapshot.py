@@ -136,7 +136,7 @@ class _Scene:
     """One figure with a wall-grain and a flowing-grain collection, updatable per frame."""
 
     def __init__(self, x, radius, kind, speed, *, box, periodic, title, vmax, extend, ax,
-                 cmap, figsize, edge_width):
+                 cmap, figsize, edge_width, vmin=0.0):
         x = _as_xy(x)
         n = len(x)
         self.n = n
@@ -171,7 +171,7 @@ class _Scene:
             w_in = self.fig.get_size_inches()[0] * ax.get_position().width
             d_pt = 72.0 * w_in * 2.0 * float(np.median(self.radius)) / (xlim[1] - xlim[0])
             edge_width = 0.0 if d_pt < 4.0 else min(0.5, 0.06 * d_pt)
-        self.norm = Normalize(0.0, 1.0 if vmax is None else float(vmax))
+        self.norm = Normalize(float(vmin or 0.0), 1.0 if vmax is None else float(vmax))
         common = dict(units="xy", offset_transform=ax.transData, linewidths=edge_width)
         self.coll_wall = EllipseCollection([], [], [], offsets=np.empty((0, 2)),
                                            facecolors=[WALL_COLOR], edgecolors=[WALL_COLOR],
@@ -234,10 +234,31 @@ class _Scene:
         self.ax.set_title("    ".join(parts))
 
 
-def _default_vmax(speed: np.ndarray, kind: np.ndarray) -> float:
-    s = speed[np.broadcast_to(np.asarray(kind), speed.shape) == 0]
-    m = float(np.max(s)) if s.size else 0.0
-    return m if m > 0 and np.isfinite(m) else 1.0
+#: percentiles of the flowing grains' speeds that set a snapshot's default colour scale: a
+#: few rattlers at several v_wall would otherwise set the top of the scale and leave the
+#: shear gradient in one colour
+ROBUST_PERCENTILES = (2.0, 98.0)
+
+
+def robust_range(speed: np.ndarray, kind) -> tuple[float, float]:
+    """(vmin, vmax): :data:`ROBUST_PERCENTILES` of the flowing grains' speeds (kind == 0)."""
+    s = np.asarray(speed, float)[np.broadcast_to(np.asarray(kind), np.shape(speed)) == 0]
+    s = s[np.isfinite(s)]
+    if not s.size:
+        return 0.0, 1.0
+    lo, hi = (float(v) for v in np.percentile(s, ROBUST_PERCENTILES))
+    if not hi > lo:
+        lo, hi = float(s.min()), float(s.max())
+    if not hi > lo:
+        hi = lo + (abs(lo) or 1.0)
+    return lo, hi
+
+
+def _extend(speed, kind, vmin, vmax) -> str:
+    """The colourbar's arrows: which ends of the scale some flowing grain lies beyond."""
+    s = np.asarray(speed, float)[np.broadcast_to(np.asarray(kind), np.shape(speed)) == 0]
+    below, above = bool(np.any(s < vmin)), bool(np.any(s > vmax))
+    return "both" if below and above else "min" if below else "max" if above else "neither"
 
 
 def _save_figure(fig: Figure, path, dpi) -> Path:
@@ -247,14 +268,17 @@ def _save_figure(fig: Figure, path, dpi) -> Path:
 
 # ----------------------------------------------------------------------------- public API
 def render_snapshot(x, radius, kind, v=None, *, box=None, periodic=(False, False), title=None,
-                    vmax=None, ax=None, path=None, dpi=150, cmap=DEFAULT_CMAP, figsize=None,
-                    edge_width=None) -> Figure:
+                    vmax=None, vmin=None, ax=None, path=None, dpi=150, cmap=DEFAULT_CMAP,
+                    figsize=None, edge_width=None) -> Figure:
     """Draw one DEM state: every grain a true-size disk.
 
     x: (N, 2) positions in d; radius: scalar or (N,); kind: (N,) ints, 0 for flowing grains,
     > 0 for wall grains (drawn near black).  v: (N, 2) velocities or (N,) speeds in
-    sqrt(P_wall / rho_s); flowing grains are coloured by |v| on ``cmap`` from 0 to ``vmax``
-    (default: the largest flowing speed) with a colourbar, or grey if v is None.
+    sqrt(P_wall / rho_s); flowing grains are coloured by |v| on ``cmap`` from ``vmin`` to
+    ``vmax`` with a colourbar (arrows at an end some grains lie beyond), or grey if v is
+    None.  Default scale: the 2nd to 98th percentile of the flowing grains' speeds
+    (:data:`ROBUST_PERCENTILES`; one rattler at 3 v_wall does not set it); with ``vmax``
+    alone, 0 to ``vmax``.
     box: ((xlo, xhi), (ylo, yhi)); along each axis with ``periodic`` true, positions are
     wrapped into the box and grains crossing its edges are drawn on the other side too.
     Axes are x/d and z/d with equal aspect.  ``ax``: draw into this Axes instead of a new
@@ -264,10 +288,16 @@ def render_snapshot(x, radius, kind, v=None, *, box=None, periodic=(False, False
     """
     x = _as_xy(x)
     speed = _speeds(v, len(x))
-    if speed is not None and vmax is None:
-        vmax = _default_vmax(speed, kind)
+    extend = "neither"
+    if speed is not None:
+        if vmax is None:
+            lo, vmax = robust_range(speed, kind)
+            vmin = lo if vmin is None else vmin
+        vmin = 0.0 if vmin is None else vmin
+        extend = _extend(speed, kind, vmin, vmax)
     scene = _Scene(x, radius, kind, speed, box=box, periodic=periodic, title=title, vmax=vmax,
-                   extend="neither", ax=ax, cmap=cmap, figsize=figsize, edge_width=edge_width)
+                   vmin=vmin, extend=extend, ax=ax, cmap=cmap, figsize=figsize,
+                   edge_width=edge_width)
     scene.update(x, speed)
     if path is not None:
         _save_figure(scene.fig, path, dpi)
@@ -301,10 +331,10 @@ def render_movie(frames: Iterable[dict], path, *, fps: float = 10, dpi: float = 
     frames: a sequence or iterable of dicts with ``x`` (N, 2), optional ``v`` ((N, 2) or (N,))
     and optional ``t`` (shown in the title, in sqrt(m / P_wall)).  ``kw`` carries what stays
     constant: ``radius`` and ``kind`` (required) and any of ``box``, ``periodic``, ``title``,
-    ``vmax``, ``cmap``, ``figsize``, ``edge_width`` of :func:`render_snapshot`.  Without
-    ``vmax`` the colour scale is the largest flowing speed over all frames when ``frames`` is
-    a sequence, else over the first frame (faster grains later saturate; the colourbar then
-    shows an arrow).  One figure is reused and only its collections' offsets, sizes and
+    ``vmax``, ``vmin``, ``cmap``, ``figsize``, ``edge_width`` of :func:`render_snapshot`.
+    Without ``vmax`` the colour scale is the 2nd to 98th percentile of the flowing speeds of
+    all frames together when ``frames`` is a sequence, else of the first frame (the
+    colourbar shows arrows: some grains lie beyond either end).  One figure is reused and only its collections' offsets, sizes and
     colours change per frame; MP4 frames stream to ffmpeg, while GIF frames are held by
     Pillow until the file is written (prefer MP4 for very long movies).
     ``progress(i, n)`` is called after frame i (1-based) of n (None for an iterator).
@@ -317,7 +347,7 @@ def render_movie(frames: Iterable[dict], path, *, fps: float = 10, dpi: float = 
         radius, kind = kw.pop("radius"), kw.pop("kind")
     except KeyError as exc:
         raise TypeError(f"render_movie needs {exc.args[0]}= (constant over frames)") from None
-    allowed = {"box", "periodic", "title", "vmax", "cmap", "figsize", "edge_width"}
+    allowed = {"box", "periodic", "title", "vmax", "vmin", "cmap", "figsize", "edge_width"}
     if set(kw) - allowed:
         raise TypeError(f"unexpected keyword(s) {sorted(set(kw) - allowed)}; "
                         f"allowed: radius, kind, {', '.join(sorted(allowed))}")
@@ -331,18 +361,24 @@ def render_movie(frames: Iterable[dict], path, *, fps: float = 10, dpi: float = 
     x0 = _as_xy(first["x"])
     n = len(x0)
     speed0 = _speeds(first.get("v"), n)
-    vmax, extend = kw.pop("vmax", None), "neither"
+    vmax, vmin, extend = kw.pop("vmax", None), kw.pop("vmin", None), "neither"
     if speed0 is not None:
         if vmax is not None:
-            extend = "max"
+            extend = "max" if not vmin else "both"
         elif n_total is not None:
-            vmax = max(_default_vmax(_speeds(f.get("v"), n), kind) for f in frames)
+            # the robust percentiles of every frame's flowing speeds together
+            pooled = np.concatenate([_speeds(f.get("v"), n) for f in frames])
+            lo, vmax = robust_range(pooled, np.tile(np.broadcast_to(kind, (n,)), n_total))
+            vmin = lo if vmin is None else vmin
+            extend = "both"
         else:
-            vmax, extend = _default_vmax(speed0, kind), "max"
+            lo, vmax = robust_range(speed0, kind)
+            vmin, extend = (lo if vmin is None else vmin), "both"
     scene = _Scene(x0, radius, kind, speed0, box=kw.get("box"),
                    periodic=kw.get("periodic", (False, False)), title=kw.get("title"),
-                   vmax=vmax, extend=extend, ax=None, cmap=kw.get("cmap", DEFAULT_CMAP),
-                   figsize=kw.get("figsize"), edge_width=kw.get("edge_width"))
+                   vmax=vmax, vmin=vmin, extend=extend, ax=None,
+                   cmap=kw.get("cmap", DEFAULT_CMAP), figsize=kw.get("figsize"),
+                   edge_width=kw.get("edge_width"))
 
     def write(tmp: Path) -> None:
         with writer.saving(scene.fig, str(tmp), dpi):

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from granflow.runner.runlog import LOG_NAME, write_header
 from granflow.runner.summary import SIZE_NAME, point_table, report_table
 from granflow.runner.sweep import (CHUTE_START_MU, chain_tasks, cost_summary, flatten_results,
                                    plan, point_id, reduce_results, run_task)
@@ -34,8 +35,10 @@ def _versions() -> dict:
     import numpy
     import scipy
 
-    out = {"python": platform.python_version(), "numpy": numpy.__version__,
-           "scipy": scipy.__version__}
+    import granflow
+
+    out = {"granflow": granflow.__version__, "python": platform.python_version(),
+           "numpy": numpy.__version__, "scipy": scipy.__version__}
     for mod in ("taichi", "zarr"):
         try:
             out[mod] = __import__(mod).__version__
@@ -124,6 +127,8 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     store_path = store_path_of(out_dir)
     if store_path.exists() and not resume:
         shutil.rmtree(store_path)
+    if (out_dir / "dumps").is_dir() and not resume:
+        shutil.rmtree(out_dir / "dumps")     # (the live dumps of the run it replaces)
     out_dir.mkdir(parents=True, exist_ok=True)
     from granflow.runner.ramp import stress_summary
 
@@ -136,19 +141,25 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
         repair_store(store_path, tasks, say)
     else:
         RunStore.create(str(store_path), spec.to_dict(), _versions())
+    log = out_dir / LOG_NAME
     for t in tasks + stored_tasks(tasks):
         t["lock"] = lock.token
-    if not workers and scheduler is None:
-        # one process per core (the engine's time loop is serial), at most one per point
-        workers = max(1, min(os.cpu_count() or 1, len(tasks)))
-    if scheduler is not None:
-        workers = None
+        t["log"] = str(log.resolve())
+        t["dump_every"] = int(spec.output.dump_every)
+    workers = resolved_workers(tasks, workers, scheduler)
     if checkpoint_seconds is not None:
         for t in tasks:
             t["checkpoint_seconds"] = checkpoint_seconds
     adaptive = bool(spec.run.adaptive or spec.sweep.adaptive)
-    say(("cost, at most (an adaptive protocol stops earlier): " if adaptive else "cost: ")
-        + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
+    cost = (("at most (an adaptive protocol stops earlier): " if adaptive else "")
+            + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
+    from granflow.spec import format_spec
+
+    write_header(log, spec_text=format_spec(spec), versions=_versions(), cost=cost,
+                 tasks=stored_tasks(tasks), workers=workers, scheduler=scheduler,
+                 resume=resume)
+    say(f"cost{',' if adaptive else ':'} {cost}")
+    say(f"log: {log} (tail -f to follow the points)")
     prog = Progress(tasks)
     raw = run_tasks(run_task, tasks, scheduler=scheduler, workers=workers, progress=prog)
     results, ramps = flatten_results(raw)
@@ -164,6 +175,142 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
         say(prog.table([_ramp_row(r) for r in ramps],
                        ["ramp", "size", "steps held", "flowing at", "threshold", "s"]))
     return reduced, results
+
+
+#: a run whose estimated wall time with the workers at hand exceeds this (seconds) says what
+#: it is and the faster ways before it starts, and asks on a terminal (``granflow run``;
+#: ``--yes`` skips the question); the environment variable GRANFLOW_LONG_RUN_SECONDS
+#: overrides it
+LONG_RUN_SECONDS = 3600.0
+
+#: what the usual profiles of experiments/*.toml are, for the long-run notice
+PROFILE_WORDS = {"quick": "the reduced profile (small cells, short windows; the demo)",
+                 "paper1": "the paper-size check: one paper-size cell, shorter windows "
+                           "(docs/validation.md)"}
+
+
+def wall_estimate(tasks: list, workers: int) -> float:
+    """Seconds of wall time of ``tasks`` at the engine's bench speed, shared out over
+    ``workers`` processes (longest first, each to the least loaded process; a task --
+    a point, a warm-start chain, a ramp -- runs in one process)."""
+    import heapq
+
+    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
+
+    loads = [0.0] * max(1, int(workers))
+    for c in sorted((float(t.get("cost", 0.0)) for t in tasks), reverse=True):
+        heapq.heappush(loads, heapq.heappop(loads) + c * SECONDS_PER_GRAIN_STEP)
+    return max(loads)
+
+
+def long_run_threshold() -> float:
+    env = os.environ.get("GRANFLOW_LONG_RUN_SECONDS")
+    try:
+        return float(env) if env else LONG_RUN_SECONDS
+    except ValueError:
+        return LONG_RUN_SECONDS
+
+
+def _paper_spec(spec) -> bool:
+    """Is the spec one of granflow's own experiments/*.toml (which follow the paper)?"""
+    src = getattr(spec, "source", None)
+    if not src:
+        return False
+    root = Path(__file__).resolve().parents[2] / "experiments"
+    try:
+        return Path(src).resolve().parent == root
+    except OSError:
+        return False
+
+
+def _profiles_of(spec) -> list[str]:
+    import tomllib
+
+    try:
+        with open(spec.source, "rb") as fh:
+            return list((tomllib.load(fh).get("profiles") or {}))
+    except (OSError, TypeError, ValueError):
+        return []
+
+
+def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
+    """What a run is, when it is long (its estimate with the local workers it will use is
+    over :func:`long_run_threshold`), and the faster ways; [] for a shorter run.  Plans from
+    the spec alone: nothing is prepared or written."""
+    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
+    from granflow.runner.sweep import _duration
+
+    tasks = plan_tasks(spec, spec_ref, None)
+    if not tasks:
+        return []
+    k = resolved_workers(tasks, workers, None)
+    sec = wall_estimate(tasks, k)
+    if sec <= long_run_threshold():
+        return []
+    from granflow.runner.resume import stored_tasks
+
+    cfg = spec.experiment.config
+    units_ = stored_tasks(tasks)
+    n_ramps = sum(1 for t in units_ if t.get("kind") == "ramp")
+    sizes = ", ".join(f"{s:g}" for s in spec.geometry.sizes)
+    grains = max(int(t.get("grains", 0)) for t in units_)
+    name = spec_ref.get("path") or str(spec.source)
+    try:
+        shown = str(Path(name).resolve().relative_to(Path.cwd()))
+    except ValueError:
+        shown = str(name)
+    if spec.profile:
+        what = f"{shown} with --profile {spec.profile}"
+    elif _paper_spec(spec):
+        what = f"{shown} as written (no --profile): the paper's full protocol"
+    else:
+        what = f"{shown} as written (no --profile): the spec's full protocol"
+    if spec_ref.get("overrides"):
+        what += " with " + ", ".join(f"--set {k}={v}" for k, v in spec_ref["overrides"].items())
+    one_core = sum(float(t["cost"]) for t in tasks) * SECONDS_PER_GRAIN_STEP
+    lines = [f"warning: this run is long: about {_duration(sec)} with {k} worker "
+             f"process{'es' if k > 1 else ''} ({_duration(one_core)} on one core).",
+             f"  It is {what}:",
+             f"  {spec.experiment.description}",
+             f"  {len(units_) - n_ramps} DEM points"
+             f"{f' and {n_ramps} stress ramps' if n_ramps else ''}"
+             f" at {SIZE_NAME.get(cfg, 'size')} = {sizes}, up to {grains} grains, "
+             f"{sum(float(t['cost']) for t in tasks):.3g} grain-steps "
+             f"(at the engine's {1.0 / SECONDS_PER_GRAIN_STEP:.3g} grain-steps/s per core, "
+             f"docs/performance.md).",
+             "  Faster ways:"]
+    from granflow.spec import load_spec
+
+    prog = "granflow run " + shown
+    for p in _profiles_of(spec):
+        if p == spec.profile:
+            continue
+        try:
+            other = load_spec(spec.source, profile=p)
+        except Exception:   # (a profile that does not load is the check's to report)
+            continue
+        ts = plan_tasks(other, {"path": str(spec.source), "profile": p}, None)
+        if not ts:
+            continue
+        kp = resolved_workers(ts, workers, None)
+        sp = wall_estimate(ts, kp)
+        if sp >= sec:
+            continue
+        lines.append(f"    {prog} --profile {p}   about {_duration(sp)} with {kp} worker"
+                     f"{'s' if kp > 1 else ''}: {PROFILE_WORDS.get(p, f'its [profiles.{p}]')}")
+    lines.append(f"    {prog} --scheduler tcp://HOST:8786   the same run on a Dask "
+                 f"cluster, its points in parallel (docs/cluster.md)")
+    return lines
+
+
+def resolved_workers(tasks: list, workers: int | None, scheduler) -> int | None:
+    """The local worker processes a run uses: ``--workers``, or one process per core (the
+    engine's time loop is serial), at most one per task; None on a Dask cluster."""
+    if scheduler is not None:
+        return None
+    if not workers:
+        return max(1, min(os.cpu_count() or 1, len(tasks)))
+    return int(workers)
 
 
 def _ramp_row(r):
@@ -279,7 +426,7 @@ def report(spec, dem: dict, seconds: float) -> str:
     if "thresholds" in dem:
         lines += report_table(dem)
         lines += ["![locus](dem_locus.png)", ""]
-    lines += point_table(dem)
+    lines += with_pressure_column(point_table(dem), dem)
     if dem.get("stress"):
         lines += ["Stress-controlled ramps (docs/stress.md): thresholds bracketed by the held "
                   "steps; the rate-controlled plateau of the same size for comparison.", "",
@@ -297,6 +444,69 @@ def report(spec, dem: dict, seconds: float) -> str:
     if dem.get("fields", {}).get("points"):
         lines += _fields_report(dem)
     return "\n".join(lines) + "\n"
+
+
+def pressure_cell(p: dict) -> str:
+    """P_meas against P_wall and the steady checks of one point, for report.md."""
+    dev = p.get("P_meas_rel_dev")
+    if dev is None or not np.isfinite(dev):
+        text = "n/a"
+    else:
+        text = f"{p.get('P_meas', float('nan')):.3f} ({100 * dev:+.1f} %)"
+        if p.get("pressure_off"):
+            text += " **off**"
+    bad = [k for k, ok in (p.get("steady_checks") or {}).items() if not ok]
+    if bad:
+        text += " (not steady: " + ", ".join(bad) + ")"
+    return text
+
+
+def with_pressure_column(table: list[str], dem: dict) -> list[str]:
+    """report.md's point table (granflow.runner.summary.point_table) with a column for the
+    measured wall pressure P_meas against its target P_wall (the relative deviation, **off**
+    beyond dem_point.PRESSURE_TOLERANCE) and which steady checks failed (mu_wall, P_meas,
+    gap)."""
+    from granflow.runner.dem_point import PRESSURE_TOLERANCE
+
+    by_id = {p.get("id"): p for p in dem.get("points") or []}
+    out = []
+    for line in table:
+        if line.startswith("| point |"):
+            line += " P_meas (off P_wall by) |"
+        elif line.startswith("|---"):
+            line += "---|"
+        elif line.startswith("| "):
+            pid = line.split("|")[1].strip()
+            line += f" {pressure_cell(by_id.get(pid, {}))} |"
+        elif line.startswith("Points (") and by_id:
+            line += (f" P_meas: the measured pressure on the servo wall, against its target "
+                     f"P_wall; **off** when more than {PRESSURE_TOLERANCE:.0%} away. steady: "
+                     f"mu_wall, P_meas and the gap all stationary over the averaging window.")
+        out.append(line)
+    return out
+
+
+def point_flags(results: dict) -> list[str]:
+    """End-of-run lines naming the points whose pressure is off its target or that are not
+    steady (granflow run prints them after the table)."""
+    from granflow.runner.dem_point import PRESSURE_TOLERANCE
+
+    pts = results.get("points") or []
+    off = [p for p in pts if p.get("pressure_off")]
+    unsteady = [p for p in pts if p.get("steady") is False]
+    lines = []
+    if off:
+        lines.append(f"{len(off)} point(s) with P_meas more than {PRESSURE_TOLERANCE:.0%} off "
+                     "P_wall: " + ", ".join(f"{p.get('id')} ({100 * p['P_meas_rel_dev']:+.0f} %)"
+                                            for p in off))
+    if unsteady:
+        def which(p):
+            bad = [k for k, ok in (p.get("steady_checks") or {}).items() if not ok]
+            return ", ".join(bad) or "mu_wall"
+
+        lines.append(f"{len(unsteady)} point(s) not steady over the averaging window: "
+                     + ", ".join(f"{p.get('id')} ({which(p)})" for p in unsteady))
+    return lines
 
 
 def _fields_report(dem: dict) -> list[str]:

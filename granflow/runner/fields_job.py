@@ -177,5 +177,6 @@ def figures(spec, dem: dict) -> list:
 
     cfg = spec.experiment.config
     return [("fields_g.png", lambda p: P.plot_fluidity(cfg, fl, p)),
-            ("fields_F_phi.png", lambda p: P.plot_F_phi(fl, p)),
-            ("fields_mu_I.png", lambda p: P.plot_local_mu_I(fl, p, spec.ngf.mu_s, spec.ngf.b))]
+            ("fields_F_phi.png", lambda p: P.plot_F_phi(fl, p, config=cfg)),
+            ("fields_mu_I.png", lambda p: P.plot_local_mu_I(fl, p, spec.ngf.mu_s, spec.ngf.b,
+                                                            config=cfg))]

@@ -267,6 +267,13 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     res["index"] = task["index"]
     res["warm_start"] = warm is not None
     res.update(start)
+    if task.get("log"):
+        from granflow.runner.runlog import append, point_done_line
+
+        try:
+            append(task["log"], f"# {task['id']}: {point_done_line(res)}")
+        except OSError:       # (the log is a report: a point never fails on it)
+            pass
     if point is not None:
         check_lock(task)
         series = pr.series()
@@ -341,6 +348,7 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
     The point's result carries it (:func:`run_task`), so a test or a user can tell a point
     that continued from one that silently started over."""
     from granflow.runner.progress import report
+    from granflow.runner.runlog import RowObserver
 
     start = {"resumed_from": 0}
     if point is not None:
@@ -376,7 +384,13 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
     interval = float(task.get("checkpoint_seconds")
                      or os.environ.get("GRANFLOW_CHECKPOINT_SECONDS") or CHECKPOINT_SECONDS)
     slice_s = min(interval, float(task.get("slice_seconds", 2.0)))
+    watch = None
     try:
+        # run.log's thermo lines and the live dump (task["log"], task["dump_every"]): they
+        # only read the engine after each row, so the trajectory is that of an unobserved
+        # run.  (Inside the try: a stop while it starts still checkpoints.)
+        watch = RowObserver(pr, task, resumed_step=int(pr.eng.step) if start["resumed_from"]
+                            else None).attach()
         last = time.monotonic()
         while not pr.finished:
             # short slices for the progress display, a checkpoint every ``interval`` seconds
@@ -388,15 +402,24 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
                 last = time.monotonic()
     except (KeyboardInterrupt, _Stop) as exc:
         checkpoint()
+        if watch is not None:
+            watch.interrupted()
         msg = (f"point {task['id']} interrupted at step {pr.eng.step}; checkpoint written, "
                f"rerun with --resume")
         if getattr(exc, "signum", None):      # executors.Stopped: keep which signal it was
             exc.args = (msg,)
             raise
         raise KeyboardInterrupt(msg) from None
+    except Superseded:
+        raise
+    except Exception as exc:      # (an EngineError, say: the run stops with it)
+        if watch is not None:
+            watch.say(f"failed at step {pr.eng.step}: {type(exc).__name__}: {exc}")
+        raise
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
+    watch.finished()
     return start
 
 
@@ -445,7 +468,7 @@ def run_chain(task: dict) -> dict:
     stop = "exhausted"
     for k, sub in enumerate(pts):
         sub = dict(sub, progress_span=(k / len(pts), 1.0 / len(pts)))
-        for key in ("checkpoint_seconds", "slice_seconds", "lock"):
+        for key in ("checkpoint_seconds", "slice_seconds", "lock", "log", "dump_every"):
             if key in task:
                 sub[key] = task[key]
         res = run_task(sub, warm=warm, keep_final=True)

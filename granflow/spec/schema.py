@@ -475,6 +475,11 @@ SECTIONS: tuple[Section, ...] = (
                   "the pairs (i, j) in contact and the normal and tangential components F_n, F_t "
                   "of the force on i from j (section 2.1), in the point's series \"contacts\" "
                   "(docs/fields.md)."),
+            Field("dump_every", "int", 0, doc="While a point runs, append its state (every grain, "
+                  "wall grains included) to the LAMMPS text dump <run folder>/dumps/<point>.lammpstrj "
+                  "every this many sampling intervals (rows of its series, the steady phase "
+                  "included), so that a long point can be watched in OVITO; 0 = off "
+                  "(docs/interop.md).", min=0, max=10**9),
         ),
     ),
 )
@@ -536,6 +541,8 @@ RESUME_SCOPE: dict[str, str] = {
     "ngf.locus_size_max": "free",
     "output.dir": "free",
     "output.figures": "free",
+    "output.dump_every": "free",          # a copy of the state for viewing; the point's bits
+                                          # and its store do not depend on it
     # output.snapshot_stresses / snapshot_contacts stay "point": they decide what a point
     # stores with each snapshot, and a point cannot be half with and half without them.
     # run.warm_steady_fraction is "point" but counts only with run.warm_start = true.
@@ -845,6 +852,7 @@ class Output:
     figures: bool
     snapshot_stresses: bool
     snapshot_contacts: bool
+    dump_every: int
 
 
 SECTION_CLASSES: dict[str, type] = {
