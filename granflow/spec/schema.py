@@ -682,13 +682,6 @@ def _rule_ekin(v):
     return []
 
 
-def _rule_median(v):
-    r = v["run"]
-    w = r["median_filter_width"]
-    if w is not None and w > r["snapshots"]:
-        return [("run.median_filter_width", f"run.median_filter_width = {w} exceeds run.snapshots = "
-                 f"{r['snapshots']}: allowed median_filter_width <= snapshots")]
-    return []
 def _rule_wall(v):
     g = v["geometry"]
     cfg = v["experiment"]["config"]
@@ -702,6 +695,13 @@ def _rule_wall(v):
     return []
 
 
+def _rule_median(v):
+    r = v["run"]
+    w = r["median_filter_width"]
+    if w is not None and w > r["snapshots"]:
+        return [("run.median_filter_width", f"run.median_filter_width = {w} exceeds run.snapshots = "
+                 f"{r['snapshots']}: allowed median_filter_width <= snapshots")]
+    return []
 
 
 RULES: tuple[Rule, ...] = (
@@ -717,6 +717,8 @@ RULES: tuple[Rule, ...] = (
     Rule("ngf.locus_size_min < ngf.locus_size_max.", _rule_locus),
     Rule("chute, inclined: run.ekin_arrest < run.ekin_flow.", _rule_ekin),
     Rule("chute, inclined: run.median_filter_width <= run.snapshots.", _rule_median),
+    Rule('geometry.wall: "layer" or "row" for the planar cells and the chute, "ring" or "layer" '
+         "for the annulus.", _rule_wall),
 )
 
 
@@ -724,8 +726,6 @@ RULES: tuple[Rule, ...] = (
 # Typed, frozen result.  The field lists are checked against SECTIONS at import time, so the
 # table above stays the single source of truth.
 # ---------------------------------------------------------------------------------------------
-    Rule('geometry.wall: "layer" or "row" for the planar cells and the chute, "ring" or "layer" '
-         "for the annulus.", _rule_wall),
 
 
 @dataclass(frozen=True)
