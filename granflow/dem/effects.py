@@ -24,7 +24,7 @@ class Wall:
     ``mode`` sets the prescribed motion; ``servo`` adds pressure control:
     ``"none"``, ``"translate"`` (along the unit vector ``servo_dir``, outward from the grains)
     or ``"radial"`` (a ring about ``centre``: its radius follows the servo).  The servo law
-    (section 2.2, sign as in shared/notes/paper-notes.md):
+    (section 2.2; the wall gives way, dH/dt > 0, when the grains push harder than P_wall):
         dH/dt = (F_n / L - P_wall) L / g_p,
     with F_n the force of the grains on the wall along the outward normal and L the wall's
     length (the periodic length, or 2 pi R_o for a ring).
@@ -57,7 +57,9 @@ class Wall:
 
 @dataclass(frozen=True)
 class Effects:
-    """The effects of a scene.  ``periodic`` = (x, y); ``walls`` in the order of wall ids 1..n."""
+    """The effects of a scene.  ``periodic`` = (x, y); ``walls`` in the order of their grains'
+    kinds 1..n (kind w + 1 is wall ``walls[w]``).  Walls are addressed by name
+    (:meth:`wall_index`)."""
 
     friction: bool = True
     gravity: bool = False
@@ -67,6 +69,22 @@ class Effects:
     @property
     def n_walls(self) -> int:
         return len(self.walls)
+
+    @property
+    def wall_names(self) -> tuple[str, ...]:
+        return tuple(w.name for w in self.walls)
+
+    def wall_index(self, wall) -> int:
+        """The index of a wall given by name (or already by index)."""
+        if isinstance(wall, str):
+            for k, w in enumerate(self.walls):
+                if w.name == wall:
+                    return k
+            raise KeyError(f"no wall {wall!r}; the walls are {', '.join(self.wall_names) or '(none)'}")
+        k = int(wall)
+        if not 0 <= k < len(self.walls):
+            raise IndexError(f"wall index {k} out of range ({len(self.walls)} walls)")
+        return k
 
     @property
     def any_rotation(self) -> bool:
@@ -81,8 +99,9 @@ class Effects:
         return any(w.servo != "none" for w in self.walls)
 
 
-def with_load_drive(effects: Effects, wall: int, drive_dir=(1.0, 0.0)) -> Effects:
-    """The same effects with wall ``wall`` stress-controlled (``drive = "load"``)."""
+def with_load_drive(effects: Effects, wall, drive_dir=(1.0, 0.0)) -> Effects:
+    """The same effects with wall ``wall`` (a name) stress-controlled (``drive = "load"``)."""
     walls = list(effects.walls)
-    walls[wall] = replace(walls[wall], drive="load", drive_dir=tuple(map(float, drive_dir)))
+    k = effects.wall_index(wall)
+    walls[k] = replace(walls[k], drive="load", drive_dir=tuple(map(float, drive_dir)))
     return replace(effects, walls=tuple(walls))

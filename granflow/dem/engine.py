@@ -37,28 +37,18 @@ Units: d = rho_s = 1 (grain mass pi r^2, moment of inertia m r^2 / 2 for a disk)
 
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
 from granflow.dem import backend, limits
+from granflow.dem.errors import (ERR_CELLS, ERR_LOST, ERR_NONE, ERR_NONFINITE, ERR_OVERFLOW,
+                                 ERR_OVERLAP, ERR_TEXT, EngineError)
+from granflow.dem.material import Material
 from granflow.dem.contacts import damping_ratio, hooke_history, pair_damping
+from granflow.dem.drive import Drive, WallState
 from granflow.dem.effects import Effects, WallMode
 from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grain
-
-ERR_NONE, ERR_OVERFLOW, ERR_NONFINITE, ERR_LOST, ERR_OVERLAP, ERR_CELLS, ERR_CELL_FULL = range(7)
-ERR_TEXT = {
-    ERR_OVERFLOW: "neighbour list overflow at grain {grain} (more than {cap} pairs); "
-                  "raise max_pairs_per_grain",
-    ERR_NONFINITE: "non-finite position, velocity or spin of grain {grain}",
-    ERR_LOST: "grain {grain} left the domain bounds",
-    ERR_OVERLAP: "overlap of grain {grain} exceeds half its radius (bad packing or dt too large)",
-    ERR_CELLS: "cell grid too large for the domain bounds (grain {grain} far outside)",
-    ERR_CELL_FULL: "the neighbour-list cell of grain {grain} holds more grains than "
-                   "granflow.dem.parallel.CELL_CAPACITY (closely overlapping wall grains?)",
-}
-
 
 #: compiled engines by shape, for :meth:`Engine.acquire`
 _POOL: dict = {}
@@ -82,28 +72,6 @@ def resolve_loop(loop: str, arch: str = "cpu") -> str:
     if loop == "auto":
         return "serial" if arch == "cpu" else "parallel"
     return loop
-
-
-class EngineError(RuntimeError):
-    """A run stopped by a physical or numerical failure (which grain, which step)."""
-
-
-@dataclass(frozen=True)
-class Material:
-    """Contact parameters {k_n, k_t, e, mu_surf} (section 2.1), in units d = rho_s = P = 1."""
-
-    kn: float = 1e4
-    kt_over_kn: float = 0.5
-    e: float = 0.1
-    mu_surf: float = 0.4
-
-    @property
-    def kt(self) -> float:
-        return self.kt_over_kn * self.kn
-
-    def tau_c(self, m: float = math.pi / 4) -> float:
-        """tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)) as printed in section 2.1."""
-        return math.sqrt(m * (math.pi**2 + math.log(self.e) ** 2) / (4.0 * self.kn))
 
 
 @ti.data_oriented
@@ -259,7 +227,7 @@ class Engine:
     def acquire(cls, effects: Effects, material: Material, n_grains: int, *, dt: float, bounds,
                 skin: float = 0.2, max_pairs_per_grain: int = 12, precision: str = "float64",
                 arch: str = "cpu", threads: int = 1, max_radius: float = 0.6,
-                loop: str = "auto") -> "Engine":
+                loop: str = "auto", pool: str = "runs") -> "Engine":
         """An engine for this scene, reusing an already compiled one of the same shape.
 
         Taichi compiles a data-oriented kernel per instance (2-5 s here), so a sweep that
@@ -269,12 +237,14 @@ class Engine:
         bounds are runtime values, reset here (the time loop, ``loop``, is part of the
         shape).  The caller then calls ``set_state``; the
         reused engine's trajectory is bitwise that of a fresh one (tests/test_dem_engine.py).
+        ``pool`` names a pool of its own (a packing's preparation keeps its engines apart from
+        the runs', so that it never overwrites the state of an engine a caller holds).
         """
         limits.emit(limits.check_precision(precision, material, bounds))
         gen = backend.ensure(arch, precision, threads)
         loop = resolve_loop(loop, arch)
-        key = (effects, int(n_grains), int(max_pairs_per_grain), float(skin), float(max_radius),
-               precision, arch, int(threads), loop)
+        key = (pool, effects, int(n_grains), int(max_pairs_per_grain), float(skin),
+               float(max_radius), precision, arch, int(threads), loop)
         eng = _POOL.get(key)
         if eng is not None and eng.gen == gen and eng._cells_for(bounds) <= eng.max_cells:
             eng.reconfigure(material, dt=dt, bounds=bounds)
@@ -394,35 +364,35 @@ class Engine:
                 self.f.from_numpy(f)
         self.gravity[None] = list(g)
 
-    def set_wall_velocity(self, w: int, vel):
-        self._wall(w, (WallMode.TRANSLATE,))
+    def set_wall_velocity(self, wall, vel):
+        """Prescribed velocity of a translating wall (by name, or index)."""
+        w = self._wall(wall, (WallMode.TRANSLATE,))
         self.w_vel[w] = list(map(float, vel))
 
-    def set_wall_omega(self, w: int, omega: float):
-        self._wall(w, (WallMode.ROTATE,))
+    def set_wall_omega(self, wall, omega: float):
+        """Prescribed angular velocity of a rotating wall (by name, or index)."""
+        w = self._wall(wall, (WallMode.ROTATE,))
         self.w_omega[w] = float(omega)
 
-    def set_wall_load(self, w: int, load: float, inertia: float):
-        """Stress control of wall w: applied force along its ``drive_dir`` (translating wall)
-        or torque about its centre (rotating wall), and its mass or moment of inertia."""
-        wall = self.effects.walls[w]
-        if wall.drive != "load":
-            raise ValueError(f"wall {wall.name!r} is driven kinematically, not by a load")
+    def set_wall_load(self, wall, load: float, inertia: float):
+        """Stress control of a wall (by name, or index): applied force along its
+        ``drive_dir`` (translating wall) or torque about its centre (rotating wall), and its
+        mass or moment of inertia."""
+        w = self.effects.wall_index(wall)
+        spec = self.effects.walls[w]
+        if spec.drive != "load":
+            raise ValueError(f"wall {spec.name!r} is driven kinematically, not by a load")
         if not (inertia > 0 and math.isfinite(inertia) and math.isfinite(load)):
             raise ValueError("a load-driven wall needs a finite load and an inertia > 0")
         self.w_load[w], self.w_inertia[w] = float(load), float(inertia)
 
-    def wall_motion(self) -> dict:
-        """Each wall's current velocity, angular velocity, displacement and angle."""
-        W = self.effects.n_walls
-        return {"velocity": self.w_vel.to_numpy()[:W], "omega": self.w_omega.to_numpy()[:W],
-                "displacement": self.w_disp.to_numpy()[:W], "angle": self.w_phi.to_numpy()[:W]}
-
-    def set_servo(self, w: int, P: float, L: float, g_p: float):
-        """Target pressure P_wall, wall length L and damping g_p of wall w's servo."""
-        wall = self.effects.walls[w]
-        if wall.servo == "none":
-            raise ValueError(f"wall {wall.name!r} has no servo")
+    def set_servo(self, wall, P: float, L: float, g_p: float):
+        """Target pressure P_wall, wall length L and damping g_p of a wall's servo (by name,
+        or index)."""
+        w = self.effects.wall_index(wall)
+        spec = self.effects.walls[w]
+        if spec.servo == "none":
+            raise ValueError(f"wall {spec.name!r} has no servo")
         if not (g_p > 0 and L > 0):
             raise ValueError("servo needs g_p > 0 and L > 0")
         if P > 0:
@@ -430,10 +400,28 @@ class Engine:
                                            e=self.material.e, strict=False))
         self.w_P[w], self.w_L[w], self.w_gp[w] = float(P), float(L), float(g_p)
 
-    def _wall(self, w, modes):
-        wall = self.effects.walls[w]
-        if wall.mode not in modes:
-            raise ValueError(f"wall {wall.name!r} is {wall.mode.value}, not {modes[0].value}")
+    def apply(self, drive: Drive) -> None:
+        """Apply a scene's drive record: each named wall's servo, prescribed motion and load,
+        then gravity (None: left as it is).  The settings are independent of each other, so
+        the order does not matter to a trajectory."""
+        for name, servo in drive.servo.items():
+            self.set_servo(name, servo.P, servo.L, servo.g_p)
+        for name, wd in drive.walls.items():
+            if wd.velocity is not None:
+                self.set_wall_velocity(name, wd.velocity)
+            if wd.omega is not None:
+                self.set_wall_omega(name, wd.omega)
+        for name, load in drive.load.items():
+            self.set_wall_load(name, load.value, load.inertia)
+        if drive.gravity is not None:
+            self.set_gravity(drive.gravity)
+
+    def _wall(self, wall, modes) -> int:
+        w = self.effects.wall_index(wall)
+        spec = self.effects.walls[w]
+        if spec.mode not in modes:
+            raise ValueError(f"wall {spec.name!r} is {spec.mode.value}, not {modes[0].value}")
+        return w
 
     def set_dt(self, dt: float):
         if self._have_state:
@@ -573,10 +561,12 @@ class Engine:
         return self.w_force.to_numpy()[:W], self.w_torque.to_numpy()[:W]
 
     def wall_sums(self, reset: bool = True) -> dict:
-        """Sums over steps of each wall's force, torque and servo normal force since the last reset."""
+        """Sums over steps of each wall's force, torque and servo normal force since the last
+        reset: arrays in the order of ``names`` (the walls' names)."""
         W = self.effects.n_walls
         out = {"force": self.w_fsum.to_numpy()[:W], "torque": self.w_tsum.to_numpy()[:W],
-               "normal": self.w_fnsum.to_numpy()[:W], "steps": self.sum_steps}
+               "normal": self.w_fnsum.to_numpy()[:W], "steps": self.sum_steps,
+               "names": self.effects.wall_names}
         if reset:
             self.w_fsum.fill(0)
             self.w_tsum.fill(0)
@@ -586,6 +576,66 @@ class Engine:
 
     def n_contacts(self) -> int:
         return int(self._count_contacts())
+
+    def snapshot(self, what=("x", "v", "omega", "radius", "kind")) -> dict:
+        """Copies (numpy, float64) of every grain's state, wall grains included, in the
+        engine's order (free grains first): any of ``x``, ``v``, ``omega``, ``radius``,
+        ``kind``; with ``n_free``, ``step`` and ``t`` = step dt."""
+        fields = {"x": self.x, "v": self.v, "omega": self.om, "radius": self.rad,
+                  "kind": self.kind}
+        out = {}
+        for k in what:
+            a = fields[k].to_numpy()
+            out[k] = a if k == "kind" else a.astype(float)
+        out.update(n_free=int(self.n_free[None]), step=int(self.step),
+                   t=float(self.step * self.dt_value))
+        return out
+
+    @property
+    def free_grains(self) -> int:
+        """The number of free (not glued) grains of the current state."""
+        return int(self.n_free[None])
+
+    def walls(self) -> dict:
+        """Each wall's state by name (:class:`granflow.dem.drive.WallState`, copies)."""
+        W = self.effects.n_walls
+        if not W:
+            return {}
+        a = {k: getattr(self, k).to_numpy()[:W].astype(float) for k in
+             ("w_vel", "w_omega", "w_disp", "w_phi", "w_dR", "w_sv", "w_P", "w_L", "w_gp",
+              "w_load", "w_inertia", "w_force", "w_torque")}
+        return {wall.name: WallState(
+            name=wall.name, velocity=tuple(a["w_vel"][w]), omega=float(a["w_omega"][w]),
+            displacement=tuple(a["w_disp"][w]), angle=float(a["w_phi"][w]),
+            radius_change=float(a["w_dR"][w]), servo_speed=float(a["w_sv"][w]),
+            P=float(a["w_P"][w]), L=float(a["w_L"][w]), g_p=float(a["w_gp"][w]),
+            load=float(a["w_load"][w]), inertia=float(a["w_inertia"][w]),
+            force=tuple(a["w_force"][w]), torque=float(a["w_torque"][w]))
+            for w, wall in enumerate(self.effects.walls)}
+
+    def wall(self, name) -> WallState:
+        """One wall's state (by name, or index)."""
+        return self.walls()[self.effects.walls[self.effects.wall_index(name)].name]
+
+    # (the three below keep the engine's precision -- float32 for a float32 engine -- so
+    # that what a scene computes from them is what it computed from the fields)
+    def wall_displacement(self, name) -> np.ndarray:
+        """The translation (2-vector) of a wall since the state was set."""
+        return self.w_disp.to_numpy()[self.effects.wall_index(name)]
+
+    def wall_angle(self, name):
+        """The angle a rotating wall has turned since the state was set."""
+        return self.w_phi.to_numpy()[self.effects.wall_index(name)]
+
+    def wall_radius_change(self, name):
+        """The change of a servo ring's radius since the state was set."""
+        return self.w_dR.to_numpy()[self.effects.wall_index(name)]
+
+    def gravity_vector(self) -> tuple[float, float]:
+        """The gravity vector the free grains feel ((0, 0) without gravity compiled in)."""
+        if not self.effects.gravity:
+            return (0.0, 0.0)
+        return tuple(map(float, self.gravity.to_numpy()))
 
     def contacts(self) -> dict:
         """Current pair list (i, j) with overlap > 0 and their tangential histories."""

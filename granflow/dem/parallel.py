@@ -38,9 +38,9 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem.contacts import hooke_history, pair_damping
-from granflow.dem.engine import (ERR_CELL_FULL, ERR_CELLS, ERR_LOST, ERR_NONFINITE,
-                                 ERR_OVERFLOW, ERR_OVERLAP)
-from granflow.dem.engine import Engine, EngineError
+from granflow.dem.engine import Engine
+from granflow.dem.errors import (ERR_CELL_FULL, ERR_CELLS, ERR_LOST, ERR_NONFINITE,
+                                 ERR_OVERFLOW, ERR_OVERLAP, EngineError)
 from granflow.dem.walls import radial_unit
 
 #: most steps launched before the host reads the status

@@ -1,6 +1,6 @@
-"""The annular shear cell of section 4.2 (Fig. 3a): packing, preparation and engine set-up.
+"""The annular shear cell of section 4.2 (Fig. 3a): its packing and the preparation.
 
-Geometry (conventions of shared/notes/paper-notes.md, "Annular radius and torque"):
+Geometry (the conventions of docs/ngf.md, "Errata and conventions"):
 
 * The **inner wall** is a ring of touching glued grains of diameter ``wall_grain_diameter``
   (2 d, footnote to section 4.2) whose centres lie on the circle of radius R - 1 about the
@@ -12,7 +12,7 @@ Geometry (conventions of shared/notes/paper-notes.md, "Annular radius and torque
   grains on it.
 * The **outer wall** is a ring of glued grains of the same diameter whose *innermost* points
   lie at R_o (centres at R_o + 1).  Its radius follows the radial servo of section 2.2, with
-  the sign of the paper-notes ("Servo"): dR_o/dt = (F_n / L - P_wall) L / g_p, F_n the
+  the wall giving way when the grains push harder than P_wall: dR_o/dt = (F_n / L - P_wall) L / g_p, F_n the
   outward radial force of the grains on it and L = 2 pi R_o.  Its grain count is fixed at
   preparation so that at the nominal radius R_o = ``outer_ratio`` R neighbouring centres are
   ``(1 - outer_overlap)`` diameters apart: the ring stays closed (and rough) if it dilates by
@@ -69,8 +69,8 @@ parameter, :data:`ANNULUS_VERSION` and the bytes of the code that makes it
 (:data:`ANNULUS_SOURCES`: this module and the engine), prepared by one process at a time
 (:func:`~granflow.scenes.packing.cached_packing`).
 
-:func:`annular_engine` returns a (pooled, :meth:`granflow.dem.Engine.acquire`) engine with
-the packing loaded, the inner ring turning at v_wall / R and the outer ring under the servo.
+:func:`granflow.scenes.annular.scene.annular_engine` returns a (pooled) engine with the
+packing loaded, the inner ring turning at v_wall / R and the outer ring under the servo.
 """
 
 from __future__ import annotations
@@ -86,13 +86,14 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from granflow import units
-from granflow.scenes.packing import ENGINE_SOURCES, cache_dir, cached_packing, source_hash
+from granflow.dem import Effects, Material, Wall, WallMode, acquire_engine, backend, wall_sum
+from granflow.scenes.cache import ENGINE_SOURCES, cache_dir, cached_packing, source_hash
 from granflow.scenes.prepared import PreparedGrains
 
 #: bump when the preparation changes, so that cached packings are not reused
 ANNULUS_VERSION = 2   # 2: prepared under the semi-implicit servo
 #: the code that makes an annular packing: its cache key hashes these files' bytes
-ANNULUS_SOURCES = ("scenes/annulus.py",) + ENGINE_SOURCES
+ANNULUS_SOURCES = ("scenes/annular/packing.py",) + ENGINE_SOURCES
 
 #: inner wall constructions (``AnnularParams.inner_wall``): "ring", the paper's ring of
 #: touching 2 d grains (section 4.2, footnote); "layer", a ring set back by ``wall_layer``
@@ -106,9 +107,9 @@ MIN_R = 4.0
 #: smallest gap R_o - R (in d) accepted
 MIN_GAP = 3.0
 
-#: compiled preparation engines by shape (kept apart from Engine.acquire's pool, so that a
-#: preparation never overwrites the state of an engine a caller got from annular_engine)
-_PREP_ENGINES: dict = {}
+#: the engine pool of the preparation (apart from the runs' pool, so that a preparation never
+#: overwrites the state of an engine a caller got from annular_engine)
+PREP_POOL = "annular preparation"
 
 
 @dataclass(frozen=True)
@@ -238,8 +239,6 @@ class AnnularPacking(PreparedGrains):
     @staticmethod
     def walls():
         """Inner ring rotating about the origin; outer ring fixed in angle, radial servo."""
-        from granflow.dem import Wall, WallMode
-
         return (Wall("inner", mode=WallMode.ROTATE, centre=(0.0, 0.0)),
                 Wall("outer", mode=WallMode.FIXED, servo="radial", centre=(0.0, 0.0)))
 
@@ -258,27 +257,25 @@ class AnnularPacking(PreparedGrains):
 # --------------------------------------------------------------------- small helpers
 def annular_effects(friction: bool = True):
     """The annular cell's effects: no gravity, no periodic axis, the two rings."""
-    from granflow.dem import Effects
-
     return Effects(friction=friction, gravity=False, periodic=(False, False),
                    walls=AnnularPacking.walls())
 
 
 def torque_to_tau_wall(torque, R: float):
-    """Inner-wall shear stress tau_wall = |T| / (2 pi R^2) (paper-notes: R = radius of the
+    """Inner-wall shear stress tau_wall = |T| / (2 pi R^2) (R = radius of the
     inner ring's outermost points, T the torque of the grains on the ring)."""
     return np.abs(torque) / (2.0 * math.pi * R * R)
 
 
 def outer_radius(eng, pk: AnnularPacking) -> float:
-    """Current R_o of an engine made by :func:`annular_engine` (the servo's radius change)."""
-    return pk.R_o + float(eng.w_dR[1])
+    """Current R_o of an engine of this packing (the servo's radius change)."""
+    return pk.R_o + float(eng.wall_radius_change("outer"))
 
 
 def ring_pressure(sums: dict, R_o: float) -> float:
     """Mean radial pressure on the outer ring, servo normal force / (2 pi R_o), from
     :meth:`~granflow.dem.Engine.wall_sums` output."""
-    return float(sums["normal"][1]) / max(1, sums["steps"]) / (2.0 * math.pi * R_o)
+    return float(wall_sum(sums, "normal", "outer")) / max(1, sums["steps"]) / (2.0 * math.pi * R_o)
 
 
 def gap_packing_fraction(pk: AnnularPacking) -> float:
@@ -380,19 +377,8 @@ def _stop_rattlers(eng, n_free: int, radius: np.ndarray) -> int:
 
 
 def _prep_engine(eff, mat, n_total, dt, bounds, threads, max_radius):
-    from granflow.dem import Engine
-    from granflow.dem import backend
-
-    gen = backend.ensure("cpu", "float64", threads)
-    key = (eff, n_total, threads, max_radius)
-    eng = _PREP_ENGINES.get(key)
-    if eng is not None and eng.gen == gen and eng._cells_for(bounds) <= eng.max_cells:
-        eng.reconfigure(mat, dt=dt, bounds=bounds)
-        return eng
-    eng = Engine(eff, mat, n_total, dt=dt, bounds=bounds, precision="float64", arch="cpu",
-                 threads=threads, max_radius=max_radius)
-    _PREP_ENGINES[key] = eng
-    return eng
+    return acquire_engine(eff, mat, n_total, dt=dt, bounds=bounds, precision="float64",
+                          arch="cpu", threads=threads, max_radius=max_radius, pool=PREP_POOL)
 
 
 # --------------------------------------------------------------------- preparation
@@ -420,8 +406,6 @@ def annular_cache_path(p: AnnularParams):
 
 def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
     """Run the preparation (no cache).  Deterministic for given parameters."""
-    from granflow.dem import Material
-    from granflow.dem import backend
 
     say = progress or (lambda msg: None)
     debug = bool(os.environ.get("GRANFLOW_PACKING_DEBUG"))
@@ -463,7 +447,7 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
     eng = _prep_engine(eff, mat, X.shape[0], dt, ((-h, h), (-h, h)), threads,
                        max(rw, 0.5 * dmax))
     eng.set_state(X, Rad, K, v=V)
-    eng.set_wall_omega(0, 0.0)
+    eng.set_wall_omega("inner", 0.0)
 
     gp_paper = units.g_p(p.kn, factor=p.g_p_factor)
     L_nom = 2.0 * math.pi * p.R_o_nominal
@@ -477,14 +461,14 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
                                ("paper", gp_paper, p.ke_relax)):
         done = 0
         while True:
-            R_o = rc_start + float(eng.w_dR[1]) - rw
+            R_o = rc_start + float(eng.wall_radius_change("outer")) - rw
             L = 2.0 * math.pi * R_o  # the servo's length follows the ring
-            eng.set_servo(1, p.p_wall, L, gp)
+            eng.set_servo("outer", p.p_wall, L, gp)
             eng.wall_sums(reset=True)
             eng.run(chunk)
             done += chunk
             sums = eng.wall_sums(reset=True)
-            wall_p = float(sums["normal"][1]) / sums["steps"] / L
+            wall_p = float(wall_sum(sums, "normal", "outer")) / sums["steps"] / L
             n_stopped = _stop_rattlers(eng, N, Rad)
             ke = float(eng.kinetic_energy().mean())
             if debug:
@@ -500,7 +484,7 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
         times[stage] = done * dt
 
     st = eng.state()
-    R_o = rc_start + float(st["w_dR"][1]) - rw
+    R_o = rc_start + float(eng.wall_radius_change("outer")) - rw
     xs, Rs, Ks, vs, oms = st["x"], Rad, K, st["v"], st["om"]
     R_wall = p.R
     if n_layer:
@@ -523,55 +507,3 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
         f"{R_o:.3f} ({R_o / p.R:.4f} R), phi = {pk.phi:.4f}, ring pressure {wall_p:.4f}, "
         f"{pk.info['seconds']:.1f} s")
     return pk
-
-
-# --------------------------------------------------------------------- runs
-def annular_engine(pk: AnnularPacking, v_wall: float = 0.0, *, dt_over_tauc: float = 0.05,
-                   material=None, p_wall: float | None = None, g_p: float | None = None,
-                   initial_profile: bool = True, profile_length: float = 3.0,
-                   friction: bool = True, margin: float | None = None, load_drive: bool = False,
-                   **engine_kw):
-    """An :class:`~granflow.dem.Engine` set up as the annular shear cell, state loaded.
-
-    The inner ring (wall 0) turns at Omega = ``v_wall`` / R, so its outermost points (radius
-    R, section 4.2) move at ``v_wall`` (counter-clockwise for v_wall > 0); the outer ring
-    (wall 1) is servo-controlled to ``p_wall`` (default: the packing's) with L = 2 pi R_o and
-    damping ``g_p`` (default: the paper's 100 sqrt(m k_n)).  With ``initial_profile`` the free
-    grains start with v_theta = v_wall exp(-(r - R) / profile_length), a rough guess at the
-    steady profile that shortens the start-up transient.  The engine comes from
-    :meth:`~granflow.dem.Engine.acquire` (a sweep reuses the compiled kernels; it is the same
-    object for every call with the same shape).  ``engine_kw`` go to the engine (precision,
-    arch, threads, skin, max_pairs_per_grain...).  ``load_drive``: the inner ring is
-    torque-controlled (``Engine.set_wall_load``), ``v_wall`` its starting speed.
-    """
-    from granflow.dem import Engine
-    from granflow.dem.effects import with_load_drive
-
-    mat = material or pk.material()
-    dt = dt_over_tauc * mat.tau_c()
-    engine_kw.setdefault("max_radius", max(pk.wall_radius, float(pk.radius.max())))
-    eff = pk.effects(friction=friction)
-    if load_drive:
-        eff = with_load_drive(eff, 0)
-    eng = Engine.acquire(eff, mat, pk.n_total, dt=dt,
-                         bounds=pk.bounds(margin), **engine_kw)
-    Omega = float(v_wall) / pk.R
-    x = pk.x
-    v = np.array(pk.v, dtype=float)
-    om = np.array(pk.omega, dtype=float)
-    free, inner, outer = pk.kind == 0, pk.kind == 1, pk.kind == 2
-    if initial_profile and v_wall:
-        r = np.hypot(x[free, 0], x[free, 1])
-        e_theta = np.stack([-x[free, 1], x[free, 0]], axis=1) / r[:, None]
-        prof = np.exp(-np.clip(r - pk.R, 0.0, None) / float(profile_length))
-        v[free] += (v_wall * prof)[:, None] * e_theta
-    # wall grains as the engine will move them (the first force evaluation uses these)
-    v[inner] = Omega * np.stack([-x[inner, 1], x[inner, 0]], axis=1)
-    om[inner] = Omega
-    v[outer] = 0.0
-    om[outer] = 0.0
-    eng.set_state(x, pk.radius, pk.kind, v=v, omega=om)
-    eng.set_wall_omega(0, Omega)
-    P = pk.params.p_wall if p_wall is None else float(p_wall)
-    eng.set_servo(1, P, 2.0 * math.pi * pk.R_o, units.g_p(mat.kn) if g_p is None else g_p)
-    return eng

@@ -30,25 +30,17 @@ the packing is a starting state, not a measurement).  The preparation uses the f
 ~0.81); :meth:`Packing.material` returns the runs' material (``mu_surf``, default 0.4).  The
 preparation always runs on the CPU in float64, serially, so it is deterministic; set
 ``GRANFLOW_PACKING_DEBUG=1`` to see its progress chunk by chunk.  Prepared packings are
-cached as ``.npz`` under ``$GRANFLOW_CACHE`` (default ``~/.cache/granflow``)/``packings``,
-keyed by a hash of every parameter, of :data:`PACKING_VERSION` and of the bytes of the code
-that makes the packing (:func:`source_hash` of :data:`PACKING_SOURCES`: this module, the
-engine ``granflow/dem/*.py`` and ``granflow/units.py``), so that an edit of the preparation
-or of the engine never reuses a packing the edited code would not make.  A packing that
-several processes need at once is prepared by one of them, under a lock; the others wait for
-it and load it (:func:`cached_packing`).
+cached (:mod:`granflow.scenes.cache`), keyed by every parameter, :data:`PACKING_VERSION` and
+the bytes of :data:`PACKING_SOURCES` (this module and the engine).
 
 The result is a :class:`Packing`: free grains first, then the bottom wall (kind 1), then the top
-wall (kind 2) -- the order :meth:`granflow.dem.Engine.set_state` wants -- with the bounds, the
-wall definitions and :meth:`Packing.shear_engine`, which returns an engine set up as the
-paper's planar shear cell (bottom wall fixed, top wall moving at ``v_wall`` along x under the
-servo).
+wall (kind 2) -- the order :meth:`granflow.dem.Engine.set_state` wants -- with the bounds and
+the wall definitions (walls ``"bottom"``, fixed, and ``"top"``, translating under the servo).
+The scenes of the three channel configurations (:mod:`granflow.scenes.channel.scene`) drive it.
 """
 
 from __future__ import annotations
 
-import ast
-import glob
 import hashlib
 import json
 import math
@@ -59,25 +51,21 @@ from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from pathlib import Path
 
-try:
-    import fcntl
-except ImportError:  # (not POSIX: no lock, each process prepares its own)
-    fcntl = None
-
 import numpy as np
 
 from granflow import units
+from granflow.dem import backend, new_engine, wall_sum
+from granflow.dem.effects import Effects, Wall, WallMode
+from granflow.dem.material import Material
+from granflow.scenes.cache import ENGINE_SOURCES, cache_dir, cached_packing, source_hash
 from granflow.scenes.prepared import PreparedGrains
 
 #: bump when the preparation changes, so that cached packings are not reused (the cache keys
 #: also hash the preparation's source, :data:`PACKING_SOURCES`, so an edit needs no bump)
 PACKING_VERSION = 3   # 2: polydisperse wall rows; 3: prepared under the semi-implicit servo
 
-#: what the engine's trajectories depend on (package-relative paths, globs allowed), in
-#: every packing's cache key
-ENGINE_SOURCES = ("dem/*.py", "units.py")
 #: the code that makes a planar packing: its cache key hashes these files' bytes
-PACKING_SOURCES = ("scenes/packing.py",) + ENGINE_SOURCES
+PACKING_SOURCES = ("scenes/channel/packing.py",) + ENGINE_SOURCES
 
 #: wall constructions of the channel cells (``PackingParams.wall``).
 #:
@@ -218,52 +206,16 @@ class Packing(PreparedGrains):
     @staticmethod
     def walls():
         """The planar shear cell's walls: bottom fixed; top translating with a y-servo."""
-        from granflow.dem import Wall, WallMode
-
         return (Wall("bottom", mode=WallMode.FIXED),
                 Wall("top", mode=WallMode.TRANSLATE, servo="translate", servo_dir=(0.0, 1.0)))
 
     def effects(self, friction: bool = True, gravity: bool = False):
-        from granflow.dem import Effects
-
         return Effects(friction=friction, gravity=gravity, periodic=(True, False),
                        walls=self.walls())
 
     def shear_velocity(self, inertial: float) -> float:
         """v_wall giving a nominal inertial number I = (v_wall / H) sqrt(m / P_wall)."""
         return inertial * self.H / math.sqrt(units.GRAIN_MASS / self.params.p_wall)
-
-    def shear_engine(self, v_wall: float = 0.0, *, dt_over_tauc: float = 0.05, material=None,
-                     p_wall: float | None = None, g_p: float | None = None,
-                     linear_profile: bool = True, gravity: bool = False, friction: bool = True,
-                     margin=None, **engine_kw):
-        """An :class:`~granflow.dem.Engine` set up as the planar shear cell, state loaded.
-
-        Bottom wall fixed, top wall moving at ``v_wall`` along x and servo-controlled to
-        ``p_wall`` (default: the packing's) with damping ``g_p`` (default: the paper's
-        100 sqrt(m k_n)).  With ``linear_profile`` the free grains start with the velocity
-        profile v_x = v_wall y / H, which shortens the start-up transient.  ``engine_kw`` go
-        to the engine (precision, arch, threads, skin, max_pairs_per_grain...).
-        """
-        from granflow.dem import Engine
-
-        mat = material or self.material()
-        tc = mat.tau_c()
-        eff = self.effects(friction=friction, gravity=gravity)
-        engine_kw.setdefault("max_radius", max(0.5, float(self.radius.max())))
-        eng = Engine(eff, mat, self.n_total, dt=dt_over_tauc * tc, bounds=self.bounds(margin),
-                     **engine_kw)
-        v = np.array(self.v, dtype=float)
-        if linear_profile and v_wall:
-            free = self.kind == 0
-            v[free, 0] += v_wall * np.clip(self.x[free, 1] / self.H, 0.0, 1.0)
-        v[self.kind > 0] = 0.0
-        om = np.where(self.kind == 0, self.omega, 0.0)
-        eng.set_state(self.x, self.radius, self.kind, v=v, omega=om)
-        P = self.params.p_wall if p_wall is None else p_wall
-        eng.set_servo(1, P, self.L, units.g_p(mat.kn) if g_p is None else g_p)
-        eng.set_wall_velocity(1, (v_wall, 0.0))
-        return eng
 
     def tiled_x(self, copies: int) -> "Packing":
         """``copies`` side-by-side periodic images along x (L -> copies L): a wider cell
@@ -287,109 +239,6 @@ class Packing(PreparedGrains):
         out = {k: np.concatenate(v) for k, v in parts.items()}
         return Packing(L=self.L * copies, y_top=self.y_top, params=self.params,
                        info={**self.info, "tiled_x": copies}, **out)
-
-
-def cache_dir() -> Path:
-    """``$GRANFLOW_CACHE`` or ``~/.cache/granflow``."""
-    root = os.environ.get("GRANFLOW_CACHE") or os.path.join(Path.home(), ".cache", "granflow")
-    return Path(root)
-
-
-# ---------------------------------------------------------------------- the cache
-_SOURCE_HASHES: dict = {}
-
-
-def _package_root() -> Path:
-    return Path(__file__).resolve().parents[1]
-
-
-def _read_source(path: Path) -> bytes:
-    """The bytes of one source file (a test hook: a test may substitute edited bytes)."""
-    return path.read_bytes()
-
-
-def _function_source(data: bytes, name: str) -> bytes:
-    """The source lines of the top-level function ``name`` (decorators included)."""
-    tree = ast.parse(data)
-    for node in tree.body:
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name == name:
-            first = min([node.lineno] + [d.lineno for d in node.decorator_list])
-            lines = data.splitlines(keepends=True)
-            return b"".join(lines[first - 1:node.end_lineno])
-    raise ValueError(f"no function {name!r} in the source")
-
-
-def source_hash(*parts: str) -> str:
-    """SHA-256 (16 hex digits) of the names and bytes of package source files.
-
-    ``parts``: paths relative to the ``granflow`` package, globs allowed (``"dem/*.py"``),
-    or ``"path.py::function"`` for the source of one top-level function of that file.
-    Computed once per process for each combination."""
-    if parts in _SOURCE_HASHES:
-        return _SOURCE_HASHES[parts]
-    root = _package_root()
-    h = hashlib.sha256()
-    for part in parts:
-        rel, _, func = part.partition("::")
-        files = sorted(glob.glob(str(root / rel))) if any(c in rel for c in "*?[") \
-            else [str(root / rel)]
-        if not files:
-            raise FileNotFoundError(f"no source file matches granflow/{rel}")
-        for f in files:
-            data = _read_source(Path(f))
-            if func:
-                data = _function_source(data, func)
-            h.update(Path(f).relative_to(root).as_posix().encode() + b"::" + func.encode()
-                     + b"\0" + data + b"\0")
-    out = h.hexdigest()[:16]
-    _SOURCE_HASHES[parts] = out
-    return out
-
-
-def _try_load(path: Path, load):
-    if not path.exists():
-        return None
-    try:
-        return load(path)
-    except Exception:  # a damaged cache file: rebuild it
-        return None
-
-
-def cached_packing(path, load, build, *, cache: bool = True, progress=None):
-    """The packing cached at ``path``, or ``build()``'s, saved there.
-
-    ``load(path)``: the packing in the file, or None when it is not the one wanted (a damaged
-    file counts as missing).  The preparation runs under an exclusive lock (``fcntl.flock`` on
-    ``<path>.lock``, next to the file): of several processes that need the same packing at
-    once (the workers of ``granflow run --workers N``), one prepares it and the others wait
-    for the lock, then load the file it wrote.  ``cache=False``: ``build()``, nothing read or
-    written."""
-    if not cache:
-        return build()
-    path = Path(path)
-    pk = _try_load(path, load)
-    if pk is not None:
-        return pk
-    if fcntl is None:
-        pk = build()
-        pk.save(path)
-        return pk
-    say = progress or (lambda msg: None)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "a+b") as fh:
-        try:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            say(f"waiting for another process to prepare the packing {path.name}")
-            fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        try:
-            pk = _try_load(path, load)         # prepared while this process waited
-            if pk is None:
-                pk = build()
-                pk.save(path)
-            return pk
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 def wall_surface(x: np.ndarray, radius: np.ndarray, L: float, side: int,
@@ -569,8 +418,6 @@ def freeze_layers(x, radius, kind, v, omega, n_layer: int):
 
 def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     """Run the preparation (no cache).  Deterministic for given parameters."""
-    from granflow.dem import Effects, Engine, Material, Wall, WallMode
-    from granflow.dem import backend
 
     say = progress or (lambda msg: None)
     t_start = time.perf_counter()
@@ -596,15 +443,16 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     # not change the trajectory, so keep the current one if Taichi is already on CPU/float64.
     cur = backend.current()
     threads = cur[2] if cur is not None and cur[:2] == ("cpu", "float64") else 1
-    eng = Engine(eff, mat, X.shape[0], dt=dt, bounds=((0.0, float(L)), (-1.0, y_start + 2.0)),
-                 precision="float64", arch="cpu", threads=threads,
-                 max_radius=max(0.5, float(R.max())))   # (wall rows are rescaled: can be larger)
+    eng = new_engine(eff, mat, X.shape[0], dt=dt,
+                     bounds=((0.0, float(L)), (-1.0, y_start + 2.0)), precision="float64",
+                     arch="cpu", threads=threads,
+                     max_radius=max(0.5, float(R.max())))   # (wall rows are rescaled: larger)
     v0 = np.zeros_like(X)
     G = p.sediment_pressure * p.p_wall / (p.phi_guess * H_est)
     v0[:N] = rng.normal(0.0, 0.1 * math.sqrt(G * H_est), (N, 2))
     eng.set_state(X, R, K, v=v0)
     eng.set_gravity((0.0, -G))
-    eng.set_servo(1, 0.0, float(L), 1e300)  # parked: no force on it, it does not move
+    eng.set_servo("top", 0.0, float(L), 1e300)  # parked: no force on it, it does not move
     steps_per_unit = max(1, int(round(1.0 / dt)))
     chunk = 2 * steps_per_unit
     max_steps = int(p.max_time * steps_per_unit)
@@ -648,7 +496,7 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
               ("fast", gp_fast, 3 * chunk, max_steps, 10.0 * p.ke_relax),
               ("paper", gp_paper, 3 * chunk, max_steps, p.ke_relax))
     for stage, gp, n_min, n_max, ke_stop in stages:
-        eng.set_servo(1, p.p_wall, float(L), gp)
+        eng.set_servo("top", p.p_wall, float(L), gp)
         done = 0
         while True:
             if stage == "ramp":
@@ -661,7 +509,7 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
             eng.run(n)
             done += n
             sums = eng.wall_sums(reset=True)
-            wall_p = float(sums["normal"][1]) / sums["steps"] / L
+            wall_p = float(wall_sum(sums, "normal", "top")) / sums["steps"] / L
             ke = float(eng.kinetic_energy().mean())
             if debug:
                 say(f"  {stage} t={done * dt:.1f} KE/grain={ke:.3g} P={wall_p:.4f} "
