@@ -88,7 +88,7 @@ def main(argv=None) -> int:
         for r in ex.map(_one, jobs):
             rows.append(r)
             w = r["walls"]
-            first = w.get("v_first_top_over_v_wall", math.nan)
+            first = w.get("v_first_top_over_v_wall", w.get("v_first_over_v_wall", math.nan))
             fixed = w.get("v_first_bottom_over_v_wall", math.nan)
             print(f"{r['wall']:>10s}  mu_wall {r['mu_wall']:.4f} +- {r['mu_wall_err']:.4f}  "
                   f"first layer {first:.3f} v_wall (fixed wall {fixed:.3f})  "
