@@ -15,8 +15,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/granflow run experiments/annular.toml --profile quick
 
+# two pytest-xdist workers (CI has two cores); a file's tests stay on one worker, so that a
+# module's expensive fixture (a reduced-size run) is computed once
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25
 
 docs: $(STAMP)
 	$(BIN)/python tools/gen_spec_docs.py

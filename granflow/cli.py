@@ -770,6 +770,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    import logging
+
+    # zarr reads chunks in asyncio tasks; when one chunk is damaged the read fails, the error
+    # is reported in one line, and the sibling tasks left pending are logged at exit by
+    # asyncio ("Task was destroyed but it is pending!") -- noise after the real message
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     parser = build_parser()
     args = parser.parse_args(argv)
     with _json_stdout(bool(getattr(args, "json", False))):

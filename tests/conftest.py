@@ -4,7 +4,8 @@
 (``~/.cache/granflow``, which the user's runs use): for the whole session ``$GRANFLOW_CACHE``
 points to ``granflow-cache`` under pytest's temporary directory, set in ``os.environ`` so
 that the subprocesses the tests start (``granflow run``, Dask workers, spawned pool workers)
-use it too.  It starts empty, as on CI, and each packing is prepared once per session.  (Set
+use it too.  It starts empty, as on CI, and each packing is prepared once per session (also
+under pytest-xdist, whose workers share it).  (Set
 ``GRANFLOW_TEST_CACHE=DIR`` to keep the tests' packings in DIR between sessions; the cache keys
 hash the preparation and engine sources, so a kept packing is the one a fresh session would
 prepare.  DIR may not be the user's cache.)
@@ -38,6 +39,13 @@ def _session_cache(tmp_path_factory) -> Path:
             raise pytest.UsageError(f"GRANFLOW_TEST_CACHE={keep} is the user's packing cache; "
                                     f"give the tests a directory of their own")
         d.mkdir(parents=True, exist_ok=True)
+        return d
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        # pytest-xdist (`make test` runs two workers): one cache for all workers, under the
+        # session's shared temporary directory; a packing two workers need at once is
+        # prepared by one of them under the cache's file lock, the other waits and loads it
+        d = tmp_path_factory.getbasetemp().parent / "granflow-cache"
+        d.mkdir(exist_ok=True)
         return d
     return tmp_path_factory.mktemp("granflow-cache", numbered=False)
 

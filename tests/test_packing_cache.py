@@ -119,6 +119,9 @@ def _in_function(name: str):
     ("scenes/channel.py", _append_comment, set()),
 ])
 def test_cache_keys_hash_the_code_that_makes_the_packing(monkeypatch, name, edit, changed):
+    # (the hashes are computed once per process: start from the sources as they are now, in
+    # case one was edited since this session first hashed it)
+    monkeypatch.setattr(packing, "_SOURCE_HASHES", {})
     before = _paths()
     assert before == _paths()                       # a key is a function of its inputs
     after = _edited(monkeypatch, name, edit)

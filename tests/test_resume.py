@@ -185,6 +185,40 @@ def test_entries_that_cannot_change_a_point_do_not_block(reference, tmp_path, ca
     assert new["sweep.v_tilde (this point)"] == 0.2 and "ngf.A" not in new
 
 
+def _rewrite_record(pt, **spec_entries) -> None:
+    attrs = pt._group().attrs.asdict()
+    attrs["depends"]["spec"].update(spec_entries)
+    pt._group().attrs.clear()
+    pt._group().update_attributes(attrs)
+
+
+def test_a_point_recorded_with_the_added_keys_at_their_defaults_is_reused(reference, tmp_path,
+                                                                          capsys):
+    """A version of granflow listed keys added later (run.adaptive, ...) in the record at
+    their old-behaviour value, today's leaves them out: the same computation, reused as it
+    is, by the resume check and by the point itself (a store from 2026-12-17 hit this)."""
+    from granflow.runner.resume import ADDED_KEYS
+
+    out = copy_run(reference, tmp_path)
+    pt = RunStore.open(out / "store.zarr", "a").point(POINT)
+    _rewrite_record(pt, **{k: v for k, v in ADDED_KEYS.items() if k.startswith("run.")},
+                    **{"sweep.adaptive": None, "sweep.target_error": None})
+    before = tree_hashes(out / "store.zarr" / "points" / POINT / "series")
+    assert run(reference[0], out, "--resume") == 0, capsys.readouterr().err
+    assert tree_hashes(out / "store.zarr" / "points" / POINT / "series") == before
+    same_as_reference(out, reference)
+
+
+def test_a_point_recorded_with_an_added_key_off_its_default_is_refused(reference, tmp_path,
+                                                                       capsys):
+    out = copy_run(reference, tmp_path)
+    _rewrite_record(RunStore.open(out / "store.zarr", "a").point(POINT), **{"run.adaptive": True})
+    before = tree_hashes(out)
+    assert run(reference[0], out, "--resume") == 2
+    assert "run.adaptive" in last_line(capsys.readouterr().err)
+    assert tree_hashes(out) == before
+
+
 def test_point_dependencies_follow_the_schema_scopes():
     from granflow.runner.resume import point_dependencies
     from granflow.spec import load_spec
@@ -255,8 +289,12 @@ def test_resume_falls_back_to_the_previous_checkpoint(reference, tmp_path, monke
     err = capsys.readouterr().err
     said = [ln for ln in err.splitlines() if " is damaged (" in ln]
     assert len(said) == 1, err
+    # (how a chunk cut in half shows depends on where the cut falls in the compressed
+    # stream: the codec refuses it, or it decodes to other numbers that the checkpoint's
+    # digest catches; either way the array is named)
     assert f"{POINT}: checkpoint {newest} is damaged (points/{POINT}/checkpoints/{newest}/" \
-        f"engine--x: unreadable" in said[0]
+        f"engine--x: " in said[0]
+    assert "unreadable" in said[0] or "does not match the digest" in said[0], said[0]
     assert f"resuming from the previous one, {previous} (step {step})" in said[0]
     same_as_reference(out, reference)
 

@@ -10,7 +10,10 @@ Checked against the NGF model of the cell as simulated (eq. 6 on the finite cell
 
 * each size's plateau (granflow.runner.thresholds.plateau) is reached and agrees with the
   cell's NGF threshold within 3 combined error bars (at least 0.015);
-* the thinner system is the stronger one;
+* the thinner system is the stronger one: its plateau is the higher, and at each common
+  speed its mu_wall is higher, by more than 1.5 error bars pooled over the speeds (in this
+  20 d cell the measured difference is about half of NGF's; the plateaus, linear
+  extrapolations with ~0.012 errors, cannot resolve it at this run length);
 * the first layer of grains at the moving wall keeps up with the wall: its speed is at
   least 0.6 of the NGF solution's first layer at the same speed.  Walls of a single row of
   touching grains fail this (0.44-0.53 of NGF's in this cell, 0.47-0.58 v_wall;
@@ -26,12 +29,13 @@ import pytest
 import granflow.api as gf
 
 SIZES = [11.75, 47.0]
+V_TILDE = [3e-3, 1e-2]
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     spec = gf.load("experiments/planar_gravity.toml", profile="quick",
-                   overrides={"geometry.sizes": SIZES, "sweep.v_tilde": [3e-3, 1e-2],
+                   overrides={"geometry.sizes": SIZES, "sweep.v_tilde": V_TILDE,
                               "output.figures": False})
     return gf.run(spec, tmp_path_factory.mktemp("size_effect") / "run", workers=2).results
 
@@ -55,7 +59,15 @@ def test_plateau_agrees_with_the_cell_ngf_threshold(run, k):
 def test_thinner_is_stronger(run):
     a, b = run["thresholds"]
     assert a["ngf_mu_wall_cell"] > b["ngf_mu_wall_cell"]
-    assert a["mu_wall"] - b["mu_wall"] > 1.0 * math.hypot(a["mu_wall_err"], b["mu_wall_err"])
+    assert a["mu_wall"] > b["mu_wall"], (a["mu_wall"], b["mu_wall"])
+    pts = {(p["size"], p["value"]): p for p in run["points"]}
+    diff = [pts[SIZES[0], v]["mu_wall"] - pts[SIZES[1], v]["mu_wall"] for v in V_TILDE]
+    err = [math.hypot(pts[SIZES[0], v]["mu_wall_err"], pts[SIZES[1], v]["mu_wall_err"])
+           for v in V_TILDE]
+    mean = sum(diff) / len(diff)
+    mean_err = math.sqrt(sum(e * e for e in err)) / len(err)
+    assert all(d > 0 for d in diff), diff
+    assert mean > 1.5 * mean_err, (diff, err)
 
 
 def test_the_moving_wall_grips(run):

@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -148,7 +150,27 @@ def test_a_closed_output_pipe_stops_the_run_and_its_workers(tmp_path):
     fails; the run stops as on SIGTERM instead of computing on for nobody."""
     p = _start_driver(tmp_path, "pendulum", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        wait_for(lambda: "p1" in p.stderr.readline() or None, 30, "progress of p1")
+        # both workers running (their checkpoint files), and the driver printing progress;
+        # the lines are read in a thread so that the wait's timeout holds on a slow machine
+        wait_for(lambda: len(list(tmp_path.glob("p*.attempts"))) == 2, 90, "two running workers")
+        lines: queue.Queue = queue.Queue()
+
+        def read():
+            try:
+                for ln in iter(p.stderr.readline, ""):
+                    lines.put(ln)
+            except (OSError, ValueError):
+                pass                                  # the pipe closed below
+
+        threading.Thread(target=read, daemon=True).start()
+
+        def progress():
+            try:
+                return "p0" in lines.get_nowait() or None
+            except queue.Empty:
+                return None
+
+        wait_for(progress, 60, "a progress line")
         p.stderr.close()                              # the reader goes away
         p.wait(40)
         wait_for(lambda: session(p.pid) == [], 30, "the workers to end")

@@ -248,14 +248,14 @@ def run_ramp_task(task: dict) -> dict:
     spec = load_task_spec(task["spec_ref"])
     point = None
     if task.get("store"):
-        from granflow.runner.resume import dependency_record
+        from granflow.runner.resume import dependency_record, same_record
         from granflow.runner.sweep import check_lock
         from granflow.store import RunStore
 
         check_lock(task)
         point = RunStore.open(task["store"], mode="a").point(
             task["id"], attrs={"index": task["index"], "direction": task["direction"]},
-            depends=dependency_record(spec.to_dict(), task))
+            depends=dependency_record(spec.to_dict(), task), same=same_record)
         if point.is_done:
             return point.result
     rr = ramp_for(build_scene(spec, task["index"]), spec, task["direction"])

@@ -127,6 +127,23 @@ def dependency_record(spec: dict, task: dict) -> dict[str, Any]:
             "engine_sha256": engine_source_hash()}
 
 
+def same_record(old: dict, new: dict) -> bool:
+    """Whether two ``depends`` records describe the same computation: equal but for keys of
+    :data:`ADDED_KEYS` at their old-behaviour value, present in one and absent from the other
+    (a point recorded by a version that listed them, resumed by one that leaves them out, or
+    the reverse)."""
+    if not (isinstance(old, dict) and isinstance(new, dict)):
+        return False
+    if old.get("engine_sha256") != new.get("engine_sha256"):
+        return False
+
+    def strip(rec: dict) -> dict:
+        return {k: v for k, v in (rec.get("spec") or {}).items()
+                if not (k in ADDED_KEYS and v in (ADDED_KEYS[k], None))}
+
+    return strip(old) == strip(new)
+
+
 def stored_tasks(tasks: list[dict]) -> list[dict]:
     """The tasks that own a group of the store: points (chains unpacked) and ramps."""
     out = []
@@ -198,7 +215,7 @@ def check_resume(spec: dict, tasks: list[dict], store_path, *, folder=None) -> i
             old = dict(old, **{k: float(params["value"])})
         for k in sorted(set(old) | set(new)):
             a, b = old.get(k, _MISSING), new.get(k, _MISSING)
-            if (a is _MISSING or a is None) and k in ADDED_KEYS and b == ADDED_KEYS[k]:
+            if k in ADDED_KEYS and all(x is _MISSING or x is None or x == ADDED_KEYS[k] for x in (a, b)):
                 continue      # a key added later, at the default that is the old behaviour
             if a != b:
                 d = diffs.setdefault(k, (a, b, []))

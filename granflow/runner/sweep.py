@@ -204,13 +204,13 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     store = None
     point = None
     if task.get("store"):
-        from granflow.runner.resume import dependency_record
+        from granflow.runner.resume import dependency_record, same_record
         from granflow.store import RunStore
 
         check_lock(task)
         store = RunStore.open(task["store"], mode="a")
         point = store.point(task["id"], attrs={"index": task["index"], "value": task["value"]},
-                            depends=dependency_record(spec.to_dict(), task))
+                            depends=dependency_record(spec.to_dict(), task), same=same_record)
         if point.is_done:
             return point.result
     scene = build_scene(spec, task["index"])

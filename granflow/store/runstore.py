@@ -365,7 +365,8 @@ class RunStore:
         return (self.path / "points" / _check_name(point_id, "point id") / "zarr.json").is_file()
 
     def point(self, point_id: str, attrs: Mapping[str, Any] | None = None,
-              depends: Mapping[str, Any] | None = None) -> PointStore:
+              depends: Mapping[str, Any] | None = None,
+              same: Callable[[dict, dict], bool] | None = None) -> PointStore:
         """The point ``points/<point_id>``, created (status 'running') if missing in mode 'a'.
 
         ``attrs`` (the point's parameters) are stored on creation; for an existing point
@@ -395,6 +396,10 @@ class RunStore:
         if deps is not None:
             old = pt.depends
             diff = _diff(old, deps) if old is not None else []
+            if diff and same is not None and same(old, deps):
+                if self.mode != "r":
+                    pt._group().update_attributes({"depends": deps})
+                diff = []
             if diff:
                 raise StoreMismatchError(
                     f"point {point_id!r} was computed with different inputs (differs at: "
