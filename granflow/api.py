@@ -72,22 +72,13 @@ def _check_size(spec, size: int) -> None:
 
 def run_point(spec, size: int = 0, value: float | None = None, *, progress=None) -> PointResult:
     """Run one point of ``spec`` (size index, sweep value; default: the first) in memory."""
-    from granflow.runner.dem_point import PointRun
-    from granflow.runner.sweep import point_plan, sweep_values
-    from granflow.scenes.build import build_scene
+    from granflow.runner.run import run_point as _run_point
 
-    _check_size(spec, size)
-    value = sweep_values(spec)[0] if value is None else float(value)
-    scene = build_scene(spec, size)
-    pr = PointRun(scene, value, point_plan(scene, value, spec))
-    while not pr.finished:
-        pr.advance(max_chunks=10)
-        if progress is not None:
-            progress(pr.fraction)
+    pr = _run_point(spec, size, value, progress=progress)
     res = pr.result()
     prof = pr.sampler.averages()
     return PointResult(res, _series_dataset(pr.series()),
-                       _profiles_dataset(prof, scene.config == "annular"))
+                       _profiles_dataset(prof, pr.scene.polar))
 
 
 def run_ramp(spec, size: int = 0, direction: str = "down", mu_applied=None, *,
@@ -96,7 +87,7 @@ def run_ramp(spec, size: int = 0, direction: str = "down", mu_applied=None, *,
     ``direction`` "down" (cessation) or "up" (start-up), over ``mu_applied`` (default the
     spec's ``stress.mu_applied``).  The result's ``steps_held`` lists each held value."""
     from granflow.runner.ramp import ramp_for
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     if spec.stress.mu_applied is None:
         raise ValueError(f"{spec.experiment.config} has no stress-controlled wall")
@@ -130,7 +121,10 @@ class StoredPoint:
         import xarray as xr
 
         names = [n for n in self._pt.field_names() if n not in ("box", "periodic", "line")]
-        dim = "r" if (self.result or {}).get("config") == "annular" else "z"
+        from granflow.scenes import configuration
+
+        cfg = (self.result or {}).get("config")
+        dim = "r" if cfg is not None and configuration(cfg).polar else "z"
         coord = self._pt.read_field("line")
         return xr.Dataset({n: (dim, self._pt.read_field(n)) for n in names},
                           coords={dim: coord})
@@ -174,14 +168,14 @@ def open_run(path) -> Run:
 def run(spec, out, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
         say=None) -> Run:
     """The whole sweep of ``spec`` into the run folder ``out`` (as ``granflow run``)."""
-    from granflow.cli import _cmd_run_spec
+    from granflow.runner.run import run_spec
 
     ref = getattr(spec, "_api_ref", None)
     if ref is None:
         raise ValueError("run() needs a spec from granflow.api.load (it records the file the "
                          "workers reload)")
-    _cmd_run_spec(spec, ref, Path(out), resume=resume, workers=workers, scheduler=scheduler,
-                  ngf_only=False, say=say or (lambda m: None))
+    run_spec(spec, ref, Path(out), resume=resume, workers=workers, scheduler=scheduler,
+             ngf_only=False, say=say or (lambda m: None))
     return Run(Path(out))
 
 

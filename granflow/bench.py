@@ -19,6 +19,10 @@ import platform
 import statistics
 import time
 
+from granflow import units
+from granflow.dem import wall_sum
+from granflow.scenes import configuration, planar_packing
+
 PRECISION_ALIASES = {"f64": "float64", "float64": "float64", "f32": "float32",
                      "float32": "float32"}
 
@@ -45,6 +49,18 @@ def engine_source_hash() -> str:
     return h.hexdigest()[:12]
 
 
+def shear_engine(pk, v_wall: float, *, dt_over_tauc: float = 0.05, friction: bool = True,
+                 **engine_kw):
+    """The engine of planar shear on the prepared packing ``pk``, top wall at ``v_wall``, as a
+    run builds it: the planar-shear scene of the scene table (its pooled engine, margin, servo
+    at the paper's g_p and starting profile).  ``engine_kw``: precision, arch, threads, loop."""
+    mat = pk.material(None if friction else 0.0)
+    scene = configuration("planar_shear")(
+        float(pk.flow_gap), pk, mat, dt_over_tauc * mat.tau_c(), float(pk.params.p_wall),
+        units.g_p(mat.kn), dict(engine_kw))
+    return scene.engine(scene.v_tilde(v_wall))
+
+
 def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "float64",
               threads: int = 1, repeats: int = 3, warmup: int | None = None,
               inertial: float = 0.02, dt_over_tauc: float = 0.05, seed: int = 0,
@@ -59,9 +75,8 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
     ``friction=False`` builds the frictionless scene (no tangential history compiled or
     allocated): what the specialisation saves.
     """
+    # late: Taichi (its import prints a banner; `granflow --help` must not pay it)
     import taichi as ti
-
-    from granflow.scenes import planar_packing
 
     if grains < 10 or steps < 1 or repeats < 1:
         raise ValueError("need grains >= 10, steps >= 1 and repeats >= 1")
@@ -83,8 +98,8 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
         f"v_wall = {v_wall:.4g} (I = {inertial:g})")
 
     t0 = time.perf_counter()
-    eng = pk.shear_engine(v_wall, dt_over_tauc=dt_over_tauc, precision=precision, arch=arch,
-                          threads=threads, friction=friction, loop=loop)
+    eng = shear_engine(pk, v_wall, dt_over_tauc=dt_over_tauc, friction=friction,
+                       precision=precision, arch=arch, threads=int(threads), loop=loop)
     eng.run(1)  # compiles the time loop
     t_compile = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -137,7 +152,7 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
         "L": pk.L,
         "H": pk.H,
         "phi": pk.phi,
-        "wall_pressure": float(sums["normal"][1]) / max(1, sums["steps"]) / pk.L,
+        "wall_pressure": float(wall_sum(sums, "normal", "top")) / max(1, sums["steps"]) / pk.L,
         "kinetic_energy_per_grain": ke,
         "seed": seed,
         "tile": tile,

@@ -201,8 +201,11 @@ def _cmd_run(args) -> int:
     if not args.ngf_only and args.scheduler is None and not _confirm_long_run(spec, ref, args):
         print("granflow: not started (nothing was prepared or written)", file=sys.stderr)
         return 1
-    _cmd_run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
-                  scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress)
+    from granflow.runner.run import run_spec
+
+    run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
+             scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress,
+             print_end=True)
     return 0
 
 
@@ -226,105 +229,6 @@ def _confirm_long_run(spec, ref: dict, args) -> bool:
     sys.stderr.flush()
     answer = sys.stdin.readline().strip().lower()
     return answer in ("y", "yes")
-
-
-def _cmd_run_spec(spec, ref: dict, out: Path, *, resume: bool, workers: int, scheduler,
-                  ngf_only: bool, say) -> Path:
-    """The body of ``granflow run`` (also :func:`granflow.api.run`)."""
-
-    from granflow.runner.dem_job import check_run_folder, take_lock
-    from granflow.runner.executors import stop_on_signals
-
-    if not ngf_only and spec.run.backend != "cpu":
-        _check_backend(spec)
-    # before any work, reading only: the store is not in use, a resume reuses only points
-    # computed from what the spec and engine give now (else one line, nothing written)
-    check_run_folder(spec, ref, out, resume=resume and not ngf_only)
-    lock = take_lock(out, say)
-    try:
-        # SIGTERM / SIGHUP stop the run as Ctrl-C does: points checkpoint, workers end
-        with stop_on_signals():
-            return _run_locked(spec, ref, out, resume=resume, workers=workers,
-                               scheduler=scheduler, ngf_only=ngf_only, say=say, lock=lock)
-    finally:
-        lock.release()
-
-
-def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lock) -> Path:
-    from granflow.plots.ngf import ngf_figures
-    from granflow.runner import run_ngf, write_run
-    from granflow.runner.dem_job import attach_ngf, figures, report, run_dem
-    from granflow.spec import format_spec
-
-    t0 = time.perf_counter()
-    say(f"run {spec.experiment.name} ({spec.experiment.config}"
-        f"{', profile ' + spec.profile if spec.profile else ''}) -> {out}")
-    if not ngf_only:
-        from granflow.runner.advice import run_warnings, silence_engine_warnings
-        from granflow.scenes.build import material_from_spec
-
-        for msg in run_warnings(spec, material_from_spec(spec)):
-            say(f"warning: {msg}")
-        silence_engine_warnings()
-    ngf, tables = run_ngf(spec, progress=say)
-    results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
-               "profile": spec.profile, "overrides": dict(ref.get("overrides") or {}),
-               "spec": spec.to_dict(), "ngf": ngf, "software": _versions()}
-    figs = ngf_figures(ngf) if spec.output.figures else []
-    if not ngf_only:
-        dem, _ = run_dem(spec, ref, out, resume=resume, workers=workers,
-                         scheduler=scheduler, say=say, lock=lock)
-        attach_ngf(dem, ngf)
-        results.update(dem)
-        tables["points"] = [{k: v for k, v in p.items() if not isinstance(v, (list, dict))}
-                            for p in dem["points"]]
-        if "mu_I" in dem:
-            tables["mu_I"] = dem["mu_I"]
-        if "thresholds" in dem:
-            tables["thresholds"] = [{k: v for k, v in t.items() if not isinstance(v, list)}
-                                    for t in dem["thresholds"]]
-        if "stress" in dem:
-            tables["stress"] = [{k: (v if not isinstance(v, list) else
-                                     "[" + ", ".join("-" if x is None else f"{x:g}" for x in v) + "]")
-                                 for k, v in row.items()} for row in dem["stress"]]
-        if spec.output.figures:
-            figs += figures(spec, dem, ngf if spec.experiment.config != "planar_shear" else None)
-    write_run(out, results, tables, figs)
-    if not ngf_only:
-        (out / "report.md").write_text(report(spec, results, time.perf_counter() - t0))
-    (out / "spec.resolved.toml").write_text(format_spec(spec))
-    say(f"done in {time.perf_counter() - t0:.1f} s")
-    # the end of the run: on the terminal (granflow run itself) and at the end of run.log
-    printed = say is _progress
-    logged = not ngf_only and (out / "run.log").exists()
-    if printed or logged:
-        from granflow.runner.dem_job import point_flags
-        from granflow.runner.summary import end_of_run
-
-        lines = end_of_run(results, out, [name for name, _ in figs])
-        at = next((i for i, ln in enumerate(lines) if ln.startswith("results:")), len(lines))
-        lines[at:at] = point_flags(results)
-        if logged:
-            from granflow.runner.runlog import append
-
-            append(out / "run.log", "\n# ---- end of run ----\n" + "\n".join(lines))
-            lines.append(f"log:     {out}/run.log")
-        if printed:
-            print("\n".join(lines), flush=True)
-    return out
-
-
-def _check_backend(spec) -> None:
-    """A backend the machine lacks is a spec error found before anything runs or is written
-    (it used to surface as a failed first point, with a traceback)."""
-    from granflow.dem.backend import BackendUnavailable, ensure
-    from granflow.spec import SpecError
-
-    b = spec.run.backend
-    try:
-        ensure(b, spec.material.precision, int(spec.run.threads))
-    except BackendUnavailable as exc:
-        raise SpecError(f'run.backend = "{b}": {exc}', keys=("run.backend",)) from None
 
 
 def _open_store(path):
@@ -491,18 +395,6 @@ def _cmd_fit(args) -> int:
     return 0
 
 
-def _versions() -> dict:
-    import platform
-
-    import mpmath
-    import numpy
-    import scipy
-
-    import granflow
-    return {"granflow": granflow.__version__, "python": platform.python_version(),
-            "numpy": numpy.__version__, "scipy": scipy.__version__, "mpmath": mpmath.__version__}
-
-
 def _check_sizes(sizes):
     for s in sizes:
         if not (math.isfinite(s) and s > 0):
@@ -527,7 +419,9 @@ def _cmd_threshold(args) -> int:
                     "method": args.method,
                     "thresholds": [{"size": t.size, "mu_wall": t.mu_wall} for t in res]})
         return 0
-    head = "tan(theta)" if args.config == "inclined" else "mu_wall"
+    from granflow.scenes import by_ngf_config
+
+    head = by_ngf_config(args.config).labels.mu_name
     print(f"# {args.config}: flow threshold, mu_s = {args.mu_s}, A = {args.A}, "
           f"method = {args.method}")
     print(f"{'size':>12} {head:>18}  route")
@@ -550,12 +444,10 @@ def _cmd_flowcurve(args) -> int:
             raise UsageError(f"--mu-wall must be finite and >= 0 (got {m})")
     if not (1e-4 <= args.grid_spacing <= 0.5):
         raise UsageError(f"--grid-spacing must be in [1e-4, 0.5] (got {args.grid_spacing})")
-    kw = {}
-    if args.config == "planar_gravity" and args.height is not None:
-        kw["height"] = args.height
-    if args.config == "annular" and args.outer_ratio is not None:
-        kw["outer_ratio"] = args.outer_ratio
-    problem = cell_problem(args.config, args.size, **kw)
+    # (a cell takes the dimensions it has: height for the planar cell, outer_ratio for the
+    # annulus; cell_problem ignores the other)
+    problem = cell_problem(args.config, args.size, height=args.height,
+                           outer_ratio=args.outer_ratio)
     res = flow_curve(problem, args.mu_wall, mu_s=args.mu_s, b=args.b, A=args.A,
                      grid_spacing=args.grid_spacing)
     if args.json:

@@ -10,7 +10,7 @@ import pytest
 import granflow.api as gf
 from granflow.runner.dem_point import PointRun
 from granflow.runner.sweep import point_plan
-from granflow.scenes.build import build_scene
+from granflow.scenes import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 PG = ROOT / "experiments" / "planar_gravity.toml"

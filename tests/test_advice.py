@@ -7,7 +7,7 @@ from pathlib import Path
 
 import granflow.api as gf
 from granflow.runner.advice import run_warnings
-from granflow.scenes.build import material_from_spec
+from granflow.scenes.options import material_from_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -158,7 +158,7 @@ def test_prepared_packing_coordination_is_within_the_isostatic_bounds():
     """The jammed packing the points start from: Z of its non-rattlers (>= 2 contacts)
     lies between the frictional (3) and frictionless (4) isostatic values; nothing slides."""
     from granflow.measure.contacts import contact_table
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     spec = load_spec(SHEAR, overrides=QUICK)
     scene = build_scene(spec, 0)

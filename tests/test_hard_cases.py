@@ -56,7 +56,7 @@ def no_checks(monkeypatch):
 def planar():
     """The cached 106-grain planar packing (L = 10 d, H ~ 11.7 d, k_n/P = 1e4, settled at
     P = 1 under the paper's servo) and one engine for it."""
-    from granflow.scenes.packing import planar_packing
+    from granflow.scenes import planar_packing
 
     pk = planar_packing(106, 0, length=10)
     mat = pk.material()
@@ -84,7 +84,7 @@ def load(planar, dt_frac, *, g_p=None, P=1.0, v_wall=0.0):
 @pytest.fixture(scope="module")
 def chute():
     """The W = 10 d, L = 12 d chute (127 grains) at dt = 0.1 tau_c, paper's g_p."""
-    from granflow.scenes.channel import channel_scene
+    from scene_helpers import channel_scene
 
     return channel_scene("chute", 10.0, length=12.0, dt_over_tauc=0.1, g_p_factor=100.0)
 

@@ -317,7 +317,7 @@ def test_export_lammps_of_stored_point_matches_scene(tiny_run, tmp_path):
     from granflow.interop import export_point, params_from_engine, params_from_scene
     from granflow.interop.export import run_spec
     from granflow.runner.sweep import point_plan
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
     from granflow.store import RunStore
 
     folder, pid, spec = tiny_run
@@ -350,7 +350,7 @@ def test_exported_deck_runs_in_lammps_and_keeps_every_grain(lmp, tiny_run, tmp_p
     from granflow.interop import export_point
     from granflow.interop.lammps import read_wall_blocks
     from granflow.interop.state import params_from_scene
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     folder, pid, spec = tiny_run
     export_point(folder, pid, "lammps", out=tmp_path)

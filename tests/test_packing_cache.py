@@ -1,4 +1,4 @@
-"""The packing cache (granflow.scenes.packing.cached_packing and the four kinds of prepared
+"""The packing cache (granflow.scenes.cache.cached_packing and the four kinds of prepared
 packing): the tests' cache is private to the session, the keys hash the code that makes a
 packing, and a packing that several processes need at once is prepared once, under a lock.
 
@@ -20,12 +20,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-import granflow.scenes.annulus as annulus
-import granflow.scenes.channel as channel
-import granflow.scenes.inclined as inclined
-import granflow.scenes.packing as packing
-from granflow.scenes.annulus import AnnularPacking, AnnularParams
-from granflow.scenes.packing import Packing, PackingParams
+import granflow.scenes.annular.packing as annulus
+import granflow.scenes.cache as cache
+import granflow.scenes.channel.packing as packing
+import granflow.scenes.inclined.packing as inclined
+import granflow.scenes.planar_gravity.packing as channel
+from granflow.scenes.annular.packing import AnnularPacking, AnnularParams
+from granflow.scenes.channel.packing import Packing, PackingParams
 
 ROOT = Path(__file__).resolve().parents[1]
 MATERIAL = SimpleNamespace(kn=1e4, e=0.1, mu_surf=0.4, kt_over_kn=0.5)
@@ -50,11 +51,11 @@ def fake_annular(p: AnnularParams, tag: str = "fake") -> AnnularPacking:
 def test_the_tests_use_a_private_cache_and_so_do_their_subprocesses(granflow_cache,
                                                                     tmp_path_factory):
     user = (Path.home() / ".cache" / "granflow").resolve()
-    here = packing.cache_dir().resolve()
+    here = cache.cache_dir().resolve()
     assert here == Path(granflow_cache).resolve() != user
     if not os.environ.get("GRANFLOW_TEST_CACHE"):
         assert tmp_path_factory.getbasetemp().resolve() in here.parents
-    out = subprocess.run([sys.executable, "-c", "from granflow.scenes.packing import cache_dir;"
+    out = subprocess.run([sys.executable, "-c", "from granflow.scenes.cache import cache_dir;"
                           " print(cache_dir())"], capture_output=True, text=True, check=True)
     assert Path(out.stdout.strip()).resolve() == here
     pk = packing.planar_cache_path(PackingParams(n_grains=100))
@@ -70,25 +71,25 @@ def _paths():
     return {"planar": packing.planar_cache_path(p),
             "annular": annulus.annular_cache_path(AnnularParams(R=11.0, outer_ratio=2.0)),
             "gravity": channel.gravity_cache_path(pk, 0.01, MATERIAL),
-            "inclined": inclined._layer_path(pk, 0.02, MATERIAL, 0.1, 1e-7)}
+            "inclined": inclined.layer_cache_name(pk, 0.02, MATERIAL, 0.1, 1e-7)}
 
 
 def _edited(monkeypatch, name: str, edit):
     """The cache paths with the bytes of package file ``name`` replaced by ``edit(bytes)``."""
-    real = packing._read_source
-    target = (packing._package_root() / name).resolve()
+    real = cache._read_source
+    target = (cache._package_root() / name).resolve()
 
     def read(path):
         data = real(path)
         return edit(data) if Path(path).resolve() == target else data
 
-    monkeypatch.setattr(packing, "_read_source", read)
-    monkeypatch.setattr(packing, "_SOURCE_HASHES", {})
+    monkeypatch.setattr(cache, "_read_source", read)
+    monkeypatch.setattr(cache, "_SOURCE_HASHES", {})
     try:
         return _paths()
     finally:
-        monkeypatch.setattr(packing, "_read_source", real)
-        monkeypatch.setattr(packing, "_SOURCE_HASHES", {})
+        monkeypatch.setattr(cache, "_read_source", real)
+        monkeypatch.setattr(cache, "_SOURCE_HASHES", {})
 
 
 def _append_comment(data: bytes) -> bytes:
@@ -109,19 +110,20 @@ def _in_function(name: str):
     ("dem/engine.py", _append_comment, {"planar", "annular", "gravity", "inclined"}),
     ("dem/contacts.py", _append_comment, {"planar", "annular", "gravity", "inclined"}),
     ("units.py", _append_comment, {"planar", "annular", "gravity", "inclined"}),
-    ("scenes/packing.py", _append_comment, {"planar", "gravity", "inclined"}),
-    ("scenes/annulus.py", _append_comment, {"annular"}),
-    ("scenes/inclined.py", _append_comment, {"inclined"}),
-    # channel.py: only the settling under gravity makes a packing
-    ("scenes/channel.py", _in_function("settle_under_gravity"), {"gravity"}),
-    ("scenes/channel.py", _in_function("_settle_under_gravity"), {"gravity"}),
-    ("scenes/channel.py", _in_function("channel_scene"), set()),
-    ("scenes/channel.py", _append_comment, set()),
+    ("scenes/channel/packing.py", _append_comment, {"planar", "gravity", "inclined"}),
+    ("scenes/annular/packing.py", _append_comment, {"annular"}),
+    ("scenes/inclined/packing.py", _append_comment, {"inclined"}),
+    ("scenes/planar_gravity/packing.py", _in_function("settle_under_gravity"), {"gravity"}),
+    ("scenes/planar_gravity/packing.py", _in_function("_settle_under_gravity"), {"gravity"}),
+    # the scenes make no packing: an edit of one keeps every key
+    ("scenes/channel/scene.py", _in_function("channel_grains"), set()),
+    ("scenes/channel/scene.py", _append_comment, set()),
+    ("scenes/planar_gravity/scene.py", _append_comment, set()),
 ])
 def test_cache_keys_hash_the_code_that_makes_the_packing(monkeypatch, name, edit, changed):
     # (the hashes are computed once per process: start from the sources as they are now, in
     # case one was edited since this session first hashed it)
-    monkeypatch.setattr(packing, "_SOURCE_HASHES", {})
+    monkeypatch.setattr(cache, "_SOURCE_HASHES", {})
     before = _paths()
     assert before == _paths()                       # a key is a function of its inputs
     after = _edited(monkeypatch, name, edit)
@@ -132,11 +134,11 @@ def test_cache_keys_hash_the_code_that_makes_the_packing(monkeypatch, name, edit
 def test_every_hashed_source_exists():
     for parts in (packing.PACKING_SOURCES, annulus.ANNULUS_SOURCES, channel.GRAVITY_SOURCES,
                   inclined.LAYER_SOURCES):
-        assert len(packing.source_hash(*parts)) == 16
+        assert len(cache.source_hash(*parts)) == 16
     with pytest.raises(FileNotFoundError):
-        packing.source_hash("scenes/nope.py")
+        cache.source_hash("scenes/nope.py")
     with pytest.raises(ValueError, match="no function"):
-        packing.source_hash("scenes/channel.py::nope")
+        cache.source_hash("scenes/channel/packing.py::nope")
 
 
 # ---------------------------------------------------------------------- the lock
@@ -168,7 +170,7 @@ def _kinds(monkeypatch, built: list):
         "gravity": (lambda say: channel.settle_under_gravity(pk, 0.01, MATERIAL, progress=say),
                     channel.gravity_cache_path(pk, 0.01, MATERIAL), fake_planar(p, "other")),
         "inclined": (lambda say: inclined.settle_layer(pk, MATERIAL, progress=say),
-                     packing.cache_dir() / "packings" / inclined._layer_path(
+                     cache.cache_dir() / "packings" / inclined.layer_cache_name(
                          pk, G_n, MATERIAL, 0.1, 1e-7), fake_planar(p, "other")),
     }
 
@@ -215,7 +217,7 @@ _RACE = r"""
 import json, sys, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[3])
-import granflow.scenes.packing as P
+import granflow.scenes.channel.packing as P
 from test_packing_cache import fake_planar
 ready, me = Path(sys.argv[1]), sys.argv[2]
 calls = []

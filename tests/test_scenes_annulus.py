@@ -1,4 +1,4 @@
-"""The annular shear cell of section 4.2 (granflow.scenes.annulus): a small cell
+"""The annular shear cell of section 4.2 (granflow.scenes.annular): a small cell
 (R = 6 d, R_o / R = 2, ~350 free grains) prepared under the outer ring's radial servo, and a
 short slow shear run.
 
@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from granflow import units
-from granflow.scenes import annulus
-from granflow.scenes.annulus import (AnnularPacking, AnnularParams, annular_engine,
+from granflow.scenes.annular import packing as annulus
+from granflow.scenes.annular.scene import annular_engine
+from granflow.scenes.annular.packing import (AnnularPacking, AnnularParams,
                                      annular_packing, outer_radius, prepare_annular_packing,
                                      ring_pressure, torque_to_tau_wall)
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from granflow.runner.dem_point import PointRun, plan_steps
-from granflow.scenes.channel import PAPER_DENSITY, channel_grains, channel_scene
+from granflow.scenes.channel.scene import PAPER_DENSITY, channel_grains
+from scene_helpers import channel_scene
 
 MU_S, B = 0.272, 1.168                 # the paper's mu(I) fit, eq. (1)
 
@@ -119,7 +120,7 @@ def test_chute_momentum_balance():
     eng.run(n)
     sums = eng.wall_sums(reset=True)
     P1 = float(np.sum(m * eng.v.to_numpy()[: sc.n_free, 0]))
-    G = -sc.drive(0.6)["gravity"][0]
+    G = -sc.drive(0.6).gravity_vector[0]
     weight = sc.free_mass * G
     walls_on_grains = -float(np.sum(sums["force"][:, 0])) * eng.dt_value
     impulse = -weight * n * eng.dt_value + walls_on_grains

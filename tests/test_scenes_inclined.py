@@ -11,9 +11,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from granflow.runner.dem_point import PointRun, coarse, plan_steps
-from granflow.scenes.channel import channel_grains
-from granflow.scenes.inclined import START_TAN, START_TIME, inclined_scene
+from granflow.measure.profiles import coarse
+from granflow.runner.dem_point import PointRun, plan_steps
+from granflow.scenes.channel.scene import channel_grains
+from granflow.scenes.inclined import START_TAN, START_TIME
+from scene_helpers import inclined_scene
 from granflow.spec import SpecError, format_spec, load_spec
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -232,7 +232,7 @@ def test_choice_did_you_mean():
 
 
 def test_run_loop_reaches_the_engine_options():
-    from granflow.scenes.build import engine_options
+    from granflow.scenes.options import engine_options
 
     assert engine_options(load_spec(ANNULAR))["loop"] == "auto"
     spec = load_spec(ANNULAR, overrides={"run.loop": "parallel"})

@@ -27,7 +27,7 @@ QUICK = "quick"
 
 
 def scene_and_spec(**over):
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     spec = load_spec(SHEAR, profile=QUICK, overrides=over)
     return build_scene(spec, 0), spec

@@ -6,9 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from granflow.scenes.annulus import annular_packing, ring_surface
-from granflow.scenes.channel import channel_grains, channel_scene
-from granflow.scenes.packing import wall_surface
+from granflow.scenes.annular.packing import annular_packing, ring_surface
+from granflow.scenes.channel.packing import wall_surface
+from granflow.scenes.channel.scene import channel_grains
+from scene_helpers import channel_scene
 
 
 def test_surface_of_a_row_and_of_a_ring():

@@ -79,10 +79,11 @@ def energy_drift(arch: str) -> float:
 
 
 def shear_trajectory(arch: str, steps: int = 4000) -> list:
+    from granflow.bench import shear_engine
     from granflow.scenes import planar_packing
 
     pk = planar_packing(1000, 0)
-    eng = pk.shear_engine(pk.shear_velocity(0.05), dt_over_tauc=0.05, arch=arch)
+    eng = shear_engine(pk, pk.shear_velocity(0.05), dt_over_tauc=0.05, arch=arch)
     eng.run(steps)
     return eng.state()["x"][: pk.n_free].tolist()
 

@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     from granflow.measure import block_error
     from granflow.runner.dem_point import PointRun
     from granflow.runner.sweep import point_plan
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     spec = gf.load(ROOT / "experiments" / "planar_shear.toml", profile="quick",
                    overrides={"sweep.v_tilde": [a.v_tilde], "run.threads": 1})

@@ -57,10 +57,10 @@ START_MU = 0.7
 
 def build_scene(a):
     from granflow.dem import Material
-    from granflow.scenes.channel import channel_scene
+    from granflow.scenes import configuration
 
     mat = Material(e=a.e, mu_surf=a.mu_surf)
-    return channel_scene("chute", a.width, length=a.length, dt_over_tauc=a.dt_over_tauc,
+    return configuration("chute").make(a.width, length=a.length, dt_over_tauc=a.dt_over_tauc,
                          g_p_factor=a.gp_factor, material=mat,
                          progress=lambda s: print(s, file=sys.stderr))
 
@@ -79,7 +79,7 @@ def initial_engine(scene, fixed_walls: bool, perturb: int = 0):
         st["v"] = v
         pk = scene.packing
         eng.set_state(pk.x, pk.radius, pk.kind, v=v, omega=st["om"])
-        eng.set_gravity(scene.drive(START_MU)["gravity"])
+        eng.set_gravity(scene.drive(START_MU).gravity_vector)
     if not fixed_walls:
         return eng
     from granflow.dem import Effects, Engine, Wall, WallMode
@@ -92,7 +92,7 @@ def initial_engine(scene, fixed_walls: bool, perturb: int = 0):
     e2 = Engine.acquire(eff, scene.material, pk.n_total, dt=scene.dt, bounds=pk.bounds(margin),
                         max_radius=max(0.5, float(pk.radius.max())))
     e2.set_state(pk.x, pk.radius, pk.kind, v=st["v"], omega=st["om"])
-    e2.set_gravity(scene.drive(START_MU)["gravity"])
+    e2.set_gravity(scene.drive(START_MU).gravity_vector)
     return e2
 
 
@@ -120,7 +120,7 @@ def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=F
     L = scene.L
     # gravity field back to the start's (restore() does not set it; set_gravity adjusts the
     # stored forces, which restore() then overwrites with the checkpoint's, G0 included)
-    eng.set_gravity(scene.drive(START_MU)["gravity"])
+    eng.set_gravity(scene.drive(START_MU).gravity_vector)
     eng.restore(st_warm)
     if eng.effects.any_servo:
         scene.set_value(eng, mu)
@@ -133,7 +133,7 @@ def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=F
         else:
             eng.set_servo(1, scene.p_wall, scene.L, scene.g_p)
     else:   # fixed walls: set_value would set the (absent) top-wall velocity
-        eng.set_gravity(scene.drive(mu)["gravity"])
+        eng.set_gravity(scene.drive(mu).gravity_vector)
     eng.wall_sums(reset=True)
     rows = list(warm_rows)
     t0 = time.perf_counter()
@@ -152,8 +152,8 @@ def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=F
 
 def run_lammps(scene, mu, n_warm, n_every, n_blocks, a, workdir, data):
     mat = scene.material
-    G0 = -scene.drive(START_MU)["gravity"][0]
-    G1 = -scene.drive(mu)["gravity"][0]
+    G0 = -scene.drive(START_MU).gravity_vector[0]
+    G1 = -scene.drive(mu).gravity_vector[0]
     co = pair_coefficients(mat.kn, mat.kt, mat.e, mat.mu_surf)
     var = {"data": str(data), "kn": mat.kn, "kt": mat.kt, "mu": mat.mu_surf,
            "pairflag": 0 if a.pair == "hooke" else 1,

@@ -87,7 +87,7 @@ def in_process(a, work: Path):
     from granflow.interop.state import params_from_scene, state_from_engine
     from granflow.runner.dem_point import PointRun
     from granflow.runner.sweep import point_plan
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     spec = gf.load(ROOT / "experiments" / "planar_shear.toml", overrides={
         "geometry.sizes": [a.size], "geometry.length_over_d": a.length,

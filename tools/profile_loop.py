@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     import taichi as ti
 
     from granflow.dem.parallel import ParallelEngine
+    from granflow.bench import shear_engine
     from granflow.scenes import planar_packing
 
     if a.no_compact:
@@ -50,9 +51,9 @@ def main(argv=None) -> int:
         ParallelEngine._alloc_contacts = alloc_no_compact
 
     pk = planar_packing(a.grains, 0)
-    eng = pk.shear_engine(pk.shear_velocity(0.02), dt_over_tauc=0.05, arch=a.arch,
-                          threads=a.threads, loop="parallel",
-                          max_pairs_per_grain=a.max_pairs_per_grain)
+    eng = shear_engine(pk, pk.shear_velocity(0.02), dt_over_tauc=0.05, arch=a.arch,
+                       threads=a.threads, loop="parallel",
+                       max_pairs_per_grain=a.max_pairs_per_grain)
     eng.run(300)
     kn, kt, cd, mu = eng._kn, eng._kt, eng._cdamp, eng._mu
 

@@ -25,26 +25,27 @@ __all__ = ["Drive", "Effects", "Engine", "EngineError", "Load", "Material", "Ser
            "WallDrive", "WallMode", "WallState", "acquire_engine", "new_engine", "wall_sum"]
 
 
-def new_engine(effects: Effects, material: Material, n_grains: int, **kw):
-    """A new engine (:class:`granflow.dem.engine.Engine`; keywords as there)."""
+def _engine_class():
+    """The Engine class, with every time loop loaded (the serial loop of
+    :mod:`granflow.dem.engine` and the parallel one of :mod:`granflow.dem.parallel`)."""
     # late: Taichi (see the module docstring)
+    import granflow.dem.parallel  # noqa: F401  (registers the parallel loop)
     from granflow.dem.engine import Engine
 
-    return Engine(effects, material, n_grains, **kw)
+    return Engine
+
+
+def new_engine(effects: Effects, material: Material, n_grains: int, **kw):
+    """A new engine (:class:`granflow.dem.engine.Engine`; keywords as there)."""
+    return _engine_class()(effects, material, n_grains, **kw)
 
 
 def acquire_engine(effects: Effects, material: Material, n_grains: int, **kw):
     """An engine of this shape from the pool, or a new one (:meth:`Engine.acquire`)."""
-    # late: Taichi (see the module docstring)
-    from granflow.dem.engine import Engine
-
-    return Engine.acquire(effects, material, n_grains, **kw)
+    return _engine_class().acquire(effects, material, n_grains, **kw)
 
 
 def __getattr__(name):
     if name == "Engine":
-        # late: Taichi (see the module docstring)
-        from granflow.dem.engine import Engine
-
-        return Engine
+        return _engine_class()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

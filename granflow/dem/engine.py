@@ -74,17 +74,27 @@ def resolve_loop(loop: str, arch: str = "cpu") -> str:
     return loop
 
 
+#: the engine class of each time loop by name (:func:`resolve_loop`): this module's serial
+#: Engine, and granflow.dem.parallel's ParallelEngine once that module is imported
+TIME_LOOPS: dict[str, type] = {}
+
+
 @ti.data_oriented
 class Engine:
     """A DEM system of ``n_grains`` disks (free grains first, then wall grains)."""
 
     def __new__(cls, *args, loop: str = "auto", arch: str = "cpu", **kw):
-        # ``loop`` picks the time loop: the serial one below, or the parallel one of
-        # granflow.dem.parallel (a subclass), so every caller of Engine(...) can ask for either
-        if cls is Engine and resolve_loop(loop, arch) == "parallel":
-            from granflow.dem.parallel import ParallelEngine
-
-            cls = ParallelEngine
+        # ``loop`` picks the time loop: the serial one below, or another registered in
+        # TIME_LOOPS (granflow.dem.parallel's subclass registers itself when imported, and
+        # granflow.dem imports it with this module), so every caller of Engine(...) can ask
+        # for either
+        if cls is Engine:
+            name = resolve_loop(loop, arch)
+            if name not in TIME_LOOPS:
+                raise RuntimeError(f"the {name} time loop is not loaded: build engines through "
+                                   f"granflow.dem (granflow.dem.Engine, new_engine, "
+                                   f"acquire_engine), which loads granflow.dem.parallel")
+            cls = TIME_LOOPS[name]
         return super().__new__(cls)
 
     def __init__(self, effects: Effects, material: Material, n_grains: int, *, dt: float,
@@ -577,16 +587,18 @@ class Engine:
     def n_contacts(self) -> int:
         return int(self._count_contacts())
 
-    def snapshot(self, what=("x", "v", "omega", "radius", "kind")) -> dict:
-        """Copies (numpy, float64) of every grain's state, wall grains included, in the
-        engine's order (free grains first): any of ``x``, ``v``, ``omega``, ``radius``,
-        ``kind``; with ``n_free``, ``step`` and ``t`` = step dt."""
+    def snapshot(self, what=("x", "v", "omega", "radius", "kind"), *,
+                 float64: bool = True) -> dict:
+        """Copies (numpy) of every grain's state, wall grains included, in the engine's order
+        (free grains first): any of ``x``, ``v``, ``omega``, ``radius``, ``kind``; with
+        ``n_free``, ``step`` and ``t`` = step dt.  ``float64``: the real arrays as float64
+        (else in the engine's precision, as the fields hold them)."""
         fields = {"x": self.x, "v": self.v, "omega": self.om, "radius": self.rad,
                   "kind": self.kind}
         out = {}
         for k in what:
             a = fields[k].to_numpy()
-            out[k] = a if k == "kind" else a.astype(float)
+            out[k] = a if k == "kind" or not float64 else a.astype(float)
         out.update(n_free=int(self.n_free[None]), step=int(self.step),
                    t=float(self.step * self.dt_value))
         return out
@@ -1137,3 +1149,6 @@ class Engine:
                 for i in range(self.N):
                     self.dsp[i] = ti.Vector([0.0, 0.0], dt=self.real)
             self.maxd2[None] = 0.0
+
+
+TIME_LOOPS["serial"] = Engine

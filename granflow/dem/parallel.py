@@ -38,7 +38,7 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem.contacts import hooke_history, pair_damping
-from granflow.dem.engine import Engine
+from granflow.dem.engine import TIME_LOOPS, Engine
 from granflow.dem.errors import (ERR_CELL_FULL, ERR_CELLS, ERR_LOST, ERR_NONFINITE,
                                  ERR_OVERFLOW, ERR_OVERLAP, EngineError)
 from granflow.dem.walls import radial_unit
@@ -615,5 +615,7 @@ class ParallelEngine(Engine):
                 self.hist[self._slot(k, a)] = h
         self.dsp[k] = ti.Vector([0.0, 0.0], dt=self.real)
 
+
+TIME_LOOPS["parallel"] = ParallelEngine
 
 __all__ = ["ParallelEngine", "EngineError"]

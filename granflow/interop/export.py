@@ -9,7 +9,7 @@ are complete, so an error (a bad frame, a full disk, Ctrl-C) leaves nothing half
 What a stored point provides: its snapshots (every grain's x and v at each averaging sample,
 the radii and kinds, the box), the spec of the run (``spec.resolved.toml`` of the run folder,
 else the store's own copy) and the point's size index and sweep value, from which the scene
-is rebuilt (:func:`granflow.scenes.build.build_scene`) for the LAMMPS deck's parameters.
+is rebuilt (:func:`granflow.scenes.build_scene`) for the LAMMPS deck's parameters.
 Snapshots hold no spins: a LAMMPS data file of a stored frame gets the spins of the point's
 checkpoint when that checkpoint is of the same step, else zero (they relax within a few
 collision times); the contact histories start at zero in LAMMPS either way.
@@ -169,7 +169,7 @@ def _checkpoint_spins(point, step, n):
 
 
 def _spec_dt(spec) -> float:
-    from granflow.scenes.build import material_from_spec
+    from granflow.scenes.options import material_from_spec
 
     return float(spec.run.dt_over_tau_c) * material_from_spec(spec).tau_c()
 
@@ -247,7 +247,7 @@ def export_point(run_dir, point_id: str, fmt: str, *, frame: int | None = None,
 def point_scene(spec, point):
     """(scene, sweep value, step plan) of a stored point, rebuilt from the spec."""
     from granflow.runner.sweep import point_plan
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     attrs = point.attrs
     if "index" not in attrs or "value" not in attrs:

@@ -135,64 +135,58 @@ def _walls(effects, vel, omega, P, L, gp) -> tuple:
 def params_from_engine(eng, label: str = "") -> DemParams:
     """The parameters a live :class:`granflow.dem.Engine` runs with right now."""
     mat = eng.material
-    W = eng.effects.n_walls
-    f = {k: getattr(eng, k).to_numpy()[:W] for k in ("w_vel", "w_omega", "w_P", "w_L", "w_gp")}
-    g = eng.gravity.to_numpy() if eng.effects.gravity else (0.0, 0.0)
+    walls = [eng.walls()[w.name] for w in eng.effects.walls]
     return DemParams(kn=mat.kn, kt=mat.kt, e=mat.e, mu_surf=mat.mu_surf, dt=eng.dt_value,
-                     gravity=tuple(map(float, g)),
-                     walls=_walls(eng.effects, f["w_vel"], f["w_omega"], f["w_P"], f["w_L"],
-                                  f["w_gp"]),
+                     gravity=eng.gravity_vector(),
+                     walls=_walls(eng.effects, [w.velocity for w in walls],
+                                  [w.omega for w in walls], [w.P for w in walls],
+                                  [w.L for w in walls], [w.g_p for w in walls]),
                      periodic=tuple(eng.effects.periodic), friction=eng.effects.friction,
                      skin=eng.skin_value, label=label)
 
 
-class _DriveRecorder:
-    """Stands in for an engine: records what a scene's set_value / set_servo_damping set."""
-
-    def __init__(self, n_walls: int):
-        self.vel = np.zeros((n_walls, 2))
-        self.omega = np.zeros(n_walls)
-        self.P = np.zeros(n_walls)
-        self.L = np.zeros(n_walls)
-        self.gp = np.zeros(n_walls)
-        self.gravity = (0.0, 0.0)
-
-    def set_wall_velocity(self, w, vel):
-        self.vel[w] = vel
-
-    def set_wall_omega(self, w, omega):
-        self.omega[w] = omega
-
-    def set_servo(self, w, P, L, g_p):
-        self.P[w], self.L[w], self.gp[w] = P, L, g_p
-
-    def set_gravity(self, g):
-        self.gravity = tuple(map(float, g))
+def _drive_settings(eff, *drives):
+    """Each wall's (velocity, omega, P, L, g_p) after the drive records ``drives`` (in order)
+    are applied to walls at rest without a servo."""
+    n = eff.n_walls
+    vel, omega, P, L, gp = np.zeros((n, 2)), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    gravity = (0.0, 0.0)
+    for drv in drives:
+        for name, s in drv.servo.items():
+            w = eff.wall_index(name)
+            P[w], L[w], gp[w] = s.P, s.L, s.g_p
+        for name, wd in drv.walls.items():
+            w = eff.wall_index(name)
+            if wd.velocity is not None:
+                vel[w] = wd.velocity
+            if wd.omega is not None:
+                omega[w] = wd.omega
+        if drv.gravity is not None:
+            gravity = tuple(map(float, drv.gravity))
+    return vel, omega, P, L, gp, gravity
 
 
 def params_from_scene(scene, value: float, label: str = "") -> DemParams:
     """The parameters of ``scene`` at sweep ``value`` in steady state: its drive, and the
     servo at the spec's g_p (the runner lightens it only during the start-up)."""
-    # (the annular scene leaves its effects to the packing, as its engine does)
-    eff = scene.effects() if hasattr(scene, "effects") else scene.packing.effects()
-    rec = _DriveRecorder(eff.n_walls)
-    scene.set_value(rec, value)
-    if eff.any_servo:
-        scene.set_servo_damping(rec, scene.g_p)
+    eff = scene.effects()
+    drives = [scene.drive(value)] + ([scene.servo(scene.g_p)] if eff.any_servo else [])
+    vel, omega, P, L, gp, gravity = _drive_settings(eff, *drives)
     mat = scene.material
     skin = float(getattr(scene, "engine_kw", {}).get("skin", 0.2))
     return DemParams(kn=mat.kn, kt=mat.kt, e=mat.e, mu_surf=mat.mu_surf, dt=float(scene.dt),
-                     gravity=rec.gravity if eff.gravity else (0.0, 0.0),
-                     walls=_walls(eff, rec.vel, rec.omega, rec.P, rec.L, rec.gp),
+                     gravity=gravity if eff.gravity else (0.0, 0.0),
+                     walls=_walls(eff, vel, omega, P, L, gp),
                      periodic=tuple(eff.periodic), friction=eff.friction, skin=skin,
                      label=label)
 
 
 def state_from_engine(eng, title: str = "granflow state") -> GrainState:
     """The current state of a live engine, spins included."""
-    return GrainState(x=eng.x.to_numpy(), v=eng.v.to_numpy(), radius=eng.rad.to_numpy(),
-                      kind=eng.kind.to_numpy(), box=eng.bounds, periodic=eng.effects.periodic,
-                      time=eng.step * eng.dt_value, step=int(eng.step),
-                      omega=eng.om.to_numpy(), title=title)
+    snap = eng.snapshot(float64=False)
+    return GrainState(x=snap["x"], v=snap["v"], radius=snap["radius"], kind=snap["kind"],
+                      box=eng.bounds, periodic=eng.effects.periodic,
+                      time=eng.step * eng.dt_value, step=int(eng.step), omega=snap["omega"],
+                      title=title)
 
 

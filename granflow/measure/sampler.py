@@ -64,12 +64,12 @@ class ProfileSampler:
 
     def snapshot(self, eng) -> dict:
         """Instantaneous per-grain quantities of the free grains (for profiles and stores)."""
-        nf = int(eng.n_free[None])
-        x = eng.x.to_numpy().astype(float)
-        r = eng.rad.to_numpy().astype(float)
+        st = eng.snapshot(("x", "radius", "v"))
+        nf = st["n_free"]
+        x, r = st["x"], st["radius"]
         pf = eng.pair_forces()
-        stress = grain_stress(eng.N, pf["pairs"], pf["force"], x, r, box=self.box)[:nf]
-        v = eng.v.to_numpy().astype(float)[:nf]
+        stress = grain_stress(x.shape[0], pf["pairs"], pf["force"], x, r, box=self.box)[:nf]
+        v = st["v"][:nf]
         con = contact_table(nf, pf["pairs"], pf["force"], x, eng.material.mu_surf, box=self.box)
         return {"x": x[:nf], "r": r[:nf], "v": v, "stress": stress, "Z": con.pop("Z"),
                 "Z_slide": con.pop("Z_slide"), "contacts": con}

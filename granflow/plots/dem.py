@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from granflow.plots.labels import LabelMap, is_gravity_driven, labels  # noqa: E402
 from granflow.plots.ngf import EQ, MU_LABEL, SIZE_LABEL, _save  # noqa: E402
 
 
@@ -89,7 +90,7 @@ def dem_locus_figure(config: str, thresholds: list, ngf: dict | None):
         if t.get("mu_wall") is not None:
             e = t.get("mu_wall_err") or 0.0
             xs += [t["mu_wall"] - e, t["mu_wall"] + e]
-    if config in ("chute", "inclined"):
+    if is_gravity_driven(config):
         for t in thresholds:
             lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
             if lo is not None and hi is not None:
@@ -158,7 +159,7 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
         if pr.get("mu_anticipated") is not None:
             ins.plot(x, pr["mu_anticipated"], "-", color=col, lw=0.8)
     ax.set_xlabel(pr_label(config))
-    ax.set_ylabel(r"$v/v_{\max}$" if config in ("chute", "inclined") else r"$v/v_{\rm wall}$")
+    ax.set_ylabel(r"$v/v_{\max}$" if is_gravity_driven(config) else r"$v/v_{\rm wall}$")
     ins.set_ylabel(r"$\mu/\mu_{\rm wall}$", fontsize=7)
     ins.tick_params(labelsize=7)
     lines = ("NGF in the same cell at the same speed (lines)"
@@ -169,10 +170,12 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
     _save(fig, path)
 
 
+#: the coordinate of a configuration's steady profiles
+PROFILE_X = LabelMap("x")
+
+
 def pr_label(config: str) -> str:
-    return {"planar_gravity": r"$z/d$ (from the moving wall)", "annular": r"$(r-R)/d$",
-            "chute": r"$x/d$ (from the centreline)", "planar_shear": r"$z/d$",
-            "inclined": r"$y/d$ (above the base)"}.get(config, "")
+    return PROFILE_X.get(config, "")
 
 
 def plot_chute_energy(points: list, path, ekin_flow: float, ekin_arrest: float,
@@ -192,7 +195,7 @@ def plot_chute_energy(points: list, path, ekin_flow: float, ekin_arrest: float,
     ax.axhline(ekin_arrest, color="0.4", ls=":", lw=0.8, label="arrest (lower bound)")
     ax.set_xlabel(MU_LABEL[config])
     ax.set_ylabel(r"$\langle E_{\rm kin}\rangle / (P_{\rm wall} d^2)$ per grain")
-    name = "vertical chute" if config == "chute" else "inclined plane"
+    name = labels(config).title
     ax.set_title(f"{name}: kinetic energy (o: raw, x: median-filtered)", fontsize=9)
     ax.legend(fontsize=7)
     _save(fig, path)

@@ -16,8 +16,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from granflow.plots.dem import pr_label  # noqa: E402
+from granflow.plots.labels import LabelMap  # noqa: E402
 from granflow.plots.ngf import SIZE_LABEL  # noqa: E402
+
+#: the paper's coordinate of a configuration's fields
+FIELDS_X = LabelMap("x_fields")
 
 
 def _positive(y):
@@ -80,7 +83,7 @@ def fluidity_figure(config: str, fields: dict):
                 ax.plot(p["ngf_x"], _positive(p["ngf_g_tilde"]), "-", color=col, lw=1.2)
                 kinds["ngf"] = True
         ax.set_yscale("log")
-        ax.set_xlabel(pr_label(config) if config != "annular" else r"$r/d$")
+        ax.set_xlabel(FIELDS_X.get(config, ""))
         ax.set_ylabel(r"$\tilde g = g\sqrt{m/P_{\rm wall}}$")
         ax.set_title(f"{config}, {SIZE_LABEL.get(config, 'size')} = {size:g}", fontsize=9)
         if len(handles) > len(point_handles):

@@ -19,8 +19,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import NullFormatter, ScalarFormatter  # noqa: E402
 
-COLORS = {"planar_gravity": "C0", "annular": "C1", "chute": "C2", "inclined": "C4"}
-SIZE_NAME = {"planar_gravity": r"\ell", "annular": "R", "chute": "W", "inclined": "H"}
+from granflow.plots.labels import LabelMap  # noqa: E402
+
+#: by configuration name: its colour and its size's symbol (the scene table's labels)
+COLORS = LabelMap("color")
+SIZE_NAME = LabelMap("symbol")
 
 
 def _save_atomic(fig, path) -> None:

@@ -10,12 +10,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-SIZE_LABEL = {"inclined": r"$H/d$", "planar_gravity": r"$\ell/d$", "annular": r"$R/d$",
-              "chute": r"$W/d$", "planar_shear": r"$H/d$"}
-MU_LABEL = {"inclined": r"$\tan\theta$", "planar_gravity": r"$\mu_{\rm wall}$",
-            "annular": r"$\mu_{\rm wall}$", "chute": r"$\mu_{\rm wall}$"}
-EQ = {"inclined": "(8)", "planar_gravity": "(12)", "annular": "(16)", "chute": "(19)"}
-X_LABEL = {"planar_gravity": r"$z/d$", "annular": r"$(r-R)/d$", "chute": r"$x/d$"}
+from granflow.plots.labels import LabelMap, is_gravity_driven  # noqa: E402
+from granflow.scenes import configuration  # noqa: E402
+
+#: by configuration name: the size, the swept or measured stress ratio, the threshold
+#: equation and the NGF profiles' coordinate, as the scene table labels them
+SIZE_LABEL = LabelMap("size")
+MU_LABEL = LabelMap("mu")
+EQ = LabelMap("eq")
+X_LABEL = LabelMap("x_ngf")
 
 
 def _save(fig, path) -> None:
@@ -70,12 +73,11 @@ def plot_profiles(ngf: dict, path) -> None:
     ins = ax.inset_axes([0.55, 0.45, 0.4, 0.45])
     for k, pr in enumerate(ngf["profiles"]):
         x = np.asarray(pr["x"], dtype=float)
-        if c == "annular":
-            x = x - x[0]
+        x = configuration(c).ngf_profile(x, pr["v_over_v_wall"], 1.0)[0]
         ax.plot(x, pr["v_over_v_wall"], color=f"C{k}", label=f"{SIZE_LABEL[c]} = {pr['size']:g}")
         ins.plot(x, pr["mu_over_mu_wall"], color=f"C{k}")
     ax.set_xlabel(X_LABEL[c])
-    ax.set_ylabel(r"$v/v_{\rm wall}$" if c != "chute" else r"$v/v(0)$")
+    ax.set_ylabel(r"$v/v_{\rm wall}$" if not is_gravity_driven(c) else r"$v/v(0)$")
     ins.set_ylabel(r"$\mu/\mu_{\rm wall}$", fontsize=7)
     ins.tick_params(labelsize=7)
     ax.set_title(rf"NGF steady profiles at $\tilde v_{{\rm wall}}$ = {ngf['profile_v_tilde']:g}, {c}",
@@ -115,7 +117,7 @@ def plot_fig5(loci: dict, path) -> None:
 
 def ngf_figures(ngf: dict) -> list:
     """(filename, draw(path)) pairs for a run's NGF results."""
-    if ngf["config"] == "planar_shear":
+    if "mu_I" in ngf:               # a homogeneous cell: the local rheology only
         return [("ngf_mu_I.png", lambda p: plot_mu_I(ngf, p))]
     figs = [("ngf_locus.png", lambda p: plot_locus(ngf, p))]
     if ngf.get("flow_curves"):

@@ -10,9 +10,9 @@
 """
 
 from granflow.runner.executors import SchedulerUnreachable, TaskError, run_tasks
-from granflow.runner.ngf_job import NGF_CONFIG, run_ngf
+from granflow.runner.ngf_job import run_ngf
 from granflow.runner.output import default_run_dir, write_run
 from granflow.runner.progress import Progress, format_table, report
 
-__all__ = ["NGF_CONFIG", "run_ngf", "default_run_dir", "write_run", "run_tasks", "TaskError",
+__all__ = ["run_ngf", "default_run_dir", "write_run", "run_tasks", "TaskError",
            "SchedulerUnreachable", "Progress", "format_table", "report"]

@@ -3,7 +3,7 @@
 A study TOML names a base experiment spec (and profile), the point to measure (size index and
 sweep value), the reference settings (the most accurate ones), and knobs: each knob is one
 spec key with the values to try, the other keys staying at the reference.  Every setting is
-one DEM point (:func:`granflow.api.run_point`); its error is |mu_wall - mu_wall_ref| with the
+one DEM point (:func:`granflow.runner.run.run_point`); its error is |mu_wall - mu_wall_ref| with the
 combined error bar sqrt(err^2 + err_ref^2), so a difference within noise is not taken for a
 bias (the table flags |error| < 2 sigma as "noise").  The wall time is the point's engine time.
 
@@ -32,6 +32,9 @@ import math
 import sys
 import time
 from pathlib import Path
+
+from granflow.runner.run import run_point
+from granflow.spec import load_spec
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -83,8 +86,6 @@ def settings(study: dict) -> list[dict]:
 
 
 def run_study(study: dict, out_dir, say=print) -> dict:
-    import granflow.api as gf
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -94,16 +95,16 @@ def run_study(study: dict, out_dir, say=print) -> dict:
         if key in prev:                         # a study survives interruption
             rows.append(prev[key])
             continue
-        spec = gf.load(study["spec"], profile=study["profile"], overrides=s["overrides"])
+        spec = load_spec(study["spec"], profile=study["profile"], overrides=s["overrides"])
         t0 = time.perf_counter()
-        p = gf.run_point(spec, size=study["size"], value=study["value"])
+        res = run_point(spec, size=study["size"], value=study["value"]).result()
         wall = time.perf_counter() - t0
         m = study["metric"]
         row = {"name": s["name"], "knob": s.get("knob"), "knob_value": s.get("knob_value"),
-               "overrides": s["overrides"], "metric": m, "value": p.result[m],
-               "err": p.result.get(m + "_err", math.nan), "seconds": wall,
-               "engine_seconds": p.result["seconds"], "steps": p.result["steps"],
-               "grain_steps": p.result["steps"] * p.result["n_total"]}
+               "overrides": s["overrides"], "metric": m, "value": res[m],
+               "err": res.get(m + "_err", math.nan), "seconds": wall,
+               "engine_seconds": res["seconds"], "steps": res["steps"],
+               "grain_steps": res["steps"] * res["n_total"]}
         rows.append(row)
         prev[key] = row
         _save_partial(out_dir, prev)

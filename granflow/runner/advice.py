@@ -15,6 +15,7 @@ import math
 import os
 import warnings
 
+from granflow.scenes import configuration
 from granflow.dem.limits import (LARGE_NETWORK, OVER_DAMPED, PAPER_MAX_DT_OVER_TAUC,
                                  UNDER_DAMPED, GranflowWarning, check_precision,
                                  stable_dt_bound)
@@ -60,12 +61,8 @@ def run_warnings(spec, material) -> list[str]:
 
 
 def _box_lengths(spec):
-    g = spec.geometry
-    if spec.experiment.config == "annular":
-        R = max(g.sizes)
-        return (2.0 * R * max(g.outer_radius_ratios()) + 8.0,) * 2
-    height = g.height_over_d or max(g.sizes)
-    return (float(g.length_over_d or 60.0), float(max(height, max(g.sizes))) + 8.0)
+    """The domain of the spec's largest cell (the configuration's estimate)."""
+    return configuration(spec.experiment.config).domain_lengths(spec)
 
 
 def silence_engine_warnings() -> None:

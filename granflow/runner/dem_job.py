@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from granflow.runner.runlog import LOG_NAME, write_header
-from granflow.runner.summary import SIZE_NAME, point_table, report_table
-from granflow.runner.sweep import (CHUTE_START_MU, chain_tasks, cost_summary, flatten_results,
+from granflow.runner.summary import point_table, report_table, size_name
+from granflow.runner.sweep import (chain_tasks, cost_summary, flatten_results,
                                    plan, point_id, reduce_results, run_task)
+from granflow.scenes import configuration
 
 
 def _versions() -> dict:
@@ -163,7 +164,7 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     prog = Progress(tasks)
     raw = run_tasks(run_task, tasks, scheduler=scheduler, workers=workers, progress=prog)
     results, ramps = flatten_results(raw)
-    if spec.experiment.config in ("chute", "inclined") and spec.sweep.refine_bounds:
+    if configuration(spec.experiment.config).thresholds == "bounds" and spec.sweep.refine_bounds:
         results = _refine_chute(spec, spec_ref, str(store_path), point_tasks, results, run_tasks,
                                 scheduler, workers, say, refine_targets, checkpoint_seconds)
     reduced = reduce_results(spec, results)
@@ -274,7 +275,7 @@ def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
              f"  {spec.experiment.description}",
              f"  {len(units_) - n_ramps} DEM points"
              f"{f' and {n_ramps} stress ramps' if n_ramps else ''}"
-             f" at {SIZE_NAME.get(cfg, 'size')} = {sizes}, up to {grains} grains, "
+             f" at {size_name(cfg)} = {sizes}, up to {grains} grains, "
              f"{sum(float(t['cost']) for t in tasks):.3g} grain-steps "
              f"(at the engine's {1.0 / SECONDS_PER_GRAIN_STEP:.3g} grain-steps/s per core, "
              f"docs/performance.md).",
@@ -331,9 +332,8 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
     from granflow.runner.progress import Progress
     from granflow.runner.thresholds import chute_bounds
 
-    start = CHUTE_START_MU
-    if spec.experiment.config == "inclined":
-        from granflow.scenes.inclined import START_TAN as start
+    # (targets at or above the flowing start's value would not start below it)
+    start = configuration(spec.experiment.config).prelude_value
     for _ in range(rounds):
         bounds = chute_bounds(spec, results)
         new = []
@@ -361,15 +361,16 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
     from granflow.plots import dem as P
 
     cfg = spec.experiment.config
+    conf = configuration(cfg)
     figs = []
-    if cfg == "planar_shear":
+    if conf.mu_I:
         figs.append(("fig1b_mu_I.png",
                      lambda p: P.plot_fig1b(dem["mu_I"], p, spec.ngf.mu_s, spec.ngf.b)))
-    if cfg in ("planar_gravity", "annular"):
+    if conf.thresholds == "plateau":
         figs.append(("dem_flowcurves.png",
                      lambda p: P.plot_dem_flowcurves(cfg, dem["flow_curves"], ngf, p,
                                                      dem.get("ngf_cell"))))
-    if cfg in ("planar_gravity", "annular", "chute", "inclined"):
+    if conf.thresholds is not None:
         figs.append(("dem_locus.png",
                      lambda p: P.plot_dem_locus(cfg, dem["thresholds"], ngf, p)))
     if dem.get("profiles"):
@@ -396,10 +397,11 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
         figs.append(("stress_ramps.png",
                      lambda p: plot_stress_ramps(cfg, dem["ramps"], dem["stress"],
                                                  dem.get("flow_curves"), p)))
-    if cfg in ("chute", "inclined"):
+    if conf.gravity_driven:
         figs.append((f"{cfg}_ekin.png",
                      lambda p: P.plot_chute_energy(dem["points"], p, spec.run.ekin_flow,
                                                    spec.run.ekin_arrest, config=cfg)))
+    figs += conf.figures(spec, dem)
     return figs
 
 
@@ -409,7 +411,7 @@ def report(spec, dem: dict, seconds: float) -> str:
     sizes = ", ".join(f"{s:g}" for s in spec.geometry.sizes)
     n_ramps = len(dem.get("ramps") or [])
     lines = [f"# {spec.experiment.name} ({cfg}{', profile ' + spec.profile if spec.profile else ''})",
-             "", f"As run: {SIZE_NAME.get(cfg, 'size')} = {sizes}; {len(dem['points'])} DEM "
+             "", f"As run: {size_name(cfg)} = {sizes}; {len(dem['points'])} DEM "
              f"points{f' and {n_ramps} stress ramps' if n_ramps else ''}, "
              f"{sum(p.get('seconds', 0.0) for p in dem['points']):.0f} s of point wall time "
              f"(this call: {seconds:.0f} s). The spec's description: "
@@ -439,8 +441,7 @@ def report(spec, dem: dict, seconds: float) -> str:
                          f"{_bracket(s.get('startup'))} | {hys} | "
                          f"{'n/a' if rp is None else f'{rp:.3f}'} |")
         lines += ["", "![ramps](stress_ramps.png)", ""]
-    if cfg == "inclined":
-        lines += _inclined_report(spec, dem)
+    lines += configuration(cfg).report_lines(spec, dem)
     if dem.get("fields", {}).get("points"):
         lines += _fields_report(dem)
     return "\n".join(lines) + "\n"
@@ -537,28 +538,6 @@ def _bracket(b) -> str:
     lo = "<" if b[0] is None else f"{b[0]:.3f}"
     hi = ">" if b[1] is None else f"{b[1]:.3f}"
     return f"[{lo}, {hi}]"
-
-
-def _inclined_report(spec, dem: dict) -> list[str]:
-    """The inclined plane's bounds per H against eq. (8), and each point's balance checks."""
-    lines = ["Bounds of the threshold tan(theta) per layer thickness (lower: arrested, median-"
-             f"filtered E_kin < {spec.run.ekin_arrest:g}; upper: E_kin crosses {spec.run.ekin_flow:g}; "
-             "P_wall d^2 per grain), NGF eq. (8): tan(theta) = mu_s + (pi A / (2 H/d))^2.", "",
-             "| H/d | lower | upper | NGF (8) |", "|---|---|---|---|"]
-
-    def fmt(x):
-        return "n/a" if x is None else f"{x:.4f}"
-
-    for t in dem["thresholds"]:
-        lines.append(f"| {t['size']:g} | {fmt(t.get('mu_wall_lower'))} | "
-                     f"{fmt(t.get('mu_wall_upper'))} | {fmt(t.get('ngf_mu_wall'))} |")
-    lines += ["", "| H/d | tan(theta) | E_kin | E_kin filtered | base tau/P | bulk s_xy/-s_yy | "
-              "max dev. of P from the weight above |", "|---|---|---|---|---|---|---|"]
-    for p in sorted(dem["points"], key=lambda p: (p["size"], p["value"])):
-        lines.append(f"| {p['size']:g} | {p['value']:.4g} | {p['ekin']:.3g} | "
-                     f"{p['ekin_filtered']:.3g} | {p['mu_wall']:.4f} | {p['mu_bulk']:.4f} | "
-                     f"{p['P_weight_max_rel_dev']:.3f} |")
-    return lines + ["", "![E_kin](inclined_ekin.png)", ""]
 
 
 def attach_ngf(dem: dict, ngf: dict | None) -> None:

@@ -25,9 +25,7 @@ import time
 
 import numpy as np
 
-from granflow import units
 from granflow.measure import ProfileSampler, block_error, steady_start
-from granflow.measure.sampler import CART_COMPONENTS
 from granflow.runner.stopping import MIN_ROWS
 from granflow.runner.thresholds import ekin_measures
 
@@ -69,14 +67,7 @@ def plan_steps(scene, value: float, run) -> dict:
     """Step counts of a point from the spec's [run] table (displacements or times)."""
     dt = scene.dt
     n_snap = max(2, int(run.snapshots))
-    if scene.config in ("chute", "inclined"):
-        t_steady, t_avg = float(run.steady_time), float(run.average_time)
-    else:
-        v = abs(scene.wall_speed(value))
-        if v <= 0:
-            raise ValueError(f"sweep value {value}: the wall speed must be > 0")
-        t_steady = float(run.steady_displacement_over_d) / v
-        t_avg = float(run.average_displacement_over_d) / v
+    t_steady, t_avg = scene.windows(run, value)
     every = max(1, int(round(t_avg / dt / n_snap)))
     n_avg = every * n_snap
     n_steady = every * max(1, int(math.ceil(t_steady / dt / every)))
@@ -98,6 +89,10 @@ def plan_steps(scene, value: float, run) -> dict:
 class PointRun:
     """Run one point of a scene; ``plan`` from :func:`plan_steps`."""
 
+    #: what run.log reads of a run: its kind and its series' columns
+    is_ramp = False
+    series_names = SERIES
+
     def __init__(self, scene, value: float, plan: dict, *, line_spacing: float = 0.5,
                  on_snapshot=None):
         self.scene = scene
@@ -117,7 +112,7 @@ class PointRun:
                                 if self.n_prelude else self.value)
         self.eng.wall_sums(reset=True)
         z0, dz, n = scene.lines(line_spacing)
-        if getattr(scene, "circles", False):
+        if scene.polar:
             self.sampler = ProfileSampler(z0, dz, n, circles=True, centre=scene.centre)
         else:
             self.sampler = ProfileSampler(z0, dz, n, length=scene.L, periodic_x=scene.L)
@@ -206,7 +201,7 @@ class PointRun:
         pl = self.plan
         every = pl["every"]
         s = self.series()
-        gravity = self.scene.config in ("chute", "inclined")
+        gravity = self.scene.gravity_driven
         arrest = pl.get("arrest", 0.0)
         if self.steady_end is None:
             done = self.done_steps - self.n_prelude
@@ -300,7 +295,7 @@ class PointRun:
         scene = self.scene
         drv = scene.drive(self.value)
         out = {"config": scene.config, "size": scene.size, "value": self.value,
-               "v_wall": float(drv["v_wall"]), "gravity": list(map(float, drv["gravity"])),
+               "v_wall": float(drv.v_wall), "gravity": list(drv.gravity_vector),
                "n_grains": int(scene.n_free), "n_total": int(scene.packing.n_total),
                "phi_packing": float(scene.phi), "steps": int(self.done_steps),
                "grain_steps": float(self.done_steps) * int(scene.packing.n_total),
@@ -308,8 +303,9 @@ class PointRun:
                "stopped": dict(self.stopped), "average_rows": int(n_avg_rows)}
         if self.adaptive and self.steady_end is not None:
             out["steady_steps"] = int(self.steady_end - self.n_prelude)
-        if scene.config not in ("chute", "inclined"):
-            out["v_tilde"] = float(scene.v_tilde(drv["v_wall"]))
+        v_tilde = scene.v_tilde(drv.v_wall)
+        if v_tilde is not None:
+            out["v_tilde"] = float(v_tilde)
         for name in ("tau_wall", "P_meas", "P_bottom", "ekin", "gap"):
             x = s[name][avg]
             out[name] = float(np.mean(x))
@@ -333,11 +329,10 @@ class PointRun:
         prof = self.sampler.averages()
         out["profiles"] = {k: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v
                            for k, v in prof.items()}
-        summary = SUMMARIES.get(scene.config)
-        if summary is not None:
-            out.update(summary(scene, prof, out, self.sampler.arrays()))
-        if hasattr(scene, "slip"):
-            out["walls"] = scene.slip(prof, out)
+        out.update(scene.summary(prof, out, self.sampler.arrays()))
+        walls = scene.slip(prof, out)
+        if walls is not None:
+            out["walls"] = walls
         from granflow.runner.fields_job import point_fields  # the NGF fields (section 3)
 
         out.update(point_fields(scene, prof, out))
@@ -390,157 +385,3 @@ def steady_window(series, start: int, n_avg: int) -> bool:
     tail = x[start:]
     return bool(abs(x[n0:].mean() - tail.mean())
                 <= 2.0 * block_error(tail) + 1e-12 * abs(tail.mean()))
-
-
-def inertial_fit(z, vx, lo: float, hi: float) -> float:
-    """Shear rate: slope of a straight line through v_x(z) for lo <= z <= hi."""
-    m = (z >= lo) & (z <= hi) & np.isfinite(vx)
-    if m.sum() < 3:
-        return math.nan
-    return float(np.polyfit(z[m], vx[m], 1)[0])
-
-
-def planar_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
-    """mu(I) of planar shear (Fig. 1b): I from the central half of the velocity profile and the
-    measured wall pressure; mu from the wall traction (the total stress, kinetic part
-    included) and, for comparison, the bulk contact-stress ratio in the same central half."""
-    z = prof["coord"]
-    s_lo, s_hi = scene.surfaces
-    lo, hi = s_lo + 0.25 * (s_hi - s_lo), s_lo + 0.75 * (s_hi - s_lo)
-    gd = inertial_fit(z, prof["v_x"], lo, hi)
-    per_frame = np.array([inertial_fit(z, f[:, 1], lo, hi) for f in frames])
-    gd_err = block_error(per_frame) if per_frame.size > 1 else math.inf
-    P = out["P_meas"]
-    I = units.inertial_number(gd, P)
-    scale = math.sqrt(units.GRAIN_MASS / P)
-    mid = (z >= lo) & (z <= hi)
-    tau_b = -np.nanmean(prof["s_xy"][mid])
-    P_b = -np.nanmean(prof["s_yy"][mid])
-    return {"gamma_dot": gd, "I": I, "I_err": gd_err * scale, "mu": out["mu_wall"],
-            "mu_err": out["mu_wall_err"], "mu_bulk": float(abs(tau_b) / P_b),
-            "P_bulk": float(P_b), "s_xx_over_s_yy": float(np.nanmean(prof["s_xx"][mid])
-                                                         / np.nanmean(prof["s_yy"][mid]))}
-
-
-def coarse(z, y, width: float = 2.0):
-    """Bin averages of a profile over windows of ``width`` d (removes the grain-scale
-    layering of line averages, which is large in a slowly sheared, nearly static packing)."""
-    z = np.asarray(z, float)
-    y = np.asarray(y, float)
-    edges = np.arange(z.min(), z.max() + width, width)
-    k = np.digitize(z, edges)
-    keys = np.unique(k)
-    return (np.array([z[k == i].mean() for i in keys]),
-            np.array([np.nanmean(y[k == i]) for i in keys]))
-
-
-def gravity_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
-    """Planar shear with gravity (section 4.1): P(z) against P_wall + phi rho_s G z, with z
-    measured down from the moving top wall (its mean position); the shear stress should be
-    uniform and mu(z) follow the anticipated field (9).  Compared on 2 d bins."""
-    z = np.asarray(prof["coord"])
-    top = scene.top_surface(out["gap"])         # the moving top wall's surface
-    keep = (z > scene.surfaces[0] + 0.5) & (z < top - 1.0)
-    zc, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
-    _, tau = coarse(z[keep], np.abs(np.asarray(prof["s_xy"]))[keep])
-    G = -out["gravity"][1]
-    depth = top - zc
-    P_expected = out["P_meas"] + scene.phi * G * depth       # the paper's P(z), section 4.1
-    rel = np.abs(P / P_expected - 1.0)
-    mu_ant = out["mu_wall"] / (1.0 + depth / scene.size)
-    return {"ell": scene.size, "G": G, "P_profile_max_rel_dev": float(np.nanmax(rel)),
-            "P_profile_mean_rel_dev": float(np.nanmean(rel)),
-            "tau_profile_rel_std": float(np.nanstd(tau) / np.nanmean(tau)),
-            "mu_field_mean_abs_dev": float(np.nanmean(np.abs(tau / P - mu_ant)))}
-
-
-def annular_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
-    """Annulus (section 4.2): measured mu(r) against the anticipated field (13),
-    mu_wall (R/r)^2, and sigma_tt / sigma_rr (the paper assumes ~1)."""
-    r = np.asarray(prof["coord"])
-    P = -np.asarray(prof["s_rr"])
-    mu = np.abs(np.asarray(prof["s_rt"])) / P
-    mu_ant = out["mu_wall"] * (scene.R / r) ** 2
-    inner = (r > scene.R + 1.5) & (r < scene.R_o - 1.5)
-    return {"R": scene.R, "R_o": scene.R_o,
-            "mu_field_mean_abs_dev": float(np.nanmean(np.abs(mu - mu_ant)[inner])),
-            "s_tt_over_s_rr": float(np.nanmean(np.asarray(prof["s_tt"])[inner] /
-                                               np.asarray(prof["s_rr"])[inner]))}
-
-
-def chute_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
-    """Vertical chute (section 4.3): the target mu_wall, the measured one (total weight over
-    both walls); the kinetic-energy criteria are applied by the sweep."""
-    # anticipated mu-field (17): mu(x) = mu_wall |x| / (W/2), x from the centreline; and
-    # sigma_zz ~ sigma_xx (here s_xx ~ s_yy), both on 2 d bins away from the walls
-    z = np.asarray(prof["coord"])
-    bottom = scene.surfaces[0]
-    top = scene.top_surface(out["gap"])
-    half = 0.5 * (top - bottom)
-    keep = (z > bottom + 1.0) & (z < top - 1.5)
-    zc, tau = coarse(z[keep], np.abs(np.asarray(prof["s_xy"]))[keep])
-    _, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
-    _, sxx = coarse(z[keep], -np.asarray(prof["s_xx"])[keep])
-    x = zc - 0.5 * (top + bottom)
-    mu_ant = out["mu_wall"] * np.abs(x) / half
-    return {"mu_wall_target": out["value"], "W": scene.size,
-            "mu_field_mean_abs_dev": float(np.nanmean(np.abs(tau / P - mu_ant))),
-            "s_xx_over_s_yy": float(np.nanmean(sxx / P))}
-
-
-def inclined_summary(scene, prof: dict, out: dict, frames: np.ndarray) -> dict:
-    """Inclined plane (section 3): the exact balance of a uniform layer, steady or at rest.
-
-    At every height mu = s_xy / (-s_yy) = tan(theta) (``mu_bulk``: ratio of the bulk sums; the
-    base traction ratio ``mu_wall`` is tan(theta) too) and -s_yy(y) = G cos(theta) rho_s
-    int_y^inf phi dy', the weight above (``P_weight_*``), which for a uniform phi is the
-    lithostatic phi rho_s G cos(theta) (depth) (``P_lithostatic_*``, depth below the equivalent
-    surface of a layer of the bulk phi with the same mass).  The weight above is integrated up
-    from the first line, where it is P_wall (the whole weight, docs/inclined.md) less the
-    grains below: the lines need not reach the grains of a dilated surface.  Bulk: 3 d clear
-    of the base grains' tops and of the mean free surface, on 2 d bins.  The stresses are the
-    contact stresses of Appendix A (no kinetic part); snapshots of a flowing layer scatter by a
-    factor ~10 (collisions of stiff grains), hence ``mu_bulk_err``, the block error of the
-    per-snapshot bulk sums.
-    ``I_bulk``: the median inertial number of the bins; ``v_monotone``: v_x increases bin by
-    bin towards the surface."""
-    z = np.asarray(prof["coord"], float)
-    dz = float(z[1] - z[0]) if z.size > 1 else 1.0
-    phi = np.nan_to_num(np.asarray(prof["phi"], float))
-    G_n = -out["gravity"][1]
-    below = np.cumsum(phi) * dz - 0.5 * phi * dz             # int_{z0 - dz/2}^y phi (midpoint)
-    above = scene.p_wall / G_n - below                         # M / L - below
-    surface = out["gap"]
-    keep = (z > 3.5) & (z < surface - 3.0)
-    if keep.sum() < 2:
-        keep = (z > 0.5) & (z < surface)
-    zc, P = coarse(z[keep], -np.asarray(prof["s_yy"])[keep])
-    _, Pw = coarse(z[keep], G_n * above[keep])
-    _, vx = coarse(z[keep], np.asarray(prof["v_x"])[keep])
-    phi_b = float(np.mean(phi[keep]))
-    h_eq = z[0] + above[0] / phi_b
-    P_lith = phi_b * G_n * (h_eq - zc)
-    gd = np.gradient(vx, zc) if zc.size > 1 else np.zeros_like(vx)
-    I = np.abs(gd) * np.sqrt(units.GRAIN_MASS / np.where(P > 0, P, np.nan))
-    mu_b = float(abs(np.sum(np.asarray(prof["s_xy"])[keep])) / -np.sum(np.asarray(prof["s_yy"])[keep]))
-    if frames.shape[0] > 1:
-        comp = list(CART_COMPONENTS)
-        fxy = np.abs(frames[:, keep, comp.index("s_xy")].sum(axis=1))
-        fyy = -frames[:, keep, comp.index("s_yy")].sum(axis=1)
-        mu_err = float(block_error((fxy - mu_b * fyy) / np.mean(fyy)))
-    else:
-        mu_err = math.inf
-    return {"tan_theta": out["value"], "theta_deg": float(math.degrees(math.atan(out["value"]))),
-            "H": scene.size, "H_settled": float(scene.H), "G_normal": float(G_n),
-            "mu_bulk": mu_b, "mu_bulk_err": mu_err, "phi_bulk": phi_b,
-            "surface": float(surface), "surface_equivalent": float(h_eq),
-            "P_weight_max_rel_dev": float(np.nanmax(np.abs(P / Pw - 1.0))),
-            "P_lithostatic_max_rel_dev": float(np.nanmax(np.abs(P / P_lith - 1.0))),
-            "I_bulk": float(np.nanmedian(I)) if I.size else math.nan,
-            "v_surface": float(vx[-1]) if vx.size else math.nan,
-            "v_monotone": bool(vx.size > 1 and np.all(np.diff(vx) > 0))}
-
-
-SUMMARIES = {"planar_shear": planar_summary, "planar_gravity": gravity_summary,
-             "annular": annular_summary, "chute": chute_summary}
-SUMMARIES["inclined"] = inclined_summary

@@ -22,6 +22,10 @@ from scipy.optimize import brentq
 
 from granflow import units
 from granflow.measure.fields import F_of_phi, fit_F, g_local, local_fields
+from granflow.ngf.steady import solve_steady
+from granflow.runner.ngf_job import cell_threshold
+from granflow.scenes import configuration
+from granflow.scenes.base import wall_surfaces  # noqa: F401 (re-exported: results' walls)
 
 #: width (d) of the coarse bins of the fields
 BIN_WIDTH = 2.0
@@ -30,36 +34,11 @@ BIN_WIDTH = 2.0
 MU_WALL_MAX = 5.0
 
 
-def wall_surfaces(r: dict) -> tuple[float, float]:
-    """(bottom, top) wall surfaces of a channel point's result (the moving top wall's at its
-    mean position; :meth:`granflow.scenes.channel.ChannelScene.slip`); results without them
-    (the inclined plane's base, or stores written before walls were measured): the grain
-    tops of rows of unit grains, 0.5 d from the centre lines."""
-    w = r.get("walls") or {}
-    if "wall_surfaces" in w:
-        lo, hi = w["wall_surfaces"]
-        return float(lo), float(hi)
-    return 0.5, float(r["gap"]) - 0.5
-
-
-def _region(scene, out: dict) -> tuple[float, float]:
-    """Where the fields are binned: between the walls' surfaces (annulus: R to R_o)."""
-    if getattr(scene, "circles", False):
-        return float(scene.R), float(out["gap"])
-    return wall_surfaces(out)
-
-
 def point_fields(scene, prof: dict, out: dict) -> dict:
     """The ``fields`` of a point and its scalar summaries (added to PointRun.result)."""
-    lo, hi = _region(scene, out)
+    lo, hi = scene.fields_region(out)
     f = local_fields(prof, lo, hi, BIN_WIDTH)
-    c = f["coord"]
-    if scene.config == "planar_shear":
-        # the central half, as planar_summary's I (dem_point)
-        mid = (c >= lo + 0.25 * (hi - lo)) & (c <= lo + 0.75 * (hi - lo))
-    else:
-        mid = np.zeros(c.size, bool)
-        mid[1:-1] = True                       # every bin but the two next to the walls
+    mid = scene.central_bins(f["coord"], lo, hi)
     mean = lambda k: float(np.nanmean(f[k][mid])) if mid.any() else math.nan  # noqa: E731
     fit = fit_F(f["phi"][mid], f["F"][mid])
     return {"fields": {k: np.asarray(v).tolist() for k, v in f.items()},
@@ -72,15 +51,10 @@ def point_fields(scene, prof: dict, out: dict) -> dict:
 
 # ---------------------------------------------------------------------- the run
 def paper_coordinate(config: str, coord, r: dict) -> np.ndarray:
-    """The NGF solution's coordinate of DEM lines: planar shear with gravity z from the moving
-    (top) wall, the annulus r, the chute x from the centreline, planar shear z."""
-    c = np.asarray(coord, float)
-    bottom, top = wall_surfaces(r)
-    if config == "planar_gravity":
-        return top - c
-    if config == "chute":
-        return c - 0.5 * (top + bottom)
-    return c
+    """The NGF solution's coordinate of DEM lines (the configuration's
+    :meth:`paper_coordinate`: planar shear with gravity z from the moving (top) wall, the
+    annulus r, the chute x from the centreline, planar shear z)."""
+    return np.asarray(configuration(config).paper_coordinate(coord, r), float)
 
 
 def ngf_fluidity(spec, r: dict, x) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -92,24 +66,21 @@ def ngf_fluidity(spec, r: dict, x) -> tuple[np.ndarray, np.ndarray, float] | Non
     measured mu_wall; planar shear without gravity is homogeneous, g = g_loc (eq. 4) with
     mu = mu_s + b I (eq. 1) at I = v_tilde (no slip), constant over ``x``.
     """
-    from granflow.ngf.steady import solve_steady
-    from granflow.runner.ngf_job import NGF_CONFIG, _cell, cell_threshold
-
     ngf = spec.ngf
-    cfg = NGF_CONFIG[spec.experiment.config]
+    conf = configuration(spec.experiment.config)
     x = np.asarray(x, float)
-    if cfg == "inclined":
-        # the steady solver is written for wall-bounded cells, not a free surface
-        # (docs/inclined.md): no NGF overlay
+    if conf.ngf_match is None:
+        # (the inclined plane) the steady solver is written for wall-bounded cells, not a
+        # free surface (docs/inclined.md): no NGF overlay
         return None
-    if cfg is None:
+    if conf.ngf_match == "homogeneous":
         I = float(r["v_tilde"])
         mu = ngf.mu_s + ngf.b * I
         return x, np.full(x.shape, I / mu), mu
-    problem = _cell(spec, cfg, int(r["index"]), float(r["size"]))
+    problem = conf.ngf_cell(spec, int(r["index"]))
     kw = dict(mu_s=ngf.mu_s, b=ngf.b, A=ngf.A, grid_spacing=ngf.grid_spacing)
     mu_c = cell_threshold(problem, ngf.mu_s, ngf.A, ngf.grid_spacing)
-    if cfg == "chute":
+    if conf.ngf_match == "mu_wall":
         mw = r.get("mu_wall")
         if mw is None or not math.isfinite(mw) or mw <= mu_c:
             return None

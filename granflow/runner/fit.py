@@ -44,6 +44,7 @@ from granflow.ngf.fields import CONFIGS as THRESHOLD_CONFIGS
 from granflow.ngf.thresholds import A_NL, B, MU_S, threshold_locus
 from granflow.runner.ngf_cell import cell_problem_as_simulated
 from granflow.runner.ngf_job import cell_threshold
+from granflow.scenes import configuration
 
 #: grid spacing (d) of the cell eigenproblems of the fit (the spec's default ngf.grid_spacing)
 CELL_GRID = 0.02
@@ -122,6 +123,14 @@ def load_run(run_dir) -> dict:
     return res
 
 
+def _configuration(cfg):
+    """The registered configuration of a run's results (None: not registered)."""
+    try:
+        return configuration(cfg)
+    except ValueError:
+        return None
+
+
 def _collect(run_dirs) -> tuple[list, list, list, list, list]:
     """(mu_I points, threshold points, chute bound-only points, runs summary, notes)."""
     mu_pts, th_pts, bounds, runs, notes = [], [], [], [], []
@@ -132,7 +141,8 @@ def _collect(run_dirs) -> tuple[list, list, list, list, list]:
         info = {"dir": name, "config": cfg, "n_mu_I": 0, "n_thresholds": 0, "n_skipped": 0}
         spec_ngf = (res.get("spec") or {}).get("ngf") or {}
         info["spec_ngf"] = {k: spec_ngf.get(k) for k in ("mu_s", "b", "A")}
-        if cfg == "planar_shear":
+        conf = _configuration(cfg)
+        if conf is not None and conf.mu_I:
             pts = res.get("mu_I")
             if not pts:
                 notes.append(f"{name}: planar_shear run without DEM \"mu_I\" points (NGF-only run?)")
@@ -167,7 +177,7 @@ def _collect(run_dirs) -> tuple[list, list, list, list, list]:
                     info["n_skipped"] += 1
                     continue
                 lab = f"{name}: {cfg} size {size:g}"
-                if cfg in ("chute", "inclined"):     # upper and lower bounds (section 4.3)
+                if conf.gravity_driven:     # upper and lower bounds (section 4.3)
                     lo, hi = _num(t.get("mu_wall_lower")), _num(t.get("mu_wall_upper"))
                     if lo is None or hi is None:
                         have = ("mu_wall <= %.4g" % hi if hi is not None else

@@ -29,10 +29,10 @@ import math
 
 import numpy as np
 
-from granflow.ngf.fields import NEUMANN, Problem
+from granflow.ngf.fields import Problem
 from granflow.ngf.steady import flow_curve, solve_steady
-from granflow.runner.fields_job import paper_coordinate, wall_surfaces
-from granflow.runner.ngf_job import NGF_CONFIG, auto_mu_walls, cell_threshold
+from granflow.runner.ngf_job import auto_mu_walls, cell_threshold
+from granflow.scenes import by_ngf_config, configuration
 
 #: width (d) of the bins of the measured mu-field
 BIN = 2.0
@@ -40,44 +40,19 @@ BIN = 2.0
 PHI_MIN = 0.5
 
 
-def _mean(values):
-    vals = [float(v) for v in values if v is not None and math.isfinite(float(v))]
-    return float(np.mean(vals)) if vals else math.nan
-
-
 def cell_dimensions(config: str, size: float, points: list[dict]) -> dict:
-    """The simulated cell of one size from its points: planar H (between the wall surfaces),
-    annular R_o (outer ring's mean radius), chute W (between the wall surfaces)."""
-    if config == "annular":
-        R = _mean(p.get("R") for p in points)
-        return {"R": R if math.isfinite(R) else float(size),
-                "R_o": _mean(p.get("gap") for p in points)}
-    gaps = []
-    for p in points:
-        lo, hi = wall_surfaces(p)
-        gaps.append(hi - lo)
-    key = "W" if config == "chute" else "H"
-    return {key: _mean(gaps)}
+    """The simulated cell of one size from its points (the configuration's
+    :meth:`cell_dimensions`: planar H between the wall surfaces, annular R_o the outer
+    ring's mean radius, chute W between the wall surfaces)."""
+    return configuration(config).cell_dimensions(size, points)
 
 
 def cell_problem_as_simulated(config: str, size: float, dims: dict) -> Problem:
     """The NGF problem of the cell with these dimensions (Neumann fluidity at every wall)."""
-    s = float(size)
-    if config == "planar_gravity":
-        return Problem(config, s, 0.0, float(dims["H"]), "cartesian", NEUMANN, NEUMANN,
-                       lambda z: 1.0 / (1.0 + np.asarray(z, float) / s),
-                       lambda z: 1.0 + np.asarray(z, float) / s)
-    if config == "annular":
-        R = float(dims.get("R", s))
-        return Problem(config, R, R, float(dims["R_o"]), "polar", NEUMANN, NEUMANN,
-                       lambda r: (R / np.asarray(r, float)) ** 2,
-                       lambda r: np.ones_like(np.asarray(r, float)))
-    if config == "chute":
-        W = float(dims["W"])
-        return Problem(config, W, -0.5 * W, 0.5 * W, "cartesian", NEUMANN, NEUMANN,
-                       lambda x: np.abs(np.asarray(x, float)) / (0.5 * W),
-                       lambda x: np.ones_like(np.asarray(x, float)))
-    raise ValueError(f"no NGF cell for {config!r}")
+    problem = configuration(config).ngf_cell_as_simulated(size, dims)
+    if problem is None:
+        raise ValueError(f"no NGF cell for {config!r}")
+    return problem
 
 
 def measured_fields(config: str, r: dict):
@@ -89,12 +64,13 @@ def measured_fields(config: str, r: dict):
         return None
     c = np.asarray(p["coord"], float)
     phi = np.asarray(p["phi"], float)
-    if config == "annular":
+    conf = configuration(config)
+    if conf.polar:
         tau, P = np.abs(np.asarray(p["s_rt"], float)), -np.asarray(p["s_rr"], float)
         x = c
     else:
         tau, P = np.abs(np.asarray(p["s_xy"], float)), -np.asarray(p["s_yy"], float)
-        x = paper_coordinate(config, c, r)
+        x = np.asarray(conf.paper_coordinate(c, r), float)
     ok = np.isfinite(tau) & np.isfinite(P) & (P > 0) & np.isfinite(phi) & (phi >= PHI_MIN)
     if ok.sum() < 3:
         return None
@@ -116,10 +92,14 @@ def measured_fields(config: str, r: dict):
     return xs, mus / float(r["mu_wall"]), ps / float(r["P_meas"])
 
 
-def measured_field_problem(base: Problem, fields) -> Problem:
-    """``base`` with the measured shape of mu and the measured pressure field."""
+def measured_field_problem(base: Problem, fields, symmetric: bool | None = None) -> Problem:
+    """``base`` with the measured shape of mu and the measured pressure field.
+    ``symmetric``: the cell is symmetric about x = 0 (the chute); None: as the configuration
+    of ``base``'s NGF model says."""
     xs, shape, press = fields
-    if base.config == "chute":
+    if symmetric is None:
+        symmetric = bool(by_ngf_config(base.config).ngf_symmetric)
+    if symmetric:
         # the field is symmetric about the centre: fold it onto |x| (both halves average)
         ax = np.abs(xs)
         order = np.argsort(ax)
@@ -198,8 +178,9 @@ def cell_predictions(spec, results: list[dict]) -> dict:
     """Per size the simulated cell, its NGF threshold and flow curve; per point its
     like-for-like NGF numbers (keyed by point id).  Empty for configurations without an NGF
     cell (planar shear, inclined plane)."""
-    config = NGF_CONFIG.get(spec.experiment.config)
-    if config not in ("planar_gravity", "annular", "chute"):
+    config = spec.experiment.config
+    conf = configuration(config)
+    if conf.ngf_match not in ("v_tilde", "mu_wall"):
         return {}
     ngf = spec.ngf
     kw = dict(mu_s=ngf.mu_s, b=ngf.b, A=ngf.A, grid_spacing=ngf.grid_spacing)
@@ -220,16 +201,16 @@ def cell_predictions(spec, results: list[dict]) -> dict:
                       "flow_curve": curve})
         for r in pts:
             row: dict = {}
-            if config != "chute" and r.get("v_tilde"):
+            if conf.ngf_match == "v_tilde" and r.get("v_tilde"):
                 mw_cell = _mu_wall_at_speed(problem, float(r["v_tilde"]), mu_c, kw)
                 row["ngf_cell_mu_wall"] = mw_cell
                 if mw_cell is not None:
                     layer = float((r.get("walls") or {}).get("first_layer_d", 1.0))
                     row["ngf_cell_v_first_over_v_wall"] = first_layer_speed(
-                        solve_steady(problem, mw_cell, **kw), layer, config == "annular")
+                        solve_steady(problem, mw_cell, **kw), layer, conf.polar)
             fields = measured_fields(config, r)
             if fields is not None:
-                mp = measured_field_problem(problem, fields)
+                mp = measured_field_problem(problem, fields, conf.ngf_symmetric)
                 mf: dict = {"mu_wall_threshold": field_threshold(mp, ngf.mu_s, ngf.A,
                                                                  ngf.grid_spacing)}
                 mw = r.get("mu_wall")
@@ -249,13 +230,14 @@ def _profile_at(config: str, spec, pts: list[dict], problem: Problem, mu_c: floa
     DEM profile the profiles figure shows (the slowest flowing one, as
     :func:`granflow.runner.sweep.steady_profiles` picks it), in that figure's coordinate and
     normalisation: v / v_wall (chute: v / v_max)."""
-    if config == "chute":
+    conf = configuration(config)
+    if conf.gravity_driven:
         pts = [r for r in pts if r["ekin"] >= float(spec.run.ekin_flow)]
     pts = [r for r in pts if "profiles" in r]
     if not pts:
         return None
     r = min(pts, key=lambda r: r["value"])
-    if config == "chute":
+    if conf.ngf_match == "mu_wall":
         mw = r.get("mu_wall")
         if mw is None or not math.isfinite(mw) or mw <= mu_c:
             return None
@@ -270,12 +252,7 @@ def _profile_at(config: str, spec, pts: list[dict], problem: Problem, mu_c: floa
     v = np.asarray(sol.v, float)
     n = x.size
     idx = np.unique(np.r_[np.arange(0, n, max(1, n // 300)), n - 1])
-    if config == "annular":
-        xs, vs = x - x[0], v / sol.v_wall
-    elif config == "chute":
-        xs, vs = x, v / np.max(v)
-    else:
-        xs, vs = x, v / sol.v_wall
+    xs, vs = conf.ngf_profile(x, v, sol.v_wall)
     return {"point": r.get("id"), "value": float(r["value"]), "mu_wall": float(mw),
             "v_tilde": float(sol.v_tilde) if sol.v_tilde is not None else None,
             "x": xs[idx].tolist(), "v": vs[idx].tolist()}

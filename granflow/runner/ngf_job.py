@@ -11,28 +11,12 @@ import time
 import numpy as np
 from scipy.optimize import brentq
 
-from granflow.ngf.fields import cell_problem
 from granflow.ngf.steady import flow_curve, lambda_cell, solve_steady
 from granflow.ngf.thresholds import threshold_locus
-
-#: spec configuration -> NGF configuration (planar shear without gravity is homogeneous:
-#: the NGF model reduces to the local rheology (1), threshold mu_s at every size)
-NGF_CONFIG = {"planar_gravity": "planar_gravity", "annular": "annular", "chute": "chute",
-              "planar_shear": None, "inclined": "inclined"}
-
-#: the dimensionless wall speed at which the paper shows profiles (Figs. 2d, 3d)
-PROFILE_V_TILDE = {"planar_gravity": 1e-3, "annular": 1e-4, "chute": 1e-3}
+from granflow.scenes import configuration
 
 #: the Bingham form (1) is used up to mu = 0.5 (section 3, comment 1)
 MU_MAX = 0.5
-
-
-def _cell(spec, config: str, i: int, size: float):
-    if config == "planar_gravity":
-        return cell_problem(config, size, height=spec.geometry.height_over_d or 60.0)
-    if config == "annular":
-        return cell_problem(config, size, outer_ratio=spec.geometry.outer_radius_ratios()[i])
-    return cell_problem(config, size)
 
 
 def cell_threshold(problem, mu_s: float, A: float, grid_spacing: float) -> float:
@@ -75,7 +59,8 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
     say = progress or (lambda msg: None)
     ngf = spec.ngf
     sizes = [float(s) for s in spec.geometry.sizes]
-    config = NGF_CONFIG[spec.experiment.config]
+    conf = configuration(spec.experiment.config)
+    config = conf.ngf_config
     params = {"mu_s": ngf.mu_s, "b": ngf.b, "A": ngf.A}
     out: dict = {"config": config or "planar_shear", **params}
     tables: dict[str, list[dict]] = {}
@@ -107,9 +92,10 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
                             A=ngf.A)
     out["locus"] = [{"size": t.size, "mu_wall": t.mu_wall} for t in locus]
     tables["ngf_locus"] = out["locus"]
-    if config == "inclined":
-        # eq. (8) is the whole NGF result here: no wall speed, so no flow curves (the steady
-        # solver of granflow.ngf.steady is written for wall-driven cells)
+    if conf.ngf_match is None:
+        # (the inclined plane) its threshold equation is the whole NGF result here: no wall
+        # speed, so no flow curves (the steady solver of granflow.ngf.steady is written for
+        # wall-driven cells)
         out["flow_curves"], out["profiles"] = [], []
         out["seconds"] = time.perf_counter() - t0
         return out, tables
@@ -117,7 +103,7 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
     kw = dict(mu_s=ngf.mu_s, b=ngf.b, A=ngf.A, grid_spacing=ngf.grid_spacing)
     curves, profiles, rows = [], [], []
     for i, s in enumerate(sizes):
-        problem = _cell(spec, config, i, s)
+        problem = conf.ngf_cell(spec, i)
         mu_c = cell_threshold(problem, ngf.mu_s, ngf.A, ngf.grid_spacing)
         mws = list(ngf.flowcurve_mu_wall) or auto_mu_walls(mu_c)
         say(f"NGF flow curve size {s:g}: {len(mws)} points (cell threshold {mu_c:.6f})")
@@ -126,7 +112,7 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
         curves.append({"size": s, "cell": [problem.x0, problem.x1], "mu_wall_cell_threshold": mu_c,
                        "points": pts})
         rows += [{"size": s, **p} for p in pts]
-        target = PROFILE_V_TILDE[config]
+        target = conf.ngf_profile_v_tilde
         prof = _profile(problem, target, mu_c, kw)
         if prof is not None:
             n = prof.x.size
@@ -136,7 +122,7 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
                              "mu_over_mu_wall": (prof.mu / prof.mu_wall)[idx]})
     out["flow_curves"] = curves
     out["profiles"] = profiles
-    out["profile_v_tilde"] = PROFILE_V_TILDE[config]
+    out["profile_v_tilde"] = conf.ngf_profile_v_tilde
     tables["ngf_flowcurves"] = rows
     out["seconds"] = time.perf_counter() - t0
     return out, tables

@@ -38,6 +38,8 @@ import numpy as np
 
 from granflow.measure import block_error
 from granflow.runner.dem_point import STARTUP_GP_FACTOR
+from granflow.runner.task import check_lock, drive_task, load_task_spec
+from granflow.scenes import configuration
 
 #: samples (rows of the series) per held step
 SAMPLES_PER_HOLD = 20
@@ -55,6 +57,11 @@ def hold_plan(scene, stress) -> dict:
 
 class RampRun:
     """One ramp (``direction`` "down" or "up") of one size."""
+
+    #: what run.log reads of a run: its kind, its series' columns, a held step's record
+    is_ramp = True
+    series_names = SERIES
+    record_names = RECORD
 
     def __init__(self, scene, values, direction: str, *, hold: dict, flow_displacement: float,
                  inertia_factor: float = 1.0, start_value: float = 0.0,
@@ -214,8 +221,7 @@ def start_value(spec) -> float:
 
 def plan_ramps(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
     """One task per size and ramp direction (none without stress.mu_applied)."""
-    from granflow.runner.sweep import estimate_grains
-    from granflow.scenes.build import material_from_spec
+    from granflow.scenes.options import material_from_spec
 
     if spec.stress.mu_applied is None or not len(spec.stress.mu_applied):
         return []
@@ -223,7 +229,7 @@ def plan_ramps(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
     steps = int(float(spec.stress.hold_time) / dt) * len(spec.stress.mu_applied)
     tasks = []
     for i, _ in enumerate(spec.geometry.sizes):
-        n = estimate_grains(spec, i)
+        n = configuration(spec.experiment.config).estimate_grains(spec, i)
         for d in ramp_directions(spec):
             tasks.append({"id": f"ramp-s{i}-{d}", "kind": "ramp", "index": i, "direction": d,
                           "value": math.nan, "spec_ref": spec_ref, "store": store_path,
@@ -242,14 +248,12 @@ def ramp_for(scene, spec, direction: str, values=None) -> RampRun:
 
 def run_ramp_task(task: dict) -> dict:
     """Run (or resume, or read back) one ramp; returns its result dict."""
-    from granflow.runner.sweep import drive_task, load_task_spec
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
 
     spec = load_task_spec(task["spec_ref"])
     point = None
     if task.get("store"):
         from granflow.runner.resume import dependency_record, same_record
-        from granflow.runner.sweep import check_lock
         from granflow.store import RunStore
 
         check_lock(task)
@@ -265,7 +269,6 @@ def run_ramp_task(task: dict) -> dict:
     res["index"] = task["index"]
     res.update(start)
     if point is not None:
-        from granflow.runner.sweep import check_lock
 
         check_lock(task)
         point.write_series("series", rr.series())

@@ -27,6 +27,7 @@ import math
 from pathlib import Path
 from typing import Any, Callable
 
+from granflow.scenes import configuration
 from granflow.store.runstore import StoreMismatchError
 
 __all__ = ["ResumeRefused", "check_resume", "dependency_record", "engine_source_hash",
@@ -69,7 +70,11 @@ def engine_source_hash() -> str:
 
 
 def _sweep_key(config: str) -> str:
-    return {"chute": "sweep.mu_wall", "inclined": "sweep.tan_theta"}.get(config, "sweep.v_tilde")
+    """The spec key of a configuration's sweep values (the scene table's)."""
+    try:
+        return "sweep." + configuration(config).spec.sweep
+    except ValueError:
+        return "sweep.v_tilde"
 
 
 def point_dependencies(spec: dict, task: dict) -> dict[str, Any]:

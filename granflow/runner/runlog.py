@@ -137,10 +137,8 @@ class RowObserver:
             self.dump = LiveDump(folder / f"{self.id}.lammpstrj", every,
                                  resume_step=resumed_step)
         self.resumed_step = resumed_step
-        from granflow.runner import dem_point, ramp
-
-        self.is_ramp = isinstance(pr, ramp.RampRun)
-        self.names = ramp.SERIES if self.is_ramp else dem_point.SERIES
+        self.is_ramp = bool(pr.is_ramp)
+        self.names = pr.series_names
         self.n_total = int(pr.scene.packing.n_total)
         self._said_average = False
         self._records = len(getattr(pr, "records", []))
@@ -222,7 +220,7 @@ class RowObserver:
         if travel is not None and self._travel is not None and dt_wall > 0:
             v = (travel - self._travel) / dt_wall
         else:
-            v = float(pr.scene.drive(pr.value)["v_wall"]) if not self.is_ramp else math.nan
+            v = float(pr.scene.drive(pr.value).v_wall) if not self.is_ramp else math.nan
         if "mu_wall" in r:
             mu = r["mu_wall"]
         else:
@@ -255,11 +253,9 @@ class RowObserver:
         pr = self.pr
         if not self.is_ramp or len(pr.records) <= self._records:
             return []
-        from granflow.runner.ramp import RECORD
-
         out = []
         for rec in pr.records[self._records:]:
-            d = dict(zip(RECORD, rec))
+            d = dict(zip(pr.record_names, rec))
             out.append(f"# {self.id}: mu_applied = {d['mu_applied']:g} "
                        f"{'flows' if d['flowing'] else 'does not flow'} (wall v_tilde "
                        f"{d['v_tilde']:.3g}, travel {d['travel']:.3g} d in the second half, "

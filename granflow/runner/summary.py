@@ -10,11 +10,30 @@ from __future__ import annotations
 
 import math
 
+from granflow.scenes.registry import configuration
+
 #: a DEM-NGF gap larger than this many error bars is flagged
 FLAG_SIGMA = 3.0
 
-SIZE_NAME = {"planar_gravity": "ell/d", "annular": "R/d", "chute": "W/d", "inclined": "H/d",
-             "planar_shear": "H/d"}
+
+
+def _configuration(cfg):
+    """The registered configuration of a results dict's ``config`` (None: not registered)."""
+    try:
+        return configuration(cfg)
+    except ValueError:
+        return None
+
+
+def size_name(cfg) -> str:
+    """What a configuration's size is, in plain text ("H/d", "R/d", ...; "size" if unknown)."""
+    c = _configuration(cfg)
+    return c.labels.size_name if c is not None else "size"
+
+
+def _gravity_driven(cfg) -> bool:
+    c = _configuration(cfg)
+    return bool(c is not None and c.gravity_driven)
 
 
 def _f(x, spec: str = ".3f") -> str:
@@ -29,7 +48,7 @@ def threshold_rows(results: dict) -> list[dict]:
         cell, paper = t.get("ngf_mu_wall_cell"), t.get("ngf_mu_wall")
         ref = cell if cell is not None else paper
         row = {"size": t["size"], "ngf_cell": cell, "ngf_paper": paper, "flag": False}
-        if cfg in ("chute", "inclined"):
+        if _gravity_driven(cfg):
             lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
             row["dem"] = f"[{_f(lo)}, {_f(hi)}]"
             if ref is None or lo is None and hi is None:
@@ -69,7 +88,7 @@ def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
     lines = []
     rows = threshold_rows(results)
     if rows:
-        size = SIZE_NAME.get(cfg, "size")
+        size = size_name(cfg)
         lines.append(f"flow thresholds (mu_wall; NGF with mu_s = {ngf.get('mu_s')}, "
                      f"A = {ngf.get('A')}):")
         lines.append(f"  {size:>7}  {'DEM':<24} {'NGF this cell':>13} {'NGF paper':>10}  "
@@ -114,7 +133,7 @@ def report_table(results: dict) -> list[str]:
     if not rows:
         return []
     ngf = results.get("ngf") or {}
-    size = SIZE_NAME.get(results.get("config"), "size")
+    size = size_name(results.get("config"))
     out = [f"Flow thresholds: DEM against NGF (mu_s = {ngf.get('mu_s')}, A = {ngf.get('A')}) "
            "in the cell as simulated (eq. 6 on the finite cell) and the paper's root.", "",
            f"| {size} | DEM | NGF, this cell | NGF, paper | DEM - NGF (this cell) |",
@@ -138,7 +157,7 @@ def point_table(results: dict) -> list[str]:
     if not pts:
         return []
     cfg = results.get("config")
-    chute = cfg == "chute"
+    chute = _gravity_driven(cfg)         # (its walls are fixed: speeds over the centre's)
     head = ("| point | target mu_wall | mu_wall | E_kin | first layers / v_centre | steady |"
             if chute else
             "| point | v_tilde | mu_wall | NGF, same cell and v_tilde | first layer / v_wall "

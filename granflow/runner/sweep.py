@@ -20,32 +20,17 @@ Reduce (:func:`reduce_results`): mu(I) points (planar shear, Fig. 1b), flow curv
 from __future__ import annotations
 
 import math
-import os
-import signal
-import time
-from pathlib import Path
 
 import numpy as np
 
-from granflow import units
-from granflow.runner.fields_job import wall_surfaces
 from granflow.runner.ngf_cell import attach_cell, cell_predictions
-
-#: wall-time interval between checkpoints of a running point (seconds); the environment
-#: variable GRANFLOW_CHECKPOINT_SECONDS overrides it
-CHECKPOINT_SECONDS = 60.0
-
-#: the chute's start (section 4.3): a flowing state at this mu_wall, then G is lowered
-CHUTE_START_MU = 0.7
-CHUTE_START_TIME = 200.0
-
+from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded, check_lock,  # noqa: F401
+                                  drive_task, flatten_state, load_task_spec, unflatten_state)
+from granflow.scenes import configuration
 
 def sweep_values(spec) -> list[float]:
-    if spec.experiment.config == "chute":
-        return [float(v) for v in spec.sweep.mu_wall]
-    if spec.experiment.config == "inclined":
-        return [float(v) for v in spec.sweep.tan_theta]
-    return [float(v) for v in spec.sweep.v_tilde]
+    """The sweep values of a spec (the configuration's sweep key)."""
+    return configuration(spec.experiment.config).sweep_values(spec)
 
 
 def point_id(index: int, value: float) -> str:
@@ -54,41 +39,12 @@ def point_id(index: int, value: float) -> str:
 
 def estimate_grains(spec, index: int) -> int:
     """Total grains (free + wall) of a size, from the geometry alone (for the cost estimate)."""
-    from granflow.scenes.channel import channel_grains
-
-    cfg = spec.experiment.config
-    size = float(spec.geometry.sizes[index])
-    if cfg == "annular":
-        from granflow.scenes.annulus import AnnularParams
-
-        ratio = spec.geometry.outer_radius_ratios()[index]
-        free = AnnularParams(R=size, outer_ratio=ratio,
-                             polydispersity=float(spec.material.polydispersity)).free_grain_count()
-        return int(free + math.pi * (2.0 * size + ratio * size + 2.0))   # + the two rings
-    L = float(spec.geometry.length_over_d)
-    if cfg == "inclined":
-        return channel_grains(L, size) + int(round(L))     # the layer and its base
-    gap = float(spec.geometry.height_over_d or 60.0) if cfg == "planar_gravity" else size
-    return channel_grains(L, gap) + 2 * int(round(L))
+    return configuration(spec.experiment.config).estimate_grains(spec, index)
 
 
 def estimate_steps(spec, index: int, value: float) -> int:
     """Steps of a point from the spec alone (same rules as plan_steps, nominal geometry)."""
-    from granflow.scenes.build import material_from_spec
-
-    mat = material_from_spec(spec)
-    dt = float(spec.run.dt_over_tau_c) * mat.tau_c()
-    cfg = spec.experiment.config
-    if cfg == "chute":
-        return int((CHUTE_START_TIME + spec.run.steady_time + spec.run.average_time) / dt)
-    if cfg == "inclined":
-        from granflow.scenes.inclined import START_TIME
-
-        return int((START_TIME + spec.run.steady_time + spec.run.average_time) / dt)
-    size = float(spec.geometry.sizes[index])
-    v = value * size * math.sqrt(float(spec.loading.P_wall) / units.GRAIN_MASS)
-    disp = spec.run.steady_displacement_over_d + spec.run.average_displacement_over_d
-    return int(disp / v / dt)
+    return configuration(spec.experiment.config).estimate_steps(spec, index, value)
 
 
 def plan(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
@@ -121,53 +77,16 @@ def _duration(sec: float) -> str:
     return f"{sec / 86400:.1f} days"
 
 
-# ---------------------------------------------------------------------- one task
-def load_task_spec(ref: dict):
-    from granflow.spec import load_spec
-
-    return load_spec(ref["path"], profile=ref.get("profile"), overrides=ref.get("overrides"))
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}--"))
-        else:
-            out[prefix + k] = np.asarray(v)
-    return out
-
-
-def _unflatten(flat: dict) -> dict:
-    out: dict = {}
-    for k, v in flat.items():
-        parts = k.split("--")
-        d = out
-        for p in parts[:-1]:
-            d = d.setdefault(p, {})
-        d[parts[-1]] = v
-    return out
-
-
-class _Stop(Exception):
-    """SIGTERM: checkpoint and leave (the point resumes later)."""
-
-
 def point_plan(scene, value: float, spec) -> dict:
     """Step counts of a point (:func:`plan_steps`), plus the chute's flowing start."""
     from granflow.runner.dem_point import plan_steps
 
     pl = plan_steps(scene, value, spec.run)
-    if scene.config == "chute":
-        pl["prelude_value"] = max(CHUTE_START_MU, value)
-        pl["n_prelude"] = int(round(CHUTE_START_TIME / scene.dt))
-        pl["median_filter"] = int(spec.run.median_filter_width)
-    if scene.config == "inclined":
-        from granflow.scenes.inclined import START_TAN, START_TIME
-
-        # the flowing start (section 4.3's protocol): a steeper tilt, then lowered
-        pl["prelude_value"] = max(START_TAN, value)
-        pl["n_prelude"] = int(round(START_TIME / scene.dt))
+    prelude = scene.prelude(value)
+    if prelude is not None:
+        # the flowing start (section 4.3's protocol): a faster drive, then lowered
+        pl["prelude_value"] = prelude[0]
+        pl["n_prelude"] = int(round(prelude[1] / scene.dt))
         pl["median_filter"] = int(spec.run.median_filter_width)
     return pl
 
@@ -190,7 +109,7 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     the prepared packing; ``keep_final``: leave the final state as the point's checkpoint
     (a chain's next point starts from it, :func:`final_engine_state`)."""
     from granflow.runner.dem_point import PointRun
-    from granflow.scenes.build import build_scene
+    from granflow.scenes import build_scene
     from granflow.store.contacts import append_contacts, sync_contacts
 
     kind = task.get("kind", "point")
@@ -222,9 +141,8 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     def on_snapshot(pr, snap):
         if point is not None:
             # every grain, wall grains included (they move: servo, rotation), for rendering
-            frame = {"x": pr.eng.x.to_numpy().astype(float),
-                     "v": pr.eng.v.to_numpy().astype(float),
-                     "t": np.float64(pr.eng.step * pr.eng.dt_value)}
+            st = pr.eng.snapshot(("x", "v"))
+            frame = {"x": st["x"], "v": st["v"], "t": np.float64(st["t"])}
             if spec.output.snapshot_stresses:
                 # per-grain Appendix A stresses (zero for wall grains, which carry none)
                 st = np.zeros((frame["x"].shape[0], 2, 2))
@@ -287,140 +205,13 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
         from granflow.runner.output import _jsonable
 
         if keep_final:
-            point.write_checkpoint(_flatten(pr.state()), {"snapshots": counters["snapshots"],
+            point.write_checkpoint(flatten_state(pr.state()), {"snapshots": counters["snapshots"],
                                                           "step": int(pr.eng.step),
                                                           "final": True})
         point.mark_done(_jsonable(res))
     elif keep_final:
         res["_final_engine"] = pr.eng.state()
     return res
-
-
-class Superseded(RuntimeError):
-    """The driver that gave this task no longer holds the run store's lock (it ended, or died
-    and another driver took the store over): the task stops without writing."""
-
-
-def check_lock(task: dict) -> None:
-    """Raise Superseded unless the store lock still holds the token the task was given
-    (``task["lock"]``; tasks without one -- a direct call, a test -- are not checked)."""
-    token = task.get("lock")
-    if not token or not task.get("store"):
-        return
-    from granflow.store.lock import holder, holds
-
-    if not holds(task["store"], token):
-        h = holder(task["store"])
-        who = "no granflow run holds it" if h is None else \
-            f"pid {h.get('pid')} on host {h.get('host')} holds it"
-        raise Superseded(f"task {task['id']!r}: the driver that started it no longer holds "
-                         f"the lock of {task['store']} ({who}); stopping without writing")
-
-
-def _say_skip(task):
-    def on_skip(name, where, reason):
-        import sys
-
-        print(f"granflow: {task['id']}: checkpoint {name} is damaged ({where}: {reason}); "
-              f"trying the one before it", file=sys.stderr, flush=True)
-    return on_skip
-
-
-def _process_name() -> str:
-    """``host:pid`` of this process (who wrote a checkpoint, who resumed from it)."""
-    import socket
-
-    return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_fresh=None):
-    """Advance a point-like run ``pr`` to its end: restore its newest usable checkpoint from
-    the store if there is one (a damaged one is skipped for the one before it), checkpoint
-    every ``checkpoint_seconds`` of wall time and on Ctrl-C/SIGTERM (then raise
-    KeyboardInterrupt), report progress.  With ``task["lock"]``, stop without writing
-    (:class:`Superseded`) as soon as the driver no longer holds the store.
-
-    Returns the record of where this run started: ``{"resumed_from": step}`` -- the engine
-    step of the checkpoint it continued from, 0 for a fresh start -- and, when resumed,
-    ``"resumed_fraction"`` (the fraction of the run the checkpoint held),
-    ``"resumed_by"`` (``host:pid`` of this process) and ``"resumed_checkpoint_by"`` (that of
-    the process that wrote the checkpoint; every checkpoint's extra records it as ``"by"``).
-    The point's result carries it (:func:`run_task`), so a test or a user can tell a point
-    that continued from one that silently started over."""
-    from granflow.runner.progress import report
-    from granflow.runner.runlog import RowObserver
-
-    start = {"resumed_from": 0}
-    if point is not None:
-        ck = point.latest_good_checkpoint(_say_skip(task))
-        if ck is not None:
-            state, ex = ck
-            pr.restore(_unflatten(state))
-            start = {"resumed_from": int(ex.get("step", pr.eng.step)),
-                     "resumed_fraction": float(pr.fraction),
-                     "resumed_checkpoint_by": ex.get("by"), "resumed_by": _process_name()}
-            if on_restore is not None:
-                on_restore(ex)
-        elif on_fresh is not None:
-            on_fresh()
-
-    def checkpoint():
-        if point is not None:
-            check_lock(task)
-            point.write_checkpoint(_flatten(pr.state()), {**extra(), "step": int(pr.eng.step),
-                                                          "by": _process_name()})
-
-    span = task.get("progress_span", (0.0, 1.0))
-    old = None
-    if hasattr(signal, "SIGTERM") and not getattr(signal.getsignal(signal.SIGTERM),
-                                                  "granflow_stops", False):
-        # (granflow run's own handler, executors.stop_on_signals, raises Stopped: kept)
-        try:
-            def _term(signum, frame):
-                raise _Stop()
-            old = signal.signal(signal.SIGTERM, _term)
-        except ValueError:  # not the main thread (a Dask worker thread): no handler
-            old = None
-    interval = float(task.get("checkpoint_seconds")
-                     or os.environ.get("GRANFLOW_CHECKPOINT_SECONDS") or CHECKPOINT_SECONDS)
-    slice_s = min(interval, float(task.get("slice_seconds", 2.0)))
-    watch = None
-    try:
-        # run.log's thermo lines and the live dump (task["log"], task["dump_every"]): they
-        # only read the engine after each row, so the trajectory is that of an unobserved
-        # run.  (Inside the try: a stop while it starts still checkpoints.)
-        watch = RowObserver(pr, task, resumed_step=int(pr.eng.step) if start["resumed_from"]
-                            else None).attach()
-        last = time.monotonic()
-        while not pr.finished:
-            # short slices for the progress display, a checkpoint every ``interval`` seconds
-            pr.advance(deadline=time.monotonic() + slice_s)
-            check_lock(task)
-            report(span[0] + span[1] * pr.fraction, f"step {pr.eng.step}")
-            if not pr.finished and time.monotonic() - last >= interval:
-                checkpoint()
-                last = time.monotonic()
-    except (KeyboardInterrupt, _Stop) as exc:
-        checkpoint()
-        if watch is not None:
-            watch.interrupted()
-        msg = (f"point {task['id']} interrupted at step {pr.eng.step}; checkpoint written, "
-               f"rerun with --resume")
-        if getattr(exc, "signum", None):      # executors.Stopped: keep which signal it was
-            exc.args = (msg,)
-            raise
-        raise KeyboardInterrupt(msg) from None
-    except Superseded:
-        raise
-    except Exception as exc:      # (an EngineError, say: the run stops with it)
-        if watch is not None:
-            watch.say(f"failed at step {pr.eng.step}: {type(exc).__name__}: {exc}")
-        raise
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGTERM, old)
-    watch.finished()
-    return start
 
 
 # ---------------------------------------------------------------------- warm-start chains
@@ -455,7 +246,7 @@ def final_engine_state(task: dict, result: dict) -> dict | None:
     ck = RunStore.open(task["store"], mode="r").point(task["id"]).read_checkpoint()
     if ck is None or not ck[1].get("final"):
         return None
-    return _unflatten(ck[0])["engine"]
+    return unflatten_state(ck[0])["engine"]
 
 
 def run_chain(task: dict) -> dict:
@@ -506,6 +297,7 @@ def reduce_results(spec, results: list[dict]) -> dict:
     from granflow.runner.thresholds import boundary_thresholds, chute_bounds
 
     cfg = spec.experiment.config
+    conf = configuration(cfg)
     out: dict = {"points": [{k: v for k, v in r.items() if k not in ("profiles", "fields")}
                             for r in results]}
     # what the answer cost (the points' own engine time; a resumed point counts its
@@ -515,11 +307,11 @@ def reduce_results(spec, results: list[dict]) -> dict:
                                             for r in results)),
                    "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
                    "points": len(results)}
-    if cfg == "planar_shear":
+    if conf.mu_I:
         out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
                         "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],
                         "mu_bulk": r["mu_bulk"], "P": r["P_meas"]} for r in results]
-    if cfg not in ("chute", "inclined"):
+    if not conf.gravity_driven:
         curves = []
         for i, size in enumerate(spec.geometry.sizes):
             pts = sorted((r for r in results if r["index"] == i), key=lambda r: r["v_tilde"])
@@ -527,7 +319,7 @@ def reduce_results(spec, results: list[dict]) -> dict:
                            "mu_wall": [r["mu_wall"] for r in pts],
                            "mu_wall_err": [r["mu_wall_err"] for r in pts]})
         out["flow_curves"] = curves
-        if cfg != "planar_shear":
+        if conf.thresholds == "plateau":
             out["thresholds"] = boundary_thresholds(curves)
             for t, i in zip(out["thresholds"], range(len(spec.geometry.sizes))):
                 stops = {r.get("sweep_stopped") for r in results if r["index"] == i} - {None}
@@ -535,7 +327,7 @@ def reduce_results(spec, results: list[dict]) -> dict:
                     t["sweep_stopped"] = stops.pop()
     else:
         out["thresholds"] = chute_bounds(spec, results)
-    if cfg != "planar_shear":
+    if conf.thresholds is not None:
         out["profiles"] = steady_profiles(cfg, spec, results)
     attach_cell(out, cell_predictions(spec, results))
     from granflow.runner.fields_job import run_fields
@@ -545,43 +337,26 @@ def reduce_results(spec, results: list[dict]) -> dict:
 
 
 def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
-    """Per size, the normalised steady profile of its slowest point (the chute: the slowest
-    still-flowing target) for Figs. 2d, 3d: v/v_wall and mu/mu_wall against the coordinate
-    of the NGF solution, with the anticipated mu-field (9), (13) or (17)."""
+    """Per size, the normalised steady profile of its slowest point (a gravity-driven cell:
+    the slowest still-flowing target) for Figs. 2d, 3d: v/v_wall and mu/mu_wall against the
+    coordinate of the NGF solution, with the anticipated mu-field (9), (13) or (17): the
+    configuration's :meth:`steady_profile`."""
+    conf = configuration(cfg)
     out = []
     for i, size in enumerate(spec.geometry.sizes):
         pts = [r for r in results if r["index"] == i and "profiles" in r]
-        if cfg in ("chute", "inclined"):
+        if conf.gravity_driven:
             pts = [r for r in pts if r["ekin"] >= float(spec.run.ekin_flow)]
         if not pts:
             continue
         r = min(pts, key=lambda r: r["value"])
-        p = r["profiles"]
-        c = np.asarray(p["coord"], float)
+        prof = conf.steady_profile(r, float(size))
+        if prof is None:
+            continue
         mw = r["mu_wall"]
-        if cfg == "annular":
-            x = c - r["R"]
-            v = np.asarray(p["v_t"], float) / r["v_wall"]
-            mu = np.abs(np.asarray(p["s_rt"], float)) / -np.asarray(p["s_rr"], float)
-            ant = (r["R"] / c) ** 2
-        else:
-            bottom, top = wall_surfaces(r)
-            vx = np.asarray(p["v_x"], float)
-            mu = np.abs(np.asarray(p["s_xy"], float)) / -np.asarray(p["s_yy"], float)
-            if cfg == "planar_gravity":
-                x = top - c
-                v = vx / r["v_wall"]
-                ant = 1.0 / (1.0 + x / float(size))
-            elif cfg == "inclined":
-                # height above the base grains' tops; mu = tan(theta) everywhere (section 3)
-                x = c - bottom
-                v = vx / np.nanmax(vx)
-                ant = np.ones_like(c)
-            else:
-                x = c - 0.5 * (top + bottom)
-                v = vx / np.nanmin(vx) if np.nanmin(vx) < 0 else vx / np.nanmax(vx)
-                ant = np.abs(x) / (0.5 * (top - bottom))
         out.append({"size": float(size), "value": r["value"], "point": r.get("id"),
-                    "v_tilde": r.get("v_tilde"), "x": x.tolist(), "v": v.tolist(),
-                    "mu_ratio": (mu / mw).tolist(), "mu_anticipated": ant.tolist()})
+                    "v_tilde": r.get("v_tilde"), "x": np.asarray(prof["x"]).tolist(),
+                    "v": np.asarray(prof["v"]).tolist(),
+                    "mu_ratio": (np.asarray(prof["mu"]) / mw).tolist(),
+                    "mu_anticipated": np.asarray(prof["anticipated"]).tolist()})
     return out

@@ -60,6 +60,7 @@ class SceneBase(SceneGrains):
     ngf_config: str | None = None
     ngf_match: str | None = None
     ngf_profile_v_tilde: float | None = None
+    ngf_symmetric = False
     #: the flowing start (section 4.3): the sweep value it starts at and for how long
     prelude_value: float | None = None
     prelude_time = 0.0

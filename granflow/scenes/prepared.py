@@ -18,8 +18,8 @@ import numpy as np
 
 
 class PreparedGrains:
-    """Mixin of the prepared packings (:class:`~granflow.scenes.packing.Packing`,
-    :class:`~granflow.scenes.annulus.AnnularPacking`)."""
+    """Mixin of the prepared packings (:class:`~granflow.scenes.channel.packing.Packing`,
+    :class:`~granflow.scenes.annular.packing.AnnularPacking`)."""
 
     #: geometry scalars stored next to the arrays (set by the subclass)
     SCALARS: tuple[str, ...] = ()

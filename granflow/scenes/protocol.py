@@ -47,7 +47,9 @@ class Labels:
     mathtext / plain text (``r"$R/d$"``, ``"R/d"``); ``mu`` / ``mu_name``: the stress ratio
     that is swept or measured; ``eq``: the paper's threshold equation; ``x``: the coordinate of
     its steady profiles (mathtext); ``x_ngf``: that of the NGF solution's profiles;
-    ``x_fields``: the paper's coordinate of the fields (:meth:`paper_coordinate`)."""
+    ``x_fields``: the paper's coordinate of the fields (:meth:`paper_coordinate`);
+    ``symbol``: the size's symbol (mathtext without $, "R"); ``color``: its colour in figures
+    that show several configurations (the fit's)."""
 
     name: str
     title: str
@@ -59,6 +61,8 @@ class Labels:
     x: str = ""
     x_ngf: str = ""
     x_fields: str = ""
+    symbol: str = "s"
+    color: str = "C5"
 
 
 @runtime_checkable

@@ -22,36 +22,81 @@ import math
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from dataclasses import fields as dc_fields
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
-#: the DEM/NGF configurations (sections 2.2, 4.1, 4.2, 4.3; inclined plane: section 3, eq. 8)
-CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "annular", "chute", "inclined")
+from granflow.scenes.registry import TABLE
+
+class _TableNames(Sequence):
+    """The names of the registered configurations that satisfy ``keep(configuration)``, read
+    live from the scene table (:mod:`granflow.scenes.registry`): a configuration registered
+    later is included."""
+
+    def __init__(self, keep=lambda c: True):
+        self._keep = keep
+
+    def _names(self) -> tuple[str, ...]:
+        return tuple(n for n, c in _table().items() if self._keep(c))
+
+    def __getitem__(self, i):
+        return self._names()[i]
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    def __contains__(self, name) -> bool:
+        return name in self._names()
+
+    def __repr__(self) -> str:
+        return repr(self._names())
+
+
+class _TableTraits(Mapping):
+    """One field of every registered configuration's :class:`SpecTraits`, by name (live);
+    ``key``: one of their ``defaults`` instead (the configurations that have one)."""
+
+    def __init__(self, field: str | None = None, key: str | None = None):
+        self._field, self._key = field, key
+
+    def _items(self) -> dict[str, Any]:
+        if self._key is not None:
+            return {n: c.spec.defaults[self._key] for n, c in _table().items()
+                    if self._key in c.spec.defaults}
+        return {n: getattr(c.spec, self._field) for n, c in _table().items()}
+
+    def __getitem__(self, name):
+        return self._items()[name]
+
+    def __iter__(self):
+        return iter(self._items())
+
+    def __len__(self) -> int:
+        return len(self._items())
+
+
+def _table() -> dict:
+    return TABLE
+
+
+def _takes(key: str) -> _TableNames:
+    """The configurations that take the configuration-dependent key ``key``."""
+    return _TableNames(lambda c: key in c.spec.keys)
+
+
+#: the DEM/NGF configurations (sections 2.2, 4.1, 4.2, 4.3; inclined plane: section 3, eq. 8),
+#: in the order of the scene table
+CONFIGS: Sequence[str] = _TableNames()
 
 #: boundary-driven configurations, swept in the wall speed (sections 2.2, 4.1, 4.2)
-WALL_SPEED_CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "annular")
+WALL_SPEED_CONFIGS: Sequence[str] = _TableNames(lambda c: c.spec.mode == "wall_speed")
 #: gravity-driven configurations, classified flowing / arrested by E_kin (section 4.3): the
 #: chute (swept in the target mu_wall) and the inclined plane (swept in tan(theta))
-GRAVITY_CONFIGS: tuple[str, ...] = ("chute", "inclined")
-#: configurations with two parallel walls and a periodic direction (sections 2.2, 4.1, 4.3)
-PERIODIC_CONFIGS: tuple[str, ...] = ("planar_shear", "planar_gravity", "chute")
+GRAVITY_CONFIGS: Sequence[str] = _TableNames(lambda c: c.spec.mode == "gravity")
 
 #: what ``geometry.sizes`` means in each configuration
-SIZE_MEANING: dict[str, str] = {
-    "planar_shear": "wall gap H/d (section 2.2)",
-    "planar_gravity": "loading length ell/d = P_wall / (phi rho_s G d) (section 4.1)",
-    "annular": "inner radius R/d, to the outermost points of the inner-wall grains (section 4.2)",
-    "chute": "nominal chute width W/d (section 4.3)",
-    "inclined": "nominal layer thickness H/d on the rough base (section 3, eq. 8)",
-}
+SIZE_MEANING: Mapping[str, str] = _TableTraits("size")
 
 #: the sweep mode each configuration uses
-SWEEP_MODE: dict[str, str] = {
-    "planar_shear": "wall_speed",
-    "planar_gravity": "wall_speed",
-    "annular": "wall_speed",
-    "chute": "gravity",
-    "inclined": "gravity",
-}
+SWEEP_MODE: Mapping[str, str] = _TableTraits("mode")
 
 
 class _Required:
@@ -219,9 +264,6 @@ class Section:
         return [f.name for f in self.fields]
 
 
-_WS = WALL_SPEED_CONFIGS
-_GR = GRAVITY_CONFIGS
-
 SECTIONS: tuple[Section, ...] = (
     Section(
         "experiment",
@@ -266,19 +308,18 @@ SECTIONS: tuple[Section, ...] = (
                   min=0.0, max=1e5, min_inclusive=False, increasing=True),
             Field("length_over_d", "float", 60.0, "d", "Periodic length L/d along the flow (planar cells: x, "
                   "chute: z, inclined plane: along the slope); the paper uses 60 (sections 2.2, 4.1, 4.3).",
-                  min=4.0, max=1e5, applies_to=PERIODIC_CONFIGS + ("inclined",)),
+                  min=4.0, max=1e5, applies_to=_takes("geometry.length_over_d")),
             Field("height_over_d", "float", 60.0, "d", "Initial wall gap H/d of planar shear with gravity "
                   "(section 4.1: 60). For planar_shear the gap is geometry.sizes.", min=4.0, max=1e5,
-                  applies_to=("planar_gravity",)),
+                  applies_to=_takes("geometry.height_over_d")),
             Field("outer_radius_over_R", "float_or_list", 2.0, "R", "Outer radius R_o / R of the annulus "
                   "(servo-controlled, section 4.2): one number for all sizes or one per size; "
                   "the paper uses 4 for R/d = 11 and 2 otherwise.", min=1.0, max=100.0, min_inclusive=False,
-                  applies_to=("annular",)),
+                  applies_to=_takes("geometry.outer_radius_over_R")),
             Field("wall_grain_diameter", "float", 1.0, "d", "Diameter of the glued wall grains; 1 for the planar "
                   "and chute walls (section 2.2), 2 for the annulus (section 4.2, footnote ¶).",
                   min=0.1, max=10.0),
-            Field("wall", "str", ByConfig({"planar_shear": "layer", "planar_gravity": "layer",
-                                            "chute": "layer", "annular": "ring"}),
+            Field("wall", "str", ByConfig(_TableTraits(key="geometry.wall")),
                   doc="Construction of the walls that drive or hold the flow (docs/walls.md). Planar "
                   "cells and chute (section 2.2: \"a thin layer of touching glued grains\"): layer = a row of "
                   "touching grains plus the packing's own grains within geometry.wall_layer_over_d of "
@@ -287,11 +328,11 @@ SECTIONS: tuple[Section, ...] = (
                   "grains of geometry.wall_grain_diameter (section 4.2, footnote; the default), layer = "
                   "that ring set back by geometry.wall_layer_over_d with the grains between it and R "
                   "frozen into it.", choices=("layer", "row", "ring"),
-                  applies_to=("planar_shear", "planar_gravity", "chute", "annular")),
+                  applies_to=_takes("geometry.wall")),
             Field("wall_layer_over_d", "float", 1.5, "d", "Thickness of the frozen layer of geometry.wall = "
                   "\"layer\" (grains counted at the packing's density; the flowing grains keep their "
                   "number).", min=0.25, max=5.0,
-                  applies_to=("planar_shear", "planar_gravity", "chute", "annular")),
+                  applies_to=_takes("geometry.wall_layer_over_d")),
         ),
     ),
     Section(
@@ -316,28 +357,28 @@ SECTIONS: tuple[Section, ...] = (
                   "v_tilde = (v_wall / ell) sqrt(m / P_wall) (section 4.1) with ell -> R for annular "
                   "(section 4.2) and ell -> H for planar_shear, where v_tilde is then the nominal inertial "
                   "number I of a slip-free linear profile.", min=0.0, max=1.0, min_inclusive=False,
-                  increasing=True, applies_to=_WS),
+                  increasing=True, applies_to=_takes("sweep.v_tilde")),
             Field("mu_wall", "float_list", REQUIRED, "-", "Target wall stress ratios "
                   "mu_wall = phi rho_s G W / (2 P_wall) of the chute; G is set from these and the measured "
                   "phi (section 4.3).", min=0.0, max=2.0, min_inclusive=False, increasing=True,
-                  applies_to=("chute",)),
+                  applies_to=_takes("sweep.mu_wall")),
             Field("tan_theta", "float_list", REQUIRED, "-", "Inclined plane: the tilts tan(theta) (the "
                   "stress ratio of the whole layer, section 3); gravity is G cos(theta) (tan(theta), -1) with "
                   "phi rho_s G cos(theta) H = P_wall at the base (docs/inclined.md). Below 1 (45 degrees): "
                   "dense steady flows exist only up to tan(theta) ~ 0.5.", min=0.0, max=1.0,
-                  min_inclusive=False, max_inclusive=False, increasing=True, applies_to=("inclined",)),
+                  min_inclusive=False, max_inclusive=False, increasing=True, applies_to=_takes("sweep.tan_theta")),
             Field("refine_bounds", "bool", True, doc="Bisect between flowing and arrested targets (mu_wall, "
                   "tan_theta) to refine the upper and lower flow-threshold bounds (section 4.3).",
-                  applies_to=_GR),
+                  applies_to=_takes("sweep.refine_bounds")),
             Field("adaptive", "bool", False, doc="Find the plateau instead of running every listed speed: "
                   "per size, walk down sweep.v_tilde from the fastest value, each point warm-started from "
                   "the previous one's end state (run.warm_steady_fraction of its steady phase), and stop "
                   "once the slowest points are on a plateau resolved to sweep.target_error "
                   "(granflow.runner.stopping.plateau_found); if the slowest listed speed is reached first, "
-                  "the threshold is flagged as not reached. Use with run.adaptive.", applies_to=_WS),
+                  "the threshold is flagged as not reached. Use with run.adaptive.", applies_to=_takes("sweep.adaptive")),
             Field("target_error", "float", 0.01, doc="With sweep.adaptive: the threshold's target error "
                   "(the plateau's error bar, and how far the slowest points may still differ).",
-                  min=0.0, max=1.0, min_inclusive=False, applies_to=_WS),
+                  min=0.0, max=1.0, min_inclusive=False, applies_to=_takes("sweep.target_error")),
         ),
     ),
     Section(
@@ -350,29 +391,28 @@ SECTIONS: tuple[Section, ...] = (
                   "(granflow.dem.limits, docs/accuracy.md).", min=0.0, max=0.11,
                   min_inclusive=False),
             Field("steady_displacement_over_d", "float",
-                  ByConfig({"planar_shear": 24000.0, "planar_gravity": 5500.0, "annular": 48.0}), "d",
+                  ByConfig(_TableTraits(key="run.steady_displacement_over_d")), "d",
                   "Wall displacement before averaging starts: 400 H (section 2.2), 5500 d (4.1), 48 d (4.2).",
-                  min=0.0, max=1e9, applies_to=_WS),
+                  min=0.0, max=1e9, applies_to=_takes("run.steady_displacement_over_d")),
             Field("average_displacement_over_d", "float",
-                  ByConfig({"planar_shear": 15000.0, "planar_gravity": 5500.0, "annular": 48.0}), "d",
+                  ByConfig(_TableTraits(key="run.average_displacement_over_d")), "d",
                   "Wall displacement over which snapshots are averaged: 250 H (section 2.2), 5500 d (4.1), "
-                  "48 d (4.2).", min=0.0, max=1e9, min_inclusive=False, applies_to=_WS),
+                  "48 d (4.2).", min=0.0, max=1e9, min_inclusive=False, applies_to=_takes("run.average_displacement_over_d")),
             Field("steady_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute, inclined plane: time to reach "
-                  "steady state after G (the tilt) is lowered to its target (section 4.3: 19470).", min=0.0, max=1e9, applies_to=_GR),
+                  "steady state after G (the tilt) is lowered to its target (section 4.3: 19470).", min=0.0, max=1e9, applies_to=_takes("run.steady_time")),
             Field("average_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute, inclined plane: time over which "
-                  "E_kin(t) is sampled (section 4.3: 19470).", min=0.0, max=1e9, min_inclusive=False, applies_to=_GR),
-            Field("snapshots", "int", ByConfig({"planar_shear": 1000, "planar_gravity": 2000, "annular": 1000,
-                  "chute": 5000, "inclined": 5000}), doc="Snapshots, evenly spaced over the averaging window: "
+                  "E_kin(t) is sampled (section 4.3: 19470).", min=0.0, max=1e9, min_inclusive=False, applies_to=_takes("run.average_time")),
+            Field("snapshots", "int", ByConfig(_TableTraits(key="run.snapshots")), doc="Snapshots, evenly spaced over the averaging window: "
                   "1000 (sections 2.2, 4.2), 2000 (4.1), 5000 (4.3 and the inclined plane).", min=1, max=10**7),
             Field("ekin_flow", "float", 1e-2, "P_wall d^2", "Chute, inclined plane upper bound: flow is continuous while the mean "
                   "kinetic energy per grain exceeds this (section 4.3: 1e-2).", min=0.0, max=1e3,
-                  min_inclusive=False, applies_to=_GR),
+                  min_inclusive=False, applies_to=_takes("run.ekin_flow")),
             Field("ekin_arrest", "float", 1e-7, "P_wall d^2", "Chute, inclined plane lower bound: flow has ceased when the "
                   "median-filtered mean kinetic energy per grain falls below this (section 4.3: 1e-7; tied to "
-                  "k_n / P = 1e4, footnote ††).", min=0.0, max=1e3, min_inclusive=False, applies_to=_GR),
+                  "k_n / P = 1e4, footnote ††).", min=0.0, max=1e3, min_inclusive=False, applies_to=_takes("run.ekin_arrest")),
             Field("median_filter_width", "int", 51, "snapshots", "Width of the median filter applied to E_kin(t) "
                   "before averaging (section 4.3; the paper does not give the width, 51 is granflow's choice).",
-                  min=1, max=10**6, odd=True, applies_to=_GR),
+                  min=1, max=10**6, odd=True, applies_to=_takes("run.median_filter_width")),
             Field("warm_start", "bool", False, doc="Warm-start continuation: at each size the sweep points run "
                   "in one chain from the most to the least fluid value (fastest wall speed, largest chute "
                   "mu_wall), each starting from its neighbour's final state instead of the prepared "
@@ -418,24 +458,24 @@ SECTIONS: tuple[Section, ...] = (
             Field("mu_applied", "float_list", [], "-", "Applied wall stress ratios tau_applied / P_wall of "
                   "the ramp steps (the down ramp visits them from the largest, the up ramp from the "
                   "smallest).", min=0.0, max=2.0, min_inclusive=False, min_len=0, increasing=True,
-                  applies_to=_WS),
+                  applies_to=_takes("stress.mu_applied")),
             Field("ramps", "str", "both", doc="Which ramps to run at each size.", choices=("both", "down", "up"),
-                  applies_to=_WS),
+                  applies_to=_takes("stress.ramps")),
             Field("hold_time", "float", 1000.0, "sqrt(m/P_wall)", "Time each ramp step is held; the second "
-                  "half is the measurement window.", min=0.0, max=1e9, min_inclusive=False, applies_to=_WS),
+                  "half is the measurement window.", min=0.0, max=1e9, min_inclusive=False, applies_to=_takes("stress.hold_time")),
             Field("flow_displacement_over_d", "float", 1.0, "d", "A step counts as flowing when the wall "
                   "still moves at this distance per half hold (along the drive; arc length at R for the "
-                  "ring) in the last quarter of its hold, i.e. travels more than half of it there.", min=0.0, max=1e6, min_inclusive=False, applies_to=_WS),
+                  "ring) in the last quarter of its hold, i.e. travels more than half of it there.", min=0.0, max=1e6, min_inclusive=False, applies_to=_takes("stress.flow_displacement_over_d")),
             Field("start_v_tilde", "float", 0.0, "-", "Wall speed v_tilde of the flowing start of the down "
                   "ramp (grains and wall set moving, then the load takes over); 0 = the largest "
                   "sweep.v_tilde (a start too slow to fluidize the packing stops at once: "
-                  "docs/stress.md).", min=0.0, max=1.0, applies_to=_WS),
+                  "docs/stress.md).", min=0.0, max=1.0, applies_to=_takes("stress.start_v_tilde")),
             Field("wall_inertia_factor", "float", 1.0, doc="Mass (moment of inertia) of the load-driven "
-                  "wall over that of its glued grains.", min=1e-3, max=1e6, applies_to=_WS),
+                  "wall over that of its glued grains.", min=1e-3, max=1e6, applies_to=_takes("stress.wall_inertia_factor")),
             Field("servo_factor", "float", 0.1, doc="Servo damping in the measurement half of each hold, "
                   "times loading.g_p_over_sqrt_mkn (the first half always uses 0.1): the paper's g_p lets "
                   "the packing dilate or compact only ~1e-3 d per time unit, too slow for a ramp "
-                  "(docs/stress.md).", min=1e-3, max=10.0, applies_to=_WS),
+                  "(docs/stress.md).", min=1e-3, max=10.0, applies_to=_takes("stress.servo_factor")),
         ),
     ),
     Section(
@@ -615,57 +655,6 @@ def _rule_outer_radius(v):
     return []
 
 
-def _rule_annulus_gap(v):
-    g = v["geometry"]
-    if v["experiment"]["config"] != "annular" or g["outer_radius_over_R"] is None:
-        return []
-    ratios = g["outer_radius_over_R"]
-    if not isinstance(ratios, tuple):
-        ratios = (ratios,) * len(g["sizes"])
-    out = []
-    for R, q in zip(g["sizes"], ratios):
-        if R <= g["wall_grain_diameter"]:
-            out.append(("geometry.sizes", f"geometry.sizes entry R/d = {_fmt(R)} is not larger than "
-                        f"geometry.wall_grain_diameter = {_fmt(g['wall_grain_diameter'])}: the inner ring "
-                        f"needs R > wall grain diameter"))
-        elif (q - 1.0) * R < 2.0 * g["wall_grain_diameter"]:
-            out.append(("geometry.outer_radius_over_R", f"annular gap (R_o - R)/d = {_fmt((q - 1.0) * R)} "
-                        f"for R/d = {_fmt(R)} (outer_radius_over_R = {_fmt(q)}): allowed at least "
-                        f"2 wall grain diameters ({_fmt(2.0 * g['wall_grain_diameter'])} d)"))
-    return out
-
-
-def _rule_planar_gap(v):
-    g, config = v["geometry"], v["experiment"]["config"]
-    out = []
-    if config in PERIODIC_CONFIGS:
-        gaps = list(g["sizes"]) if config != "planar_gravity" else [g["height_over_d"]]
-        name = "geometry.height_over_d" if config == "planar_gravity" else "geometry.sizes"
-        for h in gaps:
-            if h < 2.0 * g["wall_grain_diameter"]:
-                out.append((name, f"{name} value {_fmt(h)} leaves no room between the walls: allowed at "
-                            f"least 2 wall grain diameters ({_fmt(2.0 * g['wall_grain_diameter'])} d)"))
-    return out
-
-
-#: thinnest layer and shortest base of the inclined plane (a few grain layers; the engine's
-#: periodic cell needs >= 3 neighbour cells and the base >= 6 touching grains)
-INCLINED_MIN_H = 4.0
-INCLINED_MIN_L = 6.0
-
-
-def _rule_inclined_layer(v):
-    g = v["geometry"]
-    if v["experiment"]["config"] != "inclined":
-        return []
-    out = [("geometry.sizes", f"geometry.sizes entry H/d = {_fmt(h)} is too thin a layer: allowed "
-            f"H/d >= {_fmt(INCLINED_MIN_H)} for the inclined plane") for h in g["sizes"] if h < INCLINED_MIN_H]
-    if g["length_over_d"] < INCLINED_MIN_L:
-        out.append(("geometry.length_over_d", f"geometry.length_over_d = {_fmt(g['length_over_d'])} is too "
-                    f"short a base: allowed L/d >= {_fmt(INCLINED_MIN_L)} for the inclined plane"))
-    return out
-
-
 def _rule_locus(v):
     n = v["ngf"]
     if n["locus_size_min"] >= n["locus_size_max"]:
@@ -688,7 +677,7 @@ def _rule_wall(v):
     w = g.get("wall")
     if w is None:
         return []
-    allowed = ("ring", "layer") if cfg == "annular" else ("layer", "row")
+    allowed = _table()[cfg].spec.walls
     if w not in allowed:
         return [("geometry.wall", f"geometry.wall = \"{w}\" is not a wall of {cfg}: allowed "
                  + " or ".join(f'"{a}"' for a in allowed))]
@@ -704,22 +693,53 @@ def _rule_median(v):
     return []
 
 
-RULES: tuple[Rule, ...] = (
-    Rule('sweep.mode must be "wall_speed" for planar_shear, planar_gravity and annular, and "gravity" '
-         "for chute and inclined.", _rule_mode),
-    Rule("geometry.outer_radius_over_R, when a list, has exactly one entry per geometry.sizes entry.",
-         _rule_outer_radius),
-    Rule("annular: every R/d exceeds geometry.wall_grain_diameter, and the gap (R_o - R)/d is at least "
-         "2 wall grain diameters.", _rule_annulus_gap),
-    Rule("planar and chute cells: the wall gap (sizes, or height_over_d for planar_gravity) is at least "
-         "2 wall grain diameters.", _rule_planar_gap),
-    Rule("inclined: every layer thickness H/d >= 4 and the base length L/d >= 6.", _rule_inclined_layer),
-    Rule("ngf.locus_size_min < ngf.locus_size_max.", _rule_locus),
-    Rule("chute, inclined: run.ekin_arrest < run.ekin_flow.", _rule_ekin),
-    Rule("chute, inclined: run.median_filter_width <= run.snapshots.", _rule_median),
-    Rule('geometry.wall: "layer" or "row" for the planar cells and the chute, "ring" or "layer" '
-         "for the annulus.", _rule_wall),
-)
+class _Rules(Sequence):
+    """The cross-field rules: the general ones and, live from the scene table, each registered
+    configuration's own (:attr:`SpecTraits.rules`), which run for the configurations that
+    declare them."""
+
+    GENERAL_FIRST = (
+        Rule('sweep.mode must be "wall_speed" for the configurations swept in the wall speed '
+             '(planar_shear, planar_gravity, annular) and "gravity" for the gravity-driven ones '
+             "(chute, inclined).", _rule_mode),
+        Rule("geometry.outer_radius_over_R, when a list, has exactly one entry per geometry.sizes "
+             "entry.", _rule_outer_radius),
+    )
+    GENERAL_LAST = (
+        Rule("ngf.locus_size_min < ngf.locus_size_max.", _rule_locus),
+        Rule("chute, inclined: run.ekin_arrest < run.ekin_flow.", _rule_ekin),
+        Rule("chute, inclined: run.median_filter_width <= run.snapshots.", _rule_median),
+        Rule("geometry.wall: one of the configuration's wall constructions (\"layer\" or \"row\" for "
+             "the planar cells and the chute, \"ring\" or \"layer\" for the annulus).", _rule_wall),
+    )
+
+    def _rules(self) -> tuple[Rule, ...]:
+        own: dict = {}
+        for c in _table().values():
+            for doc, check in c.spec.rules:
+                own.setdefault((doc, check), None)
+        return (self.GENERAL_FIRST + tuple(Rule(doc, _configuration_rule(doc, check))
+                                           for doc, check in own) + self.GENERAL_LAST)
+
+    def __getitem__(self, i):
+        return self._rules()[i]
+
+    def __len__(self) -> int:
+        return len(self._rules())
+
+
+def _configuration_rule(doc: str, check):
+    """A configuration's rule ``(doc, check)`` as a :class:`Rule`: checked for the
+    configurations that declare it."""
+    def run(v):
+        c = _table().get(v["experiment"]["config"])
+        if c is None or (doc, check) not in c.spec.rules:
+            return []
+        return check(v, _fmt)
+    return run
+
+
+RULES: Sequence[Rule] = _Rules()
 
 
 # ---------------------------------------------------------------------------------------------

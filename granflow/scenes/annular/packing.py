@@ -50,7 +50,7 @@ Preparation (:func:`prepare_annular_packing`, units d = rho_s = P_wall = 1, no g
 2. **Compression** by the outer ring's radial servo to P_wall, first with a damping g_p
    lighter than the paper's (which makes the ring creep in at P L / g_p), kept above the
    explicit-update stability bound 2 dt k_n L as in the planar preparation
-   (:mod:`granflow.scenes.packing`; from R_o ~ 40 d on, that bound exceeds the paper's g_p,
+   (:mod:`granflow.scenes.channel.packing`; from R_o ~ 40 d on, that bound exceeds the paper's g_p,
    which is then used throughout), until the mean kinetic energy per grain is below
    ``10 ke_relax`` and the ring pressure (servo normal force / (2 pi R_o)) within ``p_tol``
    of P_wall; then with the paper's g_p = 100 sqrt(m k_n), until the kinetic energy is below
@@ -64,10 +64,10 @@ As in the planar preparation, friction ``mu_prep`` (0.2) is used while preparing
 :meth:`AnnularPacking.material` returns the runs' material (``mu_surf`` = 0.4); the
 preparation runs serially on the CPU in float64, so it is deterministic (set
 ``GRANFLOW_PACKING_DEBUG=1`` to see its progress).  Prepared packings are cached as ``.npz``
-under :func:`~granflow.scenes.packing.cache_dir` ``/packings``, keyed by a hash of every
+under :func:`~granflow.scenes.cache.cache_dir` ``/packings``, keyed by a hash of every
 parameter, :data:`ANNULUS_VERSION` and the bytes of the code that makes it
 (:data:`ANNULUS_SOURCES`: this module and the engine), prepared by one process at a time
-(:func:`~granflow.scenes.packing.cached_packing`).
+(:func:`~granflow.scenes.cache.cached_packing`).
 
 :func:`granflow.scenes.annular.scene.annular_engine` returns a (pooled) engine with the
 packing loaded, the inner ring turning at v_wall / R and the outer ring under the servo.
@@ -292,7 +292,7 @@ def freeze_inner_layer(x, radius, kind, v, omega, n_layer: int):
     """The ``"layer"`` inner wall: the ``n_layer`` free grains nearest to the centre join the
     inner ring (kind 1); arrays back in the engine's order (free, inner, outer), wall grains
     at rest.  The packing is static, so no force changes (as for the planar walls,
-    :func:`granflow.scenes.packing.freeze_layers`)."""
+    :func:`granflow.scenes.channel.packing.freeze_layers`)."""
     free = np.flatnonzero(kind == 0)
     r = np.hypot(x[free, 0], x[free, 1])
     low = np.sort(free[np.argsort(r, kind="stable")[:n_layer]])

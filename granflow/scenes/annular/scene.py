@@ -121,7 +121,8 @@ class Annular(SceneBase):
         rules=(("annular: every R/d exceeds geometry.wall_grain_diameter, and the gap "
                 "(R_o - R)/d is at least 2 wall grain diameters.", check_gap),))
     labels = Labels(name=name, title="annular shear", size=r"$R/d$", size_name="R/d", eq="(16)",
-                    x=r"$(r-R)/d$", x_ngf=r"$(r-R)/d$", x_fields=r"$r/d$")
+                    x=r"$(r-R)/d$", x_ngf=r"$(r-R)/d$", x_fields=r"$r/d$",
+                    symbol=r"R", color="C1")
     thresholds = "plateau"
     polar = True
     ngf_config = "annular"

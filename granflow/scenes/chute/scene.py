@@ -38,11 +38,14 @@ class Chute(ChannelScene):
         walls=CHANNEL_WALLS, rules=(GAP_RULE,))
     labels = Labels(name=name, title="vertical chute", size=r"$W/d$", size_name="W/d",
                     eq="(19)", x=r"$x/d$ (from the centreline)", x_ngf=r"$x/d$",
-                    x_fields=r"$x/d$ (from the centreline)")
+                    x_fields=r"$x/d$ (from the centreline)",
+                    symbol=r"W", color="C2")
     thresholds = "bounds"
     gravity_driven = True
     ngf_config = "chute"
     ngf_match = "mu_wall"
+    #: its NGF cell is symmetric about the centreline (a measured field is folded onto |x|)
+    ngf_symmetric = True
     ngf_profile_v_tilde = 1e-3
     prelude_value = CHUTE_START_MU
     prelude_time = CHUTE_START_TIME

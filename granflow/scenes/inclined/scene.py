@@ -112,7 +112,8 @@ class Inclined(SceneBase):
                 check_layer),))
     labels = Labels(name=name, title="inclined plane", size=r"$H/d$", size_name="H/d",
                     mu=r"$\tan\theta$", mu_name="tan(theta)", eq="(8)",
-                    x=r"$y/d$ (above the base)", x_fields=r"$y/d$ (above the base)")
+                    x=r"$y/d$ (above the base)", x_fields=r"$y/d$ (above the base)",
+                    symbol=r"H", color="C4")
     thresholds = "bounds"
     gravity_driven = True
     ngf_config = "inclined"
