@@ -37,7 +37,7 @@ class PlanarGravity(ChannelScene):
     labels = Labels(name=name, title="planar shear with gravity", size=r"$\ell/d$",
                     size_name="ell/d", eq="(12)", x=r"$z/d$ (from the moving wall)",
                     x_ngf=r"$z/d$", x_fields=r"$z/d$ (from the moving wall)",
-                    symbol=r"\\ell", color="C0")
+                    symbol=r"\ell", color="C0")
     thresholds = "plateau"
     ngf_config = "planar_gravity"
     ngf_match = "v_tilde"
