@@ -410,6 +410,13 @@ class Engine:
                                            e=self.material.e, strict=False))
         self.w_P[w], self.w_L[w], self.w_gp[w] = float(P), float(L), float(g_p)
 
+    def wall_motion(self) -> dict:
+        """Each wall's current velocity, angular velocity, displacement and angle (arrays in
+        the order of the walls)."""
+        W = self.effects.n_walls
+        return {"velocity": self.w_vel.to_numpy()[:W], "omega": self.w_omega.to_numpy()[:W],
+                "displacement": self.w_disp.to_numpy()[:W], "angle": self.w_phi.to_numpy()[:W]}
+
     def apply(self, drive: Drive) -> None:
         """Apply a scene's drive record: each named wall's servo, prescribed motion and load,
         then gravity (None: left as it is).  The settings are independent of each other, so
