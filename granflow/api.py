@@ -129,8 +129,10 @@ class StoredPoint:
     def profiles(self):
         import xarray as xr
 
-        names = [n for n in self._pt.field_names() if n not in ("box", "periodic", "line")]
-        dim = "r" if (self.result or {}).get("config") == "annular" else "z"
+        names = [n for n in self._pt.field_names() if n not in ("box", "periodic")]
+        stored = self._pt.profile_dim()             # z or r (``line`` in format-1 stores)
+        dim = stored if stored in ("z", "r") else (
+            "r" if (self.result or {}).get("config") == "annular" else "z")
         coord = self._pt.read_field("line")
         return xr.Dataset({n: (dim, self._pt.read_field(n)) for n in names},
                           coords={dim: coord})

@@ -15,7 +15,7 @@ Commands:
                  [--workers N] [--scheduler ADDR] [--quiet | --verbose] [--yes]
     granflow fit RUN_DIR [RUN_DIR ...] [--out DIR]
     granflow accuracy STUDY.toml [--out DIR]
-    granflow info STORE
+    granflow info STORE [--arrays]
     granflow render STORE [--point P] [--frame N] [--movie] [--out PATH]
     granflow export RUN_DIR --point ID --format lammps|dump|xyz [--frame K|--all] --out DIR
     granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
@@ -360,7 +360,7 @@ def _cmd_info(args) -> int:
     probs = st.problems()          # reads every committed row back
     if probs:
         raise _damaged(StoreDamaged.from_problems(args.store, probs))
-    print(describe(args.store))
+    print(describe(args.store, arrays=args.arrays))
     return 0
 
 
@@ -673,6 +673,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("info", help="what a run store holds, and its compression ratio")
     i.add_argument("store")
+    i.add_argument("--arrays", action="store_true",
+                   help="also list every array (shape, dtype, dimensions, units, codecs, sizes)")
     i.set_defaults(func=_cmd_info)
 
     rd = sub.add_parser("render", help="draw a stored snapshot as the paper's panels (a) do")

@@ -20,14 +20,20 @@ from hypothesis import strategies as st
 
 from granflow.store import RunStore, StoreMismatchError, describe, rle_decode, rle_encode
 from granflow.store import runstore
-from granflow.store.rle import RLECodec, rle_decode_bytes, rle_encode_bytes
+from granflow.store.rle import RLECodec, expand_runs, rle_decode_bytes, rle_encode_bytes
 
 INT_DTYPES = ["bool", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", ">i4", ">u8"]
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _new(tmp_path, name="run.zarr", spec=None):
-    return RunStore.create(tmp_path / name, spec or {"scene": "test", "n": 1}, {"versions": {"x": "1"}})
+def _new(tmp_path, name="run.zarr", spec=None, format=None):
+    """A new store; ``format=1``: in the layout of stores written before format 2."""
+    saved = runstore.FORMAT_VERSION
+    runstore.FORMAT_VERSION = format or saved
+    try:
+        return RunStore.create(tmp_path / name, spec or {"scene": "test", "n": 1}, {"versions": {"x": "1"}})
+    finally:
+        runstore.FORMAT_VERSION = saved
 
 
 # ------------------------------------------------------------------------------ RLE
@@ -82,10 +88,24 @@ def test_rle_shrinks_kind_array(tmp_path):
     assert kind.nbytes / len(rle_encode_bytes(kind)) > 100
     run = _new(tmp_path)
     run.point("p").write_grains(np.full(4000, 0.5), kind, wall=kind != 1)
+    snaps = tmp_path / "run.zarr/points/p/snapshots"
+    pair = [snaps / "kind_run_values", snaps / "kind_run_lengths"]  # run-length encoded, plain zarr
+    stored = sum(f.stat().st_size for d in pair for f in (d / "c").rglob("*") if f.is_file())
+    assert kind.nbytes / stored > 100
+    values, lengths = (zarr.open_array(d)[:] for d in pair)
+    assert np.array_equal(np.repeat(values, lengths), kind)
+
+
+def test_rle_codec_of_format1_stores(tmp_path):
+    """Stores written before format 2 hold categorical arrays in the granflow.rle codec."""
+    kind = np.repeat(np.array([0, 1, 2], dtype=np.int8), [300, 3500, 200])
+    run = _new(tmp_path, format=1)
+    run.point("p").write_grains(np.full(4000, 0.5), kind, wall=kind != 1)
     chunks = tmp_path / "run.zarr/points/p/snapshots/kind/c"
     stored = sum(f.stat().st_size for f in chunks.rglob("*") if f.is_file())
     assert kind.nbytes / stored > 100
     assert np.array_equal(zarr.open_array(chunks.parent)[:], kind)
+    assert np.array_equal(run.point("p")._snap()["wall"][:], kind != 1)
 
 
 def test_rle_codec_via_entry_point_without_import(tmp_path):
@@ -93,7 +113,7 @@ def test_rle_codec_via_entry_point_without_import(tmp_path):
     if not any(e.name == "granflow.rle" for e in eps):
         pytest.skip("zarr.codecs entry point not installed (pip install -e . to refresh the metadata)")
     kind = np.repeat(np.array([3, 1, 4], dtype=np.int16), [5, 7, 9])
-    run = _new(tmp_path)
+    run = _new(tmp_path, format=1)   # (format 2 stores no array in the codec)
     run.point("p").write_grains(np.ones(21), kind)
     code = ("import zarr, sys; a = zarr.open_array(sys.argv[1]); "
             "print(','.join(map(str, a[:])))")
@@ -119,13 +139,17 @@ def test_xarray_sees_dimension_names(tmp_path):
     pt.write_field("v", np.zeros(8), ("z",), {"z": z})
     pt.write_field("sigma", np.zeros((8, 3)), ("z", "comp"), {"z": z})
 
-    ds = xr.open_zarr(run.path, group=f"{pt.path}/series/flow", consolidated=False)
-    assert ds["E"].dims == ("sample",) and ds.sizes["sample"] == 5
+    ds = xr.open_zarr(run.path, group=f"{pt.path}/flow", consolidated=False)
+    assert ds["E"].dims == ("t",) and ds.sizes["t"] == 5 and "t" in ds.coords
     ds = xr.open_zarr(run.path, group=f"{pt.path}/snapshots", consolidated=False)
     assert ds["x"].dims == ("frame", "grain", "i")
     assert ds["stress"].dims == ("frame", "grain", "i", "j")
-    assert ds["kind"].dims == ("grain",) and ds["time"].dims == ("frame",)
-    assert np.array_equal(ds["kind"].values, np.repeat([0, 1], [10, 40]))  # RLE decoded, not masked
+    assert ds["kind_run_values"].dims == ("kind_run",) and ds["time"].dims == ("frame",)
+    assert "step" in ds.coords
+    kind = np.repeat(ds["kind_run_values"].values, ds["kind_run_lengths"].values)
+    assert np.array_equal(kind, np.repeat([0, 1], [10, 40]))  # RLE decoded, not masked
+    assert np.array_equal(expand_runs(ds, "kind"), kind)
+    assert np.array_equal(expand_runs(ds, "flags", frame=-1), np.zeros(n, np.uint8))
     ds = xr.open_zarr(run.path, group=f"{pt.path}/fields", consolidated=False)
     assert ds["sigma"].dims == ("z", "comp") and np.array_equal(ds["z"].values, z)
     with pytest.raises(ValueError):
@@ -256,7 +280,7 @@ def test_resume_truncates_to_checkpoint_without_duplicates(tmp_path):
     pt.append_snapshot(frame(3))
     pt.append_series("late", {"y": 1.0})
     # and an append interrupted half-way: one column grown, the counter not bumped
-    zarr.open_array(run.path / "points/p/series/flow/i", mode="r+").resize((20,))
+    zarr.open_array(run.path / "points/p/flow/i", mode="r+").resize((20,))
 
     pt = RunStore.open(run.path, "a").point("p")
     state, extra = pt.resume()
@@ -267,10 +291,51 @@ def test_resume_truncates_to_checkpoint_without_duplicates(tmp_path):
         pt.append_snapshot(frame(k))
     s = pt.read_series("flow")
     assert np.array_equal(s["i"], np.arange(20)) and np.array_equal(s["t"], 0.5 * np.arange(20))
-    assert zarr.open_array(run.path / "points/p/series/flow/i").shape == (20,)
+    assert zarr.open_array(run.path / "points/p/flow/i").shape == (20,)
     assert [pt.read_snapshot(k)["time"] for k in range(pt.n_snapshots)] == [0, 1, 2, 3, 4, 5]
     pt.truncate(n_samples={"flow": 5}, n_snapshots=2)
     assert pt.n_samples("flow") == 5 and pt.n_snapshots == 2
+
+
+@pytest.mark.parametrize("fmt", [2, 1])
+def test_per_frame_categorical_resume_and_damage(tmp_path, fmt):
+    """Per-frame int/bool arrays (flags): run-length encoded (format 2: the plain pair and
+    the per-frame run ends), truncated with the frames on resume, damage named."""
+    run = _new(tmp_path, format=fmt)
+    pt = run.point("p")
+    rng = np.random.default_rng(3)
+    flags = [np.repeat(rng.integers(0, 3, 5).astype(np.int16), rng.integers(4, 9, 5))[:20].reshape(10, 2)
+             if k % 2 else np.full((10, 2), k, np.int16) for k in range(8)]
+    frame = lambda k: {"t": float(k), "flag": flags[k], "hit": flags[k][:, 0] > 0}  # noqa: E731
+    pt.write_grains(np.ones(10), np.zeros(10, np.int8))
+    for k in range(5):
+        pt.append_snapshot(frame(k))
+    pt.write_checkpoint({"i": 5}, {"snapshots": 5})
+    for k in range(5, 7):             # after the checkpoint, then killed ...
+        pt.append_snapshot(frame(k))
+    if fmt == 2:                      # ... and one append cut after its runs were written
+        snaps = run.path / "points/p/snapshots"
+        zarr.open_array(snaps / "flag_run_values", mode="r+").resize((500,))
+        assert {"flag_run_values", "flag_run_lengths", "flag_run_end"} <= {d.name for d in snaps.iterdir()}
+    pt = RunStore.open(run.path, "a").point("p")
+    pt.resume()
+    assert pt.n_snapshots == 5
+    for k in range(5, 8):
+        pt.append_snapshot(frame(k))
+    for k in range(8):
+        got = pt.read_snapshot(k)
+        assert np.array_equal(got["flag"], flags[k]) and got["flag"].dtype == np.int16
+        assert np.array_equal(got["hit"], flags[k][:, 0] > 0) and np.array_equal(got["kind"], np.zeros(10))
+    assert run.problems() == []
+    if fmt == 2:
+        ends = zarr.open_array(snaps / "flag_run_end")[:]
+        values = zarr.open_array(snaps / "flag_run_values")[: ends[-1]]
+        lengths = zarr.open_array(snaps / "flag_run_lengths")[: ends[-1]]
+        assert np.array_equal(np.repeat(values[ends[2]:ends[3]], lengths[ends[2]:ends[3]]), flags[3].ravel())
+        for f in (snaps / "flag_run_lengths" / "c").rglob("*"):
+            if f.is_file():
+                f.unlink()
+        assert [w for w, _ in run.problems()] == ["points/p/snapshots/flag_run_lengths"]
 
 
 def test_resume_without_checkpoint_starts_empty(tmp_path):
@@ -332,12 +397,30 @@ def test_describe(tmp_path):
     pt.write_field("v", np.zeros(8), ("z",), {"z": np.arange(8.0)})
     pt.write_checkpoint({"x": np.zeros((4000, 2))}, {"step": 77})
     run.point("p1").mark_done({"mu_eff": 0.3})
-    text = describe(run.path)
-    for needle in ("compression ratio", "overall", "categorical (rle)", "granflow.rle", "blosc(zstd",
-                   "snapshots/kind", "snapshots/x", "series/flow/E", "fields/v", "p0: running", "p1: done",
-                   "snapshots: 1", "at step 77", "done: 1/2", "('frame', 'grain', 'i')"):
+    short = describe(run.path)
+    text = describe(run.path, arrays=True)
+    for needle in ("compression ratio", "overall", "categorical (rle)", "p0: running", "p1: done",
+                   "1 snapshots", "at step 77", "done: 1/2", "flow (1)", "--arrays"):
+        assert needle in short, needle
+    assert "snapshots/x" not in short and len(short.splitlines()) < 25
+    for needle in ("compression ratio", "overall", "categorical (rle)", "blosc(zstd",
+                   "snapshots/kind_run_values", "snapshots/x", "p0/flow/E", "fields/v", "p0: running",
+                   "p1: done", "1 snapshots", "at step 77", "done: 1/2", "('frame', 'grain', 'i')",
+                   "[d]"):
         assert needle in text, needle
-    assert float(text.split("categorical (rle):")[1].split("=")[1].split("x")[0]) > 100
+    assert float(text.split("categorical (rle):")[1].split("(")[1].split("x")[0]) > 100
+    for k in range(2, 40):                               # many points: still a screenful
+        run.point(f"s0-0.{k:03d}").mark_done({})
+    short = describe(run.path)
+    assert len(short.splitlines()) < 25 and "s0-0.017" in short and "done (39): p1, s0-0.002" in short
+    assert "s0-0.017: done" in describe(run.path, arrays=True)
+    old = _new(tmp_path, "old.zarr", format=1)          # stores of format 1: the RLE codec
+    old.point("p").write_grains(np.full(4000, 0.5), np.repeat(np.array([0, 1, 2], np.int8), [100, 3800, 100]))
+    old.point("p").append_series("flow", {"t": 0.0, "E": 1.0})
+    text = describe(old.path, arrays=True)
+    for needle in ("(format 1)", "granflow.rle", "snapshots/kind", "series/flow/E", "flow (1)"):
+        assert needle in text, needle
+    assert float(text.split("categorical (rle):")[1].split("(")[1].split("x")[0]) > 100
 
 
 # --------------------------------------------------------------------- concurrency

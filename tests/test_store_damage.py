@@ -125,9 +125,9 @@ def test_problems_name_a_damaged_snapshot_or_series_array(tmp_path, damage):
     assert where == "points/p/snapshots/x" and expect in what
     with pytest.raises(StoreDamaged, match=r"points/p/snapshots/x"):
         pt.check()
-    f = _chunk_files(tmp_path / "run.zarr" / "points" / "p" / "series" / "series" / "mu")[0]
+    f = _chunk_files(tmp_path / "run.zarr" / "points" / "p" / "series" / "mu")[0]
     _cut(f)
-    assert [w for w, _ in st.problems()] == ["points/p/series/series/mu", "points/p/snapshots/x"]
+    assert [w for w, _ in st.problems()] == ["points/p/series/mu", "points/p/snapshots/x"]
 
 
 def test_cut_metadata_is_named(tmp_path):

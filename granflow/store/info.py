@@ -1,14 +1,17 @@
 """``describe(path)``: a human-readable account of a run store (for ``granflow info STORE``).
 
-Lists the store attributes, every point with its status, series, fields, snapshot count
-and checkpoint, every array with shape, dtype, dimension names and codecs, and the
-compression ratio (uncompressed bytes / stored chunk bytes) per array, per kind of
-array (series, fields, snapshots, categorical, checkpoints) and overall.
-"""
+By default a screenful: the store attributes, one line per point (status, series with their
+lengths, fields, snapshots, checkpoint; beyond MAX_POINT_LINES points, their ids by status)
+and the compression ratio (uncompressed bytes / stored chunk bytes) per kind of array
+(series, fields, snapshots, categorical, checkpoints) and overall.  ``arrays=True``
+(``granflow info --arrays``) has a line per point and adds every array with its shape,
+dtype, dimension names, units and codecs.  A categorical array stored as its plain pair of
+run arrays (docs/store.md) counts its expanded size as its uncompressed size."""
 
 from __future__ import annotations
 
 import os
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +19,12 @@ import numpy as np
 import zarr
 
 from granflow.store.rle import CODEC_NAME
-from granflow.store.runstore import RunStore
+from granflow.store.runstore import RLE_SUFFIXES, RunStore
 
 __all__ = ["describe", "array_stats"]
+
+#: up to this many points, one line each; more: their ids by status, and what they hold
+MAX_POINT_LINES = 20
 
 
 def _human(n: float) -> str:
@@ -61,34 +67,69 @@ def _kind(path: str, arr: zarr.Array) -> str:
     parts = path.split("/")
     if any(c.to_dict()["name"] == CODEC_NAME for c in arr.metadata.codecs):
         return "categorical (rle)"
+    if len(parts) >= 4 and parts[2] == "snapshots" and parts[3].endswith(RLE_SUFFIXES):
+        return "categorical (rle)"
     if len(parts) >= 3 and parts[0] == "points":
-        return parts[2]
+        return parts[2] if parts[2] in ("fields", "snapshots", "checkpoints") else "series"
     return "other"
 
 
+def _raw(node: zarr.Array, root: zarr.Group, p: str) -> int:
+    """Uncompressed bytes: a categorical's run values count as the array they expand to,
+    its run lengths and ends as nothing."""
+    dtype = np.dtype(node.dtype)
+    if _kind(p, node) == "categorical (rle)" and p.endswith(("_run_lengths", "_run_end")):
+        return 0
+    rle = node.attrs.get("rle") if p.endswith("_run_values") else None
+    if rle:
+        shape = list(rle["shape"])
+        if rle["per_frame"]:
+            shape[0] = root[p[: -len("_run_values")] + "_run_end"].shape[0]
+        return int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    return int(np.prod(node.shape, dtype=np.int64)) * dtype.itemsize
+
+
 def array_stats(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """One dict per array: path, kind, shape, dtype, dims, codecs, raw and stored bytes."""
+    """One dict per array: path, kind, shape, dtype, dims, units, codecs, raw and stored bytes."""
     path = Path(path)
-    root = zarr.open_group(zarr.storage.LocalStore(path, read_only=True), mode="r", zarr_format=3)
+    root = zarr.open_group(zarr.storage.LocalStore(path, read_only=True), mode="r", zarr_format=3,
+                           use_consolidated=False)
     out = []
     for p, node in sorted(root.members(max_depth=None), key=lambda m: m[0]):
         if not isinstance(node, zarr.Array):
             continue
-        dtype = np.dtype(node.dtype)
-        out.append({"path": p, "kind": _kind(p, node), "shape": node.shape, "dtype": str(dtype),
+        out.append({"path": p, "kind": _kind(p, node), "shape": node.shape, "dtype": str(np.dtype(node.dtype)),
                     "dims": tuple(node.metadata.dimension_names or ()), "codecs": _codecs(node),
-                    "raw": int(np.prod(node.shape, dtype=np.int64)) * dtype.itemsize,
+                    "units": node.attrs.get("units"), "raw": _raw(node, root, p),
                     "stored": _stored_bytes(path / p)})
     return out
 
 
-def describe(path: str | os.PathLike) -> str:
+def _point_line(pt) -> str:
+    bits = [pt.status]
+    series = [f"{s} ({pt.n_samples(s)})" for s in pt.series_names()]
+    if series:
+        bits.append("series " + ", ".join(series))
+    names = pt.field_names()
+    if names:
+        dim = pt.profile_dim()
+        bits.append(f"{len(names)} fields" + (f" over {dim}" if dim else ""))
+    if pt.n_snapshots or pt._has("snapshots"):
+        bits.append(f"{pt.n_snapshots} snapshots")
+    ck = pt.checkpoint_info()
+    if ck:
+        bits.append(f"checkpoint {ck['name']} at step {ck.get('step')}")
+    params = f"  {pt.attrs}" if pt.attrs else ""
+    return f"  {pt.id}: " + "; ".join(bits) + params
+
+
+def describe(path: str | os.PathLike, arrays: bool = False) -> str:
     """What is inside the run store at ``path``, as text (see the module docstring)."""
     path = Path(path)
     run = RunStore.open(path, "r")
     attrs = run.attrs
     meta = attrs.get("meta", {})
-    lines = [f"run store {path}", f"  created: {attrs.get('created')}"]
+    lines = [f"run store {path} (format {run.format})", f"  created: {attrs.get('created')}"]
     if meta.get("git_revision"):
         lines.append(f"  git revision: {meta['git_revision']}")
     if meta.get("versions"):
@@ -100,30 +141,29 @@ def describe(path: str | os.PathLike) -> str:
         lines.append(f"  other attributes: {', '.join(other)}")
 
     pids = run.points()
-    n_done = 0
+    points = [run.point(pid) for pid in pids]
     lines.append(f"points: {len(pids)}")
-    for pid in pids:
-        pt = run.point(pid)
-        n_done += pt.is_done
-        lines.append(f"  {pid}: {pt.status}" + (f"  params {pt.attrs}" if pt.attrs else ""))
-        if pt.is_done and pt.result:
-            lines.append(f"    result: {', '.join(map(str, pt.result))}")
-        for s in pt.series_names():
-            lines.append(f"    series {s}: {pt.n_samples(s)} samples")
-        if pt.field_names():
-            lines.append(f"    fields: {', '.join(pt.field_names())}")
-        if pt.n_snapshots or os.path.isdir(path / pt.path / "snapshots"):
-            lines.append(f"    snapshots: {pt.n_snapshots}")
-        ck = pt.checkpoint_info()
-        if ck:
-            lines.append(f"    checkpoint: {ck['name']} at step {ck.get('step')}")
-    lines.append(f"  done: {n_done}/{len(pids)}")
+    if arrays or len(points) <= MAX_POINT_LINES:
+        lines += [_point_line(pt) for pt in points]
+    else:   # (a screenful: the ids by status; --arrays has a line per point)
+        by: dict[str, list[str]] = {}
+        for pt in points:
+            by.setdefault(pt.status, []).append(pt.id)
+        for status, ids in by.items():
+            lines += textwrap.wrap(f"{status} ({len(ids)}): " + ", ".join(ids), 100,
+                                   initial_indent="  ", subsequent_indent="    ", break_on_hyphens=False)
+    lines.append(f"  done: {sum(pt.is_done for pt in points)}/{len(pids)}")
 
     stats = array_stats(path)
-    lines.append(f"arrays: {len(stats)}")
-    for a in stats:
-        lines.append(f"  {a['path']}  shape {a['shape']} {a['dtype']} dims {a['dims']}  codecs {a['codecs']}  "
-                     f"{_human(a['raw'])} -> {_human(a['stored'])} ({_ratio(a['raw'], a['stored'])})")
+    if arrays:
+        lines.append(f"arrays: {len(stats)}")
+        for a in stats:
+            units = f"  [{a['units']}]" if a["units"] is not None else ""
+            lines.append(f"  {a['path']}  shape {a['shape']} {a['dtype']} dims {a['dims']}{units}  codecs "
+                         f"{a['codecs']}  {_human(a['raw'])} -> {_human(a['stored'])} "
+                         f"({_ratio(a['raw'], a['stored'])})")
+    else:
+        lines.append(f"arrays: {len(stats)} (granflow info --arrays lists them)")
     lines.append("compression ratio (uncompressed / stored):")
     kinds: dict[str, list[int]] = {}
     for a in stats:
@@ -131,10 +171,10 @@ def describe(path: str | os.PathLike) -> str:
         k[0] += a["raw"]
         k[1] += a["stored"]
     for k, (raw, stored) in sorted(kinds.items()):
-        lines.append(f"  {k}: {_human(raw)} -> {_human(stored)} = {_ratio(raw, stored)}")
+        lines.append(f"  {k}: {_human(raw)} -> {_human(stored)} ({_ratio(raw, stored)})")
     raw = sum(a["raw"] for a in stats)
     stored = sum(a["stored"] for a in stats)
     meta_bytes = sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(path) for f in fs if f == "zarr.json")
-    lines.append(f"  overall: {_human(raw)} -> {_human(stored)} = {_ratio(raw, stored)}"
-                 f" (plus {_human(meta_bytes)} of metadata)")
+    lines.append(f"  overall: {_human(raw)} -> {_human(stored)} ({_ratio(raw, stored)}),"
+                 f" plus {_human(meta_bytes)} of metadata")
     return "\n".join(lines)

@@ -1,8 +1,13 @@
-"""Run-length encoding for per-grain categorical integer arrays, as a zarr v3 codec.
+"""Run-length encoding for per-grain categorical integer arrays: the plain pair of format-2
+stores (:func:`expand_runs`, docs/store.md) and the zarr v3 codec of format-1 stores.
 
 Per-grain categorical arrays (grain kind, wall membership, flags) are long runs of
 equal small integers, e.g. 4000 grains in 3 runs. Generic compressors shrink them a
 lot but RLE shrinks them to a few dozen bytes and decodes with one ``np.repeat``.
+
+Format-2 stores keep the runs in two plain arrays, ``<key>_run_values`` and
+``<key>_run_lengths`` (:func:`rle_encode`), which any zarr reader reads; the codec below is
+what format-1 stores used, kept so that they stay readable.
 
 ``RLECodec`` is an array -> bytes codec (it replaces zarr's ``bytes`` codec in an
 array's codec chain) registered under the name ``granflow.rle``; it is registered
@@ -39,7 +44,7 @@ if TYPE_CHECKING:
 
     from zarr.core.array_spec import ArraySpec
 
-__all__ = ["CODEC_NAME", "RLECodec", "rle_decode", "rle_encode", "rle_decode_bytes", "rle_encode_bytes"]
+__all__ = ["CODEC_NAME", "RLECodec", "expand_runs", "rle_decode", "rle_encode", "rle_decode_bytes", "rle_encode_bytes"]
 
 CODEC_NAME = "granflow.rle"
 _VERSION = 1
@@ -106,6 +111,27 @@ def rle_decode_bytes(data: bytes | memoryview | np.ndarray, dtype: np.dtype, sha
     if int(lengths.sum(dtype=np.uint64)) != expected:
         raise ValueError(f"RLE chunk decodes to {int(lengths.sum())} elements, expected {expected}")
     return rle_decode(values.astype(dtype, copy=False), lengths, tuple(shape))
+
+
+def expand_runs(group, key: str, frame: int | None = None) -> np.ndarray:
+    """The categorical array ``key`` of a format-2 snapshot group, expanded from its plain
+    pair ``<key>_run_values``/``<key>_run_lengths`` (docs/store.md).
+
+    ``group``: the zarr group ``points/<id>/snapshots`` or the xarray Dataset opened on it.
+    A per-grain constant (``kind``) comes back whole; a per-frame array needs ``frame``
+    (negative counts from the end) and comes back as that frame's (grain, ...) array."""
+    values, lengths = group[f"{key}_run_values"], group[f"{key}_run_lengths"]
+    rle = dict(values.attrs)["rle"]
+    shape = tuple(int(s) for s in rle["shape"])
+    if not rle["per_frame"]:
+        return rle_decode(np.asarray(values[...]), np.asarray(lengths[...]), shape)
+    end = np.asarray(group[f"{key}_run_end"][...], dtype=np.int64)
+    if frame is None:
+        raise ValueError(f"{key!r} is stored per frame: say which frame")
+    frame = range(end.size)[frame]
+    lo = int(end[frame - 1]) if frame else 0
+    hi = int(end[frame])
+    return rle_decode(np.asarray(values[lo:hi]), np.asarray(lengths[lo:hi]), shape[1:])
 
 
 @dataclass(frozen=True)

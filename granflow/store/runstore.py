@@ -1,26 +1,47 @@
 """The run store: one zarr v3 directory store per experiment run, one group per sweep point.
 
-Layout (``[attrs]``; arrays listed with their dimension names)::
+Layout, format 2 (``[attrs]``; arrays listed with their dimension names; docs/store.md)::
 
-    <run>.zarr/                        [granflow_store={"format": 1, "chunks": "all"}, spec, meta, created,
-                                        + keys the driver adds with update_attrs, e.g. results]
+    <run>.zarr/                        [granflow_store={"format": 2, "chunks": "all"}, spec, meta, created,
+                                        + keys the driver adds with update_attrs, e.g. results;
+                                        consolidated_metadata]
       points/                          (plain group, written once by create())
         <point_id>/                    [params, depends, status="running"|"done", result]
-          series/<name>/               [dim, columns, n]    <col> (dim,)        one time series
-          fields/                      <field> (*dims)  and  <dim> (dim,) coordinates
+          <series>/                    [dim, columns, n]    <col> (t,)   one time series ("series":
+                                       the point's, "contacts": its contact forces, dim contact)
+          fields/                      [coords]  <field> (z,) or (r,)  and the coordinate z or r
           snapshots/                   [n, chunk]
-                                       <key> (frame,)            per-frame scalars (time, step)
-                                       <key> (frame, grain, i, j) per-grain per-frame arrays
-                                       <key> (grain,)            per-grain constants (radius, kind)
+                                       t, step (frame,)              per-frame scalars (coordinates)
+                                       <key> (frame, grain, i, j)    per-grain per-frame floats
+                                       radius (grain,)               per-grain float constants
+                                       <key>_run_values, <key>_run_lengths (<key>_run,)
+                                                                     a categorical (int/bool) array,
+                                                                     run-length encoded in plain arrays
+                                       <key>_run_end (frame,)        (per-frame categoricals) runs so far
           checkpoints/                 [latest]
             c00000006/, c00000007/     [complete, entries, extra, lengths, step, digests]  <key> arrays
 
-Each ``series/<name>``, ``fields`` and ``snapshots`` group is one xarray Dataset::
+Every array has ``long_name`` and ``units`` attributes (granflow.store.names); a series over
+time has the dimension ``t`` (its index coordinate) and ``step`` as a further coordinate.
+Each series, ``fields`` and ``snapshots`` group is one xarray Dataset, and the root holds
+the store's consolidated metadata, so a plain ::
 
-    xarray.open_zarr(path, group="points/<id>/series/<name>", consolidated=False)
+    xarray.open_zarr(path, group="points/<id>/series")
 
-Floats (and non-categorical ints) are stored with blosc-zstd + byte shuffle; integer
-and bool per-grain arrays with the RLE codec (``granflow.rle``).
+opens it with zarr and xarray alone (no granflow codec: :func:`granflow.store.rle.expand_runs`
+or ``numpy.repeat(values, lengths)`` expands a categorical array).  The consolidated copy is
+rewritten, one process at a time, when the store is created, when the driver adds
+attributes, at every checkpoint and when a point is done: a point that is running may have
+rows newer than it (``consolidated=False`` reads the files themselves, as granflow always does).
+The checkpoints are not in it.
+
+Format 1 (stores written before): series under ``<point_id>/series/<name>`` over a dim
+``sample``, the profile coordinate ``line``, categorical arrays in the ``granflow.rle``
+codec (granflow.store.rle, a zarr codec entry point), no consolidated metadata, no
+units.  Such stores are read, and resumed, in their own layout.
+
+A finished point keeps its last checkpoint only (:meth:`PointStore.mark_done`); a running
+one keeps KEEP_CHECKPOINTS.
 
 Crash safety. zarr's LocalStore writes every file to a temporary name and renames it
 into place, so each file is always either its old or its new version. On top of that:
@@ -35,7 +56,8 @@ into place, so each file is always either its old or its new version. On top of 
 * a checkpoint records the committed lengths of all series and of the snapshots, and
   ``resume()`` truncates back to them, so rows written after the checkpoint are not
   duplicated when the run is repeated from it.
-* the two newest complete checkpoints are kept (KEEP_CHECKPOINTS), each with a digest of
+* the two newest complete checkpoints are kept while the point runs (KEEP_CHECKPOINTS), the
+  newest one when it is done, each with a digest of
   every array; a checkpoint whose arrays no longer match their digests (a file cut short
   or deleted, a full disk) is skipped for the previous one (latest_good_checkpoint).
 
@@ -50,8 +72,9 @@ Concurrency. Several processes (Dask workers) may write *different* points of on
 at once: a worker only ever writes files under ``points/<its id>/`` (creating a point
 creates the root/``points`` metadata only if missing, with an exclusive create, never
 rewriting it), and the store-level attributes are written only by the driver process
-(RunStore.create / update_attrs). No consolidated metadata is kept, since that would be
-one shared file rewritten by everybody. One point must have one writer at a time;
+(RunStore.create / update_attrs) -- and the consolidated metadata, which every process
+rewrites under an exclusive lock of the store's folder (RunStore.consolidate), the driver's
+attribute writes taking the same lock. One point must have one writer at a time;
 ``granflow run`` makes sure of it with a lock beside the store (granflow.store.lock).
 """
 
@@ -73,9 +96,15 @@ from typing import Any
 
 import numpy as np
 import zarr
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover (not POSIX: no lock, one writer at a time)
+    fcntl = None
 from zarr.codecs import BloscCodec
 
-from granflow.store.rle import RLECodec
+from granflow.store.names import array_attrs, profile_dim
+from granflow.store.rle import RLECodec, expand_runs, rle_encode
 
 # Write every chunk, also one equal to the fill value: then a chunk file that is missing
 # means damage (zarr would otherwise read it back silently as NaN / 0).
@@ -84,7 +113,12 @@ zarr.config.set({"array.write_empty_chunks": True})
 __all__ = ["PointStore", "RunStore", "StoreDamaged", "StoreMismatchError", "software_meta"]
 
 FORMAT_KEY = "granflow_store"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the layout written; 1: series under series/<name>, the granflow.rle codec
+READ_FORMATS = (1, 2)  # the layouts read (and resumed: a store keeps the layout it has)
+#: group names of a point that are not series (format 2 keeps series beside them)
+RESERVED = ("fields", "snapshots", "checkpoints")
+RLE_SUFFIXES = ("_run_values", "_run_lengths", "_run_end")  # the plain pair of a categorical
+RUN_CHUNK = 4096  # runs per chunk of a categorical array's run arrays
 SNAPSHOT_CHUNK = 16  # frames per chunk of the snapshot arrays
 SERIES_CHUNK = 4096  # samples per chunk of a series column
 KEEP_CHECKPOINTS = 2  # complete checkpoints kept per point (the newest and its predecessor)
@@ -215,6 +249,19 @@ def _check_name(name: str, what: str) -> str:
     return name
 
 
+def _open_group(store, **kw: Any) -> zarr.Group:
+    """zarr.open_group, never from consolidated metadata: granflow reads and writes the
+    files themselves (the consolidated copy in the root is for other readers, and lags
+    behind a point that is running)."""
+    return zarr.open_group(store, use_consolidated=False, **kw)
+
+
+def _is_runs(g: zarr.Group, key: str, keys: set[str] | None = None) -> bool:
+    """Is snapshot ``key`` stored as its run arrays (a categorical array, format 2)?"""
+    keys = set(g.array_keys()) if keys is None else keys
+    return f"{key}_run_values" in keys and key not in keys and "rle" in g[f"{key}_run_values"].attrs
+
+
 def _float_codec() -> BloscCodec:
     return BloscCodec(cname="zstd", clevel=5, shuffle="shuffle")
 
@@ -282,8 +329,11 @@ class RunStore:
         self._store = zarr.storage.LocalStore(self.path, read_only=(mode == "r"))
         attrs = self._root().attrs.asdict()
         fmt = attrs.get(FORMAT_KEY)
-        if not isinstance(fmt, dict) or fmt.get("format") != FORMAT_VERSION:
-            raise ValueError(f"{self.path} is a zarr store but not a granflow run store (format {FORMAT_VERSION})")
+        if not isinstance(fmt, dict) or fmt.get("format") not in READ_FORMATS:
+            raise ValueError(f"{self.path} is a zarr store but not a granflow run store (format "
+                             f"{', '.join(map(str, READ_FORMATS))})")
+        #: the layout: 2 (docs/store.md), 1 (older stores: series/<name>, the RLE codec)
+        self.format = int(fmt["format"])
         #: every chunk was written (stores of this version): a missing chunk file is damage
         self.all_chunks = fmt.get("chunks") == "all"
 
@@ -318,9 +368,11 @@ class RunStore:
                 raise FileExistsError(f"{path} exists; pass exist_ok=True to resume it or overwrite=True to replace it")
         attrs = {FORMAT_KEY: {"format": FORMAT_VERSION, "chunks": "all"}, "spec": spec, "meta": _jsonable(dict(meta or {})),
                  "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
-        root = zarr.open_group(zarr.storage.LocalStore(path), mode="w-", zarr_format=3, attributes=attrs)
+        root = _open_group(zarr.storage.LocalStore(path), mode="w-", zarr_format=3, attributes=attrs)
         root.create_group("points")
-        return cls(path, "a")
+        store = cls(path, "a")
+        store.consolidate()
+        return store
 
     @classmethod
     def open(cls, path: str | os.PathLike, mode: str = "r") -> RunStore:
@@ -328,7 +380,7 @@ class RunStore:
         return cls(path, mode)
 
     def _root(self) -> zarr.Group:
-        return zarr.open_group(self._store, mode="r" if self.mode == "r" else "r+", zarr_format=3)
+        return _open_group(self._store, mode="r" if self.mode == "r" else "r+", zarr_format=3)
 
     # -- store-level attributes (driver process only)
     @property
@@ -353,12 +405,76 @@ class RunStore:
         new = _jsonable({**(attrs or {}), **kw})
         if FORMAT_KEY in new:
             raise ValueError(f"{FORMAT_KEY!r} is reserved")
-        self._root().update_attributes(new)
+        with self._root_lock():
+            self._root().update_attributes(new)
+        self.consolidate()
+
+    def _root_lock(self):
+        """An exclusive lock of the root metadata (flock of the store's folder): the driver's
+        attribute writes and every process's consolidation rewrite that one file."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def held():
+            fd = os.open(self.path, os.O_RDONLY)
+            try:
+                if fcntl is not None:
+                    fcntl.flock(fd, fcntl.LOCK_EX)
+                yield
+            finally:
+                os.close(fd)  # (releases the lock)
+
+        return held()
+
+    def consolidate(self) -> bool:
+        """Write the consolidated metadata of the whole store into the root ``zarr.json``
+        (what ``xarray.open_zarr`` and ``zarr.open_consolidated`` read).  Done when the store
+        is created, by the driver's :meth:`update_attrs` and :meth:`delete_point`, and by a
+        point's writer at each checkpoint and when it is done (:meth:`PointStore.mark_done`),
+        one process at a time (:meth:`_root_lock`), so the last one sees every finished point.
+        Returns False when it could not (a damaged node, a read-only store, a node removed
+        while it read): the copy is then older, until the next one."""
+        if self.mode == "r":
+            return False
+        try:
+            with self._root_lock():
+                root = self.path / "zarr.json"
+                meta = json.loads(root.read_text())
+                meta["consolidated_metadata"] = {"kind": "inline", "must_understand": False,
+                                                 "metadata": self._node_metadata()}
+                tmp = root.with_name(f"zarr.json.{os.getpid()}.partial")
+                tmp.write_text(json.dumps(meta, separators=(",", ":")))
+                os.replace(tmp, root)
+        except (OSError, ValueError):
+            return False
+        return True
+
+    def _node_metadata(self) -> dict[str, Any]:
+        """Every node's metadata below the root as zarr's consolidated metadata holds it
+        (path -> its zarr.json; groups with an empty consolidated part), from the files;
+        not the checkpoints (granflow's own, and rewritten all the time)."""
+        out: dict[str, Any] = {}
+        for dirpath, dirnames, files in os.walk(self.path):
+            rel = Path(dirpath).relative_to(self.path)
+            dirnames.sort()
+            if rel.parts:
+                if "zarr.json" not in files:
+                    dirnames[:] = []  # (no node: nothing of zarr's below it)
+                    continue
+                node = json.loads((Path(dirpath) / "zarr.json").read_text())
+                if node.get("node_type") == "group":
+                    node["consolidated_metadata"] = {"kind": "inline", "must_understand": False, "metadata": {}}
+                else:
+                    dirnames[:] = []  # (an array: its chunks)
+                out[rel.as_posix()] = node
+            if len(rel.parts) == 2 and rel.parts[0] == "points":
+                dirnames[:] = [d for d in dirnames if d != "checkpoints"]
+        return out
 
     # -- points
     def points(self) -> list[str]:
         """Ids of the points in the store, sorted."""
-        return sorted(zarr.open_group(self._store, path="points", mode="r" if self.mode == "r" else "r+",
+        return sorted(_open_group(self._store, path="points", mode="r" if self.mode == "r" else "r+",
                                       zarr_format=3).group_keys())
 
     def has_point(self, point_id: str) -> bool:
@@ -385,7 +501,7 @@ class RunStore:
             new = {"params": params or {}, "status": "running", "result": None}
             if deps is not None:
                 new["depends"] = deps
-            zarr.open_group(self._store, path="points", mode="r+", zarr_format=3).create_group(
+            _open_group(self._store, path="points", mode="r+", zarr_format=3).create_group(
                 point_id, attributes=new)
         pt = PointStore(self, point_id)
         if params is not None:
@@ -412,6 +528,7 @@ class RunStore:
         if self.mode == "r":
             raise PermissionError("store opened read-only")
         shutil.rmtree(self.path / "points" / _check_name(point_id, "point id"), ignore_errors=True)
+        self.consolidate()
 
     def point_dirs(self) -> list[str]:
         """Ids of the points from the file system (a point whose metadata is damaged is
@@ -425,7 +542,7 @@ class RunStore:
         out: list[tuple[str, str]] = []
         for sub in ("", "points"):
             try:
-                zarr.open_group(self._store, path=sub, mode="r", zarr_format=3).attrs.asdict()
+                _open_group(self._store, path=sub, mode="r", zarr_format=3).attrs.asdict()
             except Exception as exc:
                 out.append((f"{sub + '/' if sub else ''}zarr.json", f"unreadable ({_why(exc)})"))
                 return out
@@ -458,8 +575,8 @@ class PointStore:
             if not self._writable:
                 raise PermissionError("store opened read-only")
             if not (self.run.path / path / "zarr.json").is_file():
-                return zarr.open_group(self._store, path=path, mode="w", zarr_format=3, attributes=attributes or {})
-        return zarr.open_group(self._store, path=path, mode="r+" if self._writable else "r", zarr_format=3)
+                return _open_group(self._store, path=path, mode="w", zarr_format=3, attributes=attributes or {})
+        return _open_group(self._store, path=path, mode="r+" if self._writable else "r", zarr_format=3)
 
     def _has(self, sub: str) -> bool:
         return (self.run.path / self.path / sub / "zarr.json").is_file()
@@ -489,31 +606,64 @@ class PointStore:
         return self._group().attrs.get("result")
 
     def mark_done(self, result: Mapping[str, Any], *, drop_checkpoints: bool = False) -> None:
-        """Record the point's result and mark it done (one atomic attribute write)."""
+        """Record the point's result and mark it done (one atomic attribute write); then keep
+        only its last checkpoint (``drop_checkpoints``: none) and consolidate the store's
+        metadata (:meth:`RunStore.consolidate`).  A running point keeps KEEP_CHECKPOINTS."""
         self._group().update_attributes({"status": "done", "result": _jsonable(dict(result))})
-        if drop_checkpoints and self._has("checkpoints"):
-            del self._group()["checkpoints"]
+        if self._has("checkpoints"):
+            if drop_checkpoints:
+                del self._group()["checkpoints"]
+            else:
+                keep = set(self.checkpoint_names()[:1])
+                for o in self._checkpoint_names():
+                    if o not in keep:
+                        self._drop(o)
+        self.run.consolidate()
 
     # -- time series
+    def _series_sub(self, name: str) -> str:
+        """The group of series ``name`` under the point: ``<name>`` (format 2), beside the
+        fields and snapshots; ``series/<name>`` in format-1 stores."""
+        _check_name(name, "series name")
+        if self.run.format < 2:
+            return f"series/{name}"
+        if name in RESERVED:
+            raise ValueError(f"{name!r} is not a series name: the point's {name} group has it")
+        return name
+
     def series_names(self) -> list[str]:
-        return sorted(self._group("series").group_keys()) if self._has("series") else []
+        if self.run.format < 2:
+            return sorted(self._group("series").group_keys()) if self._has("series") else []
+        return [k for k in _children(self.run.path / self.path) if k not in RESERVED]
 
     def _series_group(self, name: str) -> zarr.Group:
-        return self._group(f"series/{_check_name(name, 'series name')}")
+        return self._group(self._series_sub(name))
 
-    def write_series(self, name: str, data: Mapping[str, Any], dim: str = "sample") -> None:
-        """(Re)write series ``name`` from equal-length 1-D columns along dimension ``dim``."""
+    def write_series(self, name: str, data: Mapping[str, Any], dim: str | None = None) -> None:
+        """(Re)write series ``name`` from equal-length 1-D columns along dimension ``dim``
+        (default: ``t`` when a column is the time ``t``, so it is the series' index
+        coordinate, else ``sample``; format-1 stores: ``sample``).  The columns ``t`` and
+        ``step`` are coordinates of the others (their ``coordinates`` attribute)."""
         cols = {_check_name(k, "column"): _as_array(v, f"series {name}.{k}") for k, v in data.items()}
         lengths = {v.shape for v in cols.values()}
         if not cols or len(lengths) != 1 or len(next(iter(lengths))) != 1:
             raise ValueError(f"series {name!r}: columns must be 1-D arrays of one length, got {lengths}")
-        self._group("series", create=True)
-        g = zarr.open_group(self._store, path=f"{self.path}/series/{_check_name(name, 'series name')}", mode="w",
-                            zarr_format=3, attributes={"dim": dim, "columns": list(cols), "n": 0})
+        if dim is None:
+            dim = "t" if "t" in cols and self.run.format >= 2 else "sample"
+        sub = self._series_sub(name)
+        if self.run.format < 2:
+            self._group("series", create=True)
+        g = _open_group(self._store, path=f"{self.path}/{sub}", mode="w",
+                        zarr_format=3, attributes={"dim": dim, "columns": list(cols), "n": 0})
         n = next(iter(lengths))[0]
+        coords = " ".join(c for c in ("t", "step") if c in cols and c != dim)
         for k, v in cols.items():
+            attrs = array_attrs(k)
+            if coords and k not in ("t", "step"):
+                attrs["coordinates"] = coords
             a = g.create_array(k, shape=(n,), dtype=v.dtype, chunks=(SERIES_CHUNK,), fill_value=_fill(v.dtype),
-                               dimension_names=(dim,), **_codecs_for(v.dtype, categorical=False))
+                               dimension_names=(dim,), attributes=attrs,
+                               **_codecs_for(v.dtype, categorical=False))
             a[:] = v
         g.update_attributes({"n": n})
 
@@ -527,8 +677,8 @@ class PointStore:
         if not vals or len(m) != 1 or len(next(iter(m))) != 1:
             raise ValueError(f"series {name!r}: a row is scalars or equal-length 1-D arrays, got shapes {m}")
         m = next(iter(m))[0]
-        if not self._has(f"series/{name}"):
-            self.write_series(name, {k: v[:0] for k, v in vals.items()}, dim=dim or "sample")
+        if not self._has(self._series_sub(name)):
+            self.write_series(name, {k: v[:0] for k, v in vals.items()}, dim=dim)
         g = self._series_group(name)
         if dim is not None and dim != g.attrs["dim"]:
             raise ValueError(f"series {name!r} has dim {g.attrs['dim']!r}, not {dim!r}")
@@ -543,7 +693,7 @@ class PointStore:
         return n + m
 
     def n_samples(self, name: str) -> int:
-        return int(self._series_group(name).attrs["n"]) if self._has(f"series/{name}") else 0
+        return int(self._series_group(name).attrs["n"]) if self._has(self._series_sub(name)) else 0
 
     def read_series(self, name: str) -> dict[str, np.ndarray]:
         g = self._series_group(name)
@@ -569,6 +719,10 @@ class PointStore:
         a = _as_array(array, f"field {name}")
         dims = tuple(dims)
         coords = {k: _as_array(v, f"coordinate {k}") for k, v in (coords or {}).items()}
+        if self.run.format >= 2 and "line" in dims:   # the profile position, named so
+            pos = profile_dim(self.run.spec)
+            dims = tuple(pos if d == "line" else d for d in dims)
+            coords = {pos if k == "line" else k: v for k, v in coords.items()}
         if a.ndim != len(dims) or len(set(dims)) != len(dims):
             raise ValueError(f"field {name!r}: shape {a.shape} does not match distinct dims {dims}")
         sizes = dict(zip(dims, a.shape))
@@ -593,15 +747,31 @@ class PointStore:
                     raise ValueError(f"coordinate {k!r} differs from the one the other fields use")
                 continue
             g.create_array(k, shape=c.shape, dtype=c.dtype, chunks=(max(1, c.size),), fill_value=_fill(c.dtype),
-                           dimension_names=(k,), overwrite=True, **_codecs_for(c.dtype, False))[:] = c
+                           dimension_names=(k,), overwrite=True, attributes=array_attrs(k),
+                           **_codecs_for(c.dtype, False))[:] = c
         g.update_attributes({"coords": sorted(known | set(coords))})
         chunks = tuple(max(1, s) for s in a.shape)
         z = g.create_array(name, shape=a.shape, dtype=a.dtype, chunks=chunks, fill_value=_fill(a.dtype),
-                           dimension_names=dims, overwrite=True, **_codecs_for(a.dtype, False))
+                           dimension_names=dims, overwrite=True, attributes=array_attrs(name),
+                           **_codecs_for(a.dtype, False))
         z[...] = a
 
+    def profile_dim(self) -> str | None:
+        """The fields' profile coordinate: ``z`` or ``r`` (``line`` in format-1 stores), or
+        None when there is none."""
+        if not self._has("fields"):
+            return None
+        coords = self._group("fields").attrs.get("coords", [])
+        return next((c for c in ("z", "r", "line") if c in coords), None)
+
     def read_field(self, name: str) -> np.ndarray:
-        return self._group("fields")[_check_name(name, "field name")][...]
+        """Field (or coordinate) ``name``; ``line`` is the profile coordinate (``z`` or
+        ``r``) in any store."""
+        g = self._group("fields")
+        _check_name(name, "field name")
+        if name == "line" and name not in g.array_keys():
+            name = self.profile_dim() or name
+        return g[name][...]
 
     # -- snapshots
     def _snap(self, create: bool = False) -> zarr.Group:
@@ -616,11 +786,76 @@ class PointStore:
             dn = g[k].metadata.dimension_names
             if dn and "grain" in dn:
                 return g[k].shape[dn.index("grain")]
+            rle = g[k].attrs.get("rle") if k.endswith("_run_values") else None
+            if rle and "grain" in rle["dims"]:
+                return rle["shape"][rle["dims"].index("grain")]
         return None
+
+    def _snapshot_arrays(self, g: zarr.Group) -> dict[str, bool]:
+        """The snapshot keys as written (a categorical array once, not as its run arrays)
+        -> whether it is per frame."""
+        out = {}
+        keys = set(g.array_keys())
+        for k in keys:
+            base = k.rsplit("_run_", 1)[0] if k.endswith(RLE_SUFFIXES) else None
+            if base is None or not _is_runs(g, base, keys):
+                out[k] = g[k].metadata.dimension_names[0] == "frame"
+            elif k.endswith("_run_values"):
+                out[base] = bool(g[k].attrs["rle"]["per_frame"])
+        return dict(sorted(out.items()))
+
+    def _categorical(self, v: np.ndarray) -> bool:
+        """Written as run values and lengths (format 2; format 1 uses the RLE codec)."""
+        return self.run.format >= 2 and v.ndim > 0 and v.dtype.kind in "biu"
+
+    def _create_runs(self, g: zarr.Group, k: str, v: np.ndarray, dims: tuple[str, ...], per_frame: bool,
+                     shape: tuple[int, ...]) -> None:
+        """The plain pair ``<k>_run_values``/``<k>_run_lengths`` (dim ``<k>_run``) of a
+        categorical array, and per frame ``<k>_run_end`` (docs/store.md)."""
+        if per_frame:  # (filled frame by frame; lengths of at most one frame's elements)
+            values, lengths = v.reshape(-1)[:0], np.zeros(0, np.uint32)
+            chunk, codecs = (RUN_CHUNK,), _codecs_for(v.dtype, False)
+        else:          # (a few runs: the smallest unsigned type, no compressor)
+            values, lengths = rle_encode(v)
+            top = int(lengths.max()) if lengths.size else 0
+            lengths = lengths.astype(next(t for t in (np.uint8, np.uint16, np.uint32, np.uint64)
+                                          if top <= np.iinfo(t).max))
+            chunk, codecs = (max(1, values.size),), {"compressors": None, "filters": None}
+        rle = {"of": k, "dims": list(dims), "shape": list(shape), "order": "C", "per_frame": per_frame}
+        attrs = array_attrs(k)
+        g.create_array(f"{k}_run_values", shape=values.shape, dtype=v.dtype, chunks=chunk,
+                       fill_value=_fill(v.dtype), dimension_names=(f"{k}_run",), overwrite=True,
+                       attributes={**attrs, "long_name": f"run values of {attrs['long_name']}", "rle": rle},
+                       **codecs)[:] = values
+        g.create_array(f"{k}_run_lengths", shape=lengths.shape, dtype=lengths.dtype, chunks=chunk, fill_value=0,
+                       dimension_names=(f"{k}_run",), overwrite=True,
+                       attributes={"long_name": f"run lengths of {k}", "units": "1"}, **codecs)[:] = lengths
+        if per_frame:
+            g.create_array(f"{k}_run_end", shape=(0,), dtype=np.int64, chunks=(SNAPSHOT_CHUNK,), fill_value=0,
+                           dimension_names=("frame",), overwrite=True,
+                           attributes={"long_name": f"number of runs of {k} up to this frame", "units": "1"},
+                           **_codecs_for(np.dtype(np.int64), False))
+
+    def _append_runs(self, g: zarr.Group, k: str, n: int, v: np.ndarray) -> None:
+        """Frame ``n`` of the categorical ``k``: its runs after those of the committed frames
+        (cutting any an interrupted append left), then its end offset."""
+        values, lengths = rle_encode(v)
+        end = g[f"{k}_run_end"]
+        lo = int(end[n - 1]) if n else 0
+        for name, part in ((f"{k}_run_values", values), (f"{k}_run_lengths", lengths)):
+            a = g[name]
+            a.resize((lo + part.size,))
+            a[lo:] = part
+        end.resize((n + 1,))
+        end[n] = lo + values.size
+
+    def _read_categorical(self, g: zarr.Group, k: str, frame: int | None = None) -> np.ndarray:
+        """The categorical ``k`` expanded (``frame``: that frame's array)."""
+        return expand_runs(g, k, frame)
 
     def write_grains(self, radius: Any, kind: Any, **categorical: Any) -> None:
         """Per-grain constants, dims ("grain",): ``radius`` (float, compressed), ``kind``
-        and further ``categorical`` int/bool arrays (RLE-encoded)."""
+        and further ``categorical`` int/bool arrays (run-length encoded)."""
         arrays = {"radius": _as_array(radius, "radius"), "kind": _as_array(kind, "kind")}
         arrays.update({_check_name(k, "grain array"): _as_array(v, k) for k, v in categorical.items()})
         n = arrays["radius"].shape
@@ -634,17 +869,21 @@ class PointStore:
         if ng is not None and ng != n[0]:
             raise ValueError(f"{n[0]} grains given, the snapshots have {ng}")
         for k, v in arrays.items():
+            if k != "radius" and self._categorical(v):
+                self._create_runs(g, k, v, ("grain",), False, v.shape)
+                continue
             g.create_array(k, shape=v.shape, dtype=v.dtype, chunks=(max(1, v.size),), fill_value=_fill(v.dtype),
-                           dimension_names=("grain",), overwrite=True,
+                           dimension_names=("grain",), overwrite=True, attributes=array_attrs(k),
                            **_codecs_for(v.dtype, categorical=(k != "radius")))[:] = v
 
     def append_snapshot(self, frame: Mapping[str, Any]) -> int:
         """Append one frame; returns the new number of snapshots.
 
-        0-d values (time, step) become (frame,) arrays; array values are per grain,
-        first axis N, stored (frame, grain, i, j...) in chunks of SNAPSHOT_CHUNK frames:
-        floats blosc-compressed, ints/bools (flags) RLE-encoded. Every frame must have
-        the keys and shapes of the first.
+        0-d values (time, step) become (frame,) arrays (``t`` and ``step`` are coordinates
+        of the others); array values are per grain, first axis N, stored (frame, grain,
+        i, j...) in chunks of SNAPSHOT_CHUNK frames: floats blosc-compressed, ints/bools
+        (flags) run-length encoded (docs/store.md). Every frame must have the keys and
+        shapes of the first.
         """
         vals = {_check_name(k, "snapshot key"): _as_array(v, f"snapshot {k}") for k, v in frame.items()}
         grains = {v.shape[0] for v in vals.values() if v.ndim}
@@ -652,20 +891,33 @@ class PointStore:
             raise ValueError(f"per-grain snapshot arrays disagree on the number of grains: {sorted(grains)}")
         g = self._snap(create=True)
         n = int(g.attrs["n"])
-        per_frame = [k for k in g.array_keys() if g[k].metadata.dimension_names[0] == "frame"]
+        per_frame = [k for k, f in self._snapshot_arrays(g).items() if f]
         if n == 0 and not per_frame:
             ng = self._n_grains(g)
             if grains and ng is not None and ng != next(iter(grains)):
                 raise ValueError(f"frame has {next(iter(grains))} grains, write_grains gave {ng}")
+            coords = " ".join(c for c in ("t", "step") if c in vals and vals[c].ndim == 0)
             for k, v in vals.items():
                 dims = ("frame",) + (("grain",) + _GRAIN_DIMS[: v.ndim - 1] if v.ndim else ())
+                if self._categorical(v):
+                    self._create_runs(g, k, v, dims, True, (0,) + v.shape)
+                    continue
+                attrs = array_attrs(k)
+                if coords and k not in ("t", "step"):
+                    attrs["coordinates"] = coords
                 g.create_array(k, shape=(0,) + v.shape, dtype=v.dtype, chunks=(SNAPSHOT_CHUNK,) + v.shape,
-                               fill_value=_fill(v.dtype), dimension_names=dims,
+                               fill_value=_fill(v.dtype), dimension_names=dims, attributes=attrs,
                                **_codecs_for(v.dtype, categorical=v.ndim > 0))  # step: not categorical
             per_frame = list(vals)
         if set(per_frame) != set(vals):
             raise ValueError(f"snapshot keys {sorted(vals)} differ from the stored {sorted(per_frame)}")
         for k, v in vals.items():
+            if _is_runs(g, k):
+                shape = tuple(g[f"{k}_run_values"].attrs["rle"]["shape"][1:])
+                if shape != v.shape:
+                    raise ValueError(f"snapshot {k!r}: shape {v.shape}, stored frames have {shape}")
+                self._append_runs(g, k, n, v)
+                continue
             a = g[k]
             if a.shape[1:] != v.shape:
                 raise ValueError(f"snapshot {k!r}: shape {v.shape}, stored frames have {a.shape[1:]}")
@@ -675,16 +927,20 @@ class PointStore:
         return n + 1
 
     def read_snapshot(self, k: int) -> dict[str, Any]:
-        """Frame ``k`` (negative counts from the end) plus the per-grain constants."""
+        """Frame ``k`` (negative counts from the end) plus the per-grain constants
+        (categorical arrays expanded)."""
         g = self._snap()
         n = int(g.attrs["n"])
         if not -n <= k < n:
             raise IndexError(f"snapshot {k} out of range ({n} snapshots)")
         k %= n
         out = {}
-        for name in g.array_keys():
+        for name, per_frame in self._snapshot_arrays(g).items():
+            if _is_runs(g, name):
+                out[name] = self._read_categorical(g, name, k if per_frame else None)
+                continue
             a = g[name]
-            out[name] = a[k] if a.metadata.dimension_names[0] == "frame" else a[...]
+            out[name] = a[k] if per_frame else a[...]
         return out
 
     # -- truncation (resume)
@@ -695,7 +951,7 @@ class PointStore:
         if n_samples is not None:
             want = n_samples if isinstance(n_samples, Mapping) else {s: n_samples for s in self.series_names()}
             for s, m in want.items():
-                if not self._has(f"series/{s}"):
+                if not self._has(self._series_sub(s)):
                     continue
                 g = self._series_group(s)
                 m = min(int(m), int(g.attrs["n"]))
@@ -706,9 +962,17 @@ class PointStore:
             g = self._snap()
             m = min(int(n_snapshots), int(g.attrs["n"]))
             g.update_attributes({"n": m})  # un-commit first: then a kill mid-way is harmless
-            for k in g.array_keys():
+            for k, per_frame in self._snapshot_arrays(g).items():
+                if _is_runs(g, k):
+                    if per_frame:
+                        end = g[f"{k}_run_end"]
+                        runs = int(end[m - 1]) if m else 0
+                        end.resize((m,))
+                        g[f"{k}_run_values"].resize((runs,))
+                        g[f"{k}_run_lengths"].resize((runs,))
+                    continue
                 a = g[k]
-                if a.metadata.dimension_names[0] == "frame":
+                if per_frame:
                     a.resize((m,) + a.shape[1:])
 
     def lengths(self) -> dict[str, Any]:
@@ -751,7 +1015,8 @@ class PointStore:
         g = ck.create_group(name, attributes={"complete": False}, overwrite=True)
         for k, a in arrays.items():
             z = g.create_array(k, shape=a.shape, dtype=a.dtype, chunks=tuple(max(1, s) for s in a.shape) or "auto",
-                               fill_value=_fill(a.dtype), **_codecs_for(a.dtype, categorical=False))
+                               fill_value=_fill(a.dtype), attributes=array_attrs(k, "checkpoint"),
+                               **_codecs_for(a.dtype, categorical=False))
             z[...] = a
         _stage("arrays-written")
         g.update_attributes({"complete": True, "entries": entries, "extra": extra,
@@ -764,6 +1029,7 @@ class PointStore:
         for o in old:  # older checkpoints, and leftovers of crashed writes
             if o not in keep:
                 self._drop(o)
+        self.run.consolidate()  # (so that xarray sees the point as far as it has come)
         return name
 
     def _drop(self, name: str) -> None:
@@ -930,19 +1196,22 @@ class PointStore:
         lengths = lengths or {}
         if series:
             want = lengths.get("series")
-            for name in _children(base / self.path / "series"):
+            names = (_children(base / self.path / "series") if self.run.format < 2 else
+                     [k for k in _children(base / self.path) if k not in RESERVED])
+            for name in names:
                 if want is not None and name not in want:
                     continue
-                g = group(f"series/{name}")
+                sub = self._series_sub(name)
+                g = group(sub)
                 if g is None:
                     continue
                 n = int(g.attrs.get("n", 0)) if want is None else int(want[name])
                 if want is not None and n > int(g.attrs.get("n", 0)):
-                    out.append((f"{self.path}/series/{name}/zarr.json",
+                    out.append((f"{self.path}/{sub}/zarr.json",
                                 f"{n} rows expected, {g.attrs.get('n', 0)} committed"))
                     continue
                 for k in g.attrs.get("columns", []):
-                    array(g, f"series/{name}", k, n)
+                    array(g, sub, k, n)
         if fields and self._has("fields"):
             g = group("fields")
             if g is not None:
@@ -955,11 +1224,18 @@ class PointStore:
                 for k in _children(base / self.path / "snapshots"):
                     try:
                         per_frame = g[k].metadata.dimension_names[0] == "frame"
+                        rows = n if per_frame else None
+                        rle = (g[f"{k.rsplit('_run_', 1)[0]}_run_values"].attrs.get("rle")
+                               if self.run.format >= 2 and k.endswith(("_run_values", "_run_lengths"))
+                               else None)
+                        if rle:   # a categorical's runs: as many rows as the committed frames have
+                            per_frame = bool(rle["per_frame"])
+                            rows = (int(g[f"{rle['of']}_run_end"][n - 1]) if n else 0) if per_frame else None
                     except Exception as exc:
                         out.append((f"{self.path}/snapshots/{k}", f"metadata unreadable ({_why(exc)})"))
                         continue
                     if per_frame or grains:
-                        array(g, "snapshots", k, n if per_frame else None)
+                        array(g, "snapshots", k, rows)
         if checkpoints and (base / self.path / "checkpoints").is_dir():
             names = self.checkpoint_names()
             for name in names[:1] if checkpoints == "latest" else names:

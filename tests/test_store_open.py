@@ -1,0 +1,180 @@
+"""A run store anyone can open (issue 17, item 6): a real store written by a tiny run opens
+with zarr and xarray alone -- in a process that cannot import granflow and whose zarr knows
+no granflow codec -- with consolidated metadata, coordinates, units, and its run-length
+encoded snapshots readable from their plain pairs; stores of format 1 keep working."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHEAR = ROOT / "experiments" / "planar_shear.toml"
+TINY = {"geometry.sizes": [10.0], "geometry.length_over_d": 10.0, "sweep.v_tilde": [0.2],
+        "run.dt_over_tau_c": 0.05, "run.steady_displacement_over_d": 10.0,
+        "run.average_displacement_over_d": 10.0, "run.snapshots": 4}
+
+# Run in a fresh interpreter: every granflow import fails, and zarr's codec entry points
+# leave granflow's out, so the store must be readable by zarr, xarray and numpy alone.
+WITHOUT_GRANFLOW = textwrap.dedent('''
+    import importlib.metadata as md
+    import sys
+
+    class NoGranflow:
+        def find_spec(self, name, path=None, target=None):
+            if name == "granflow" or name.startswith("granflow."):
+                raise ImportError(f"granflow is not installed here ({name})")
+            return None
+
+    sys.meta_path.insert(0, NoGranflow())
+    _entry_points = md.entry_points
+
+    def entry_points(**kw):
+        eps = _entry_points(**kw)
+        if isinstance(eps, dict):       # (Python < 3.12, no arguments: grouped)
+            eps = [e for group in eps.values() for e in group]
+        return md.EntryPoints(e for e in eps if not e.value.startswith("granflow"))
+
+    md.entry_points = entry_points
+
+    import json, warnings
+    import numpy as np, xarray as xr, zarr
+
+    store, pid, mode = sys.argv[1:4]
+    if mode == "codec":      # (the check that this process really lacks granflow's codec)
+        try:
+            zarr.open_array(f"{store}/points/{pid}/snapshots/kind")[:]
+        except Exception as exc:
+            print(json.dumps({"error": type(exc).__name__}))
+        else:
+            print(json.dumps({"error": None}))
+        sys.exit(0)
+    warnings.simplefilter("error")      # a plain open_zarr must not warn
+    out = {}
+    for g in ("series", "fields", "snapshots"):
+        ds = xr.open_zarr(store, group=f"points/{pid}/{g}")
+        out[g] = {"coords": sorted(ds.coords), "dims": dict(ds.sizes),
+                  "attrs": {k: {a: str(v.attrs.get(a)) for a in ("units", "long_name")}
+                            for k, v in ds.variables.items()}}
+    snaps = xr.open_zarr(store, group=f"points/{pid}/snapshots")
+    # the layout of docs/store.md: the array is its run values repeated by its run lengths
+    kind = np.repeat(snaps["kind_run_values"].values, snaps["kind_run_lengths"].values)
+    out["kind"] = kind.reshape(snaps["kind_run_values"].attrs["rle"]["shape"]).tolist()
+    out["x_last"] = snaps["x"].isel(frame=-1).values.tolist()
+    out["mu_wall"] = xr.open_zarr(store, group=f"points/{pid}/series")["mu_wall"].values.tolist()
+    root = zarr.open_group(store, mode="r")
+    out["units"] = {p: a.attrs.get("units") for p, a in root.arrays()} | {
+        p: a.attrs.get("units") for p, a in root.members(max_depth=None) if isinstance(a, zarr.Array)}
+    out["groups"] = sorted(p for p, n in root.members(max_depth=None) if isinstance(n, zarr.Group))
+    out["granflow_imported"] = any(m.split(".")[0] == "granflow" for m in sys.modules)
+    print(json.dumps(out))
+''')
+
+
+def _tiny_run(folder: Path, fmt: int | None = None):
+    from granflow.runner.sweep import plan, run_task
+    from granflow.spec import load_spec
+    from granflow.store import RunStore, runstore
+
+    folder.mkdir(parents=True)
+    spec = load_spec(SHEAR, overrides=TINY)
+    store = folder / "store.zarr"
+    saved = runstore.FORMAT_VERSION
+    runstore.FORMAT_VERSION = fmt or saved       # fmt=1: a store as granflow wrote them before
+    try:
+        RunStore.create(str(store), spec.to_dict(), {})
+    finally:
+        runstore.FORMAT_VERSION = saved
+    (task,) = plan(spec, {"path": str(SHEAR), "profile": None, "overrides": TINY}, str(store))
+    run_task(task)
+    return store, task["id"]
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    base = tmp_path_factory.mktemp("open")
+    return {"new": _tiny_run(base / "new"), "old": _tiny_run(base / "old", fmt=1)}
+
+
+def _without_granflow(store, pid, mode="read"):
+    out = subprocess.run([sys.executable, "-I", "-c", WITHOUT_GRANFLOW, str(store), pid, mode],
+                         capture_output=True, text=True, timeout=300, cwd="/")
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_store_opens_with_zarr_and_xarray_alone(stores):
+    from granflow.store import RunStore
+
+    store, pid = stores["new"]
+    got = _without_granflow(store, pid)
+    assert not got["granflow_imported"]
+    pt = RunStore.open(store).point(pid)
+    # the categorical array from its plain pair equals granflow's own reader
+    assert np.array_equal(np.asarray(got["kind"]), pt.read_snapshot(-1)["kind"])
+    assert np.array_equal(np.asarray(got["x_last"]), pt.read_snapshot(-1)["x"])
+    assert np.array_equal(np.asarray(got["mu_wall"]), pt.read_series("series")["mu_wall"])
+    # t and the profile position are coordinates; every variable has units and a long name
+    assert "t" in got["series"]["coords"] and "step" in got["series"]["coords"]
+    assert got["fields"]["coords"] == ["z"] and "line" not in got["fields"]["dims"]
+    assert "t" in got["snapshots"]["coords"]
+    for g in ("series", "fields", "snapshots"):
+        for name, attrs in got[g]["attrs"].items():
+            assert attrs["units"] != "None" and attrs["long_name"] != "None", (g, name)
+    assert got["series"]["attrs"]["t"]["units"] == "d sqrt(rho_s/P_wall)"
+    assert got["fields"]["attrs"]["z"]["units"] == "d"
+    # every array of the store has units; no group is doubled (series/series)
+    assert got["units"] and all(u for u in got["units"].values()), got["units"]
+    assert not [g for g in got["groups"] if "series/series" in g]
+    assert f"points/{pid}/series" in got["groups"]
+
+
+def test_format1_store_still_reads(stores):
+    """A store written in the old layout (series/<name>, the granflow.rle codec) is read by
+    granflow as before; without granflow its codec is unknown, as it always was."""
+    from granflow.api import StoredPoint
+    from granflow.store import RunStore, describe
+
+    old, pid = stores["old"]
+    new, _ = stores["new"]
+    run = RunStore.open(old)
+    assert run.format == 1
+    pt, ref = run.point(pid), RunStore.open(new).point(pid)
+    assert pt.series_names() == ref.series_names() == ["series"]
+    for k in ("series",):
+        a, b = pt.read_series(k), ref.read_series(k)
+        assert all(np.array_equal(a[c], b[c]) for c in a)
+    assert np.array_equal(pt.read_snapshot(2)["kind"], ref.read_snapshot(2)["kind"])
+    assert np.array_equal(pt.read_field("line"), ref.read_field("line"))
+    assert StoredPoint(run, pid).profiles.equals(StoredPoint(RunStore.open(new), pid).profiles)
+    assert run.problems() == [] and "granflow.rle" in describe(old, arrays=True)
+    assert _without_granflow(old, pid, "codec")["error"] is not None
+
+
+def test_plain_open_does_not_warn_and_finished_point_keeps_one_checkpoint(tmp_path):
+    xr = pytest.importorskip("xarray")
+    from granflow.store import RunStore
+
+    run = RunStore.create(tmp_path / "r.zarr", {"experiment": {"config": "annular"}})
+    pt = run.point("p")
+    for k in range(3):
+        pt.append_series("s", {"t": float(k), "E": 1.0})
+        pt.write_checkpoint({"x": np.full(4, float(k))}, {"step": k})
+    assert len(pt.checkpoint_names()) == 2            # while it runs: KEEP_CHECKPOINTS
+    pt.write_field("v", np.zeros(5), ("line",), {"line": np.arange(5.0)})
+    pt.mark_done({"ok": True})
+    assert pt.checkpoint_names() == ["c00000002"] and pt.read_checkpoint()[1] == {"step": 2}
+    assert pt.problems(checkpoints="all") == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ds = xr.open_zarr(run.path, group="points/p/fields")   # consolidated: no warning
+        assert list(ds.coords) == ["r"] and ds["v"].dims == ("r",)   # the annulus: r
+        assert xr.open_zarr(run.path, group="points/p/s").sizes["t"] == 3
+    assert np.array_equal(pt.read_field("line"), np.arange(5.0))
