@@ -120,11 +120,14 @@ class StoredPoint:
     def profiles(self):
         import xarray as xr
 
-        names = [n for n in self._pt.field_names() if n not in ("box", "periodic", "line")]
-        from granflow.scenes import configuration
+        names = [n for n in self._pt.field_names() if n not in ("box", "periodic")]
+        stored = self._pt.profile_dim()             # z or r (``line`` in format-1 stores)
+        if stored not in ("z", "r"):
+            from granflow.scenes import configuration
 
-        cfg = (self.result or {}).get("config")
-        dim = "r" if cfg is not None and configuration(cfg).polar else "z"
+            cfg = (self.result or {}).get("config")
+            stored = "r" if cfg is not None and configuration(cfg).polar else "z"
+        dim = stored
         coord = self._pt.read_field("line")
         return xr.Dataset({n: (dim, self._pt.read_field(n)) for n in names},
                           coords={dim: coord})
