@@ -11,7 +11,7 @@ __version__ = "0.1.0"
 # Taichi prints "[Taichi] version ..., llvm ..., commit ..." on stdout when it is imported,
 # which breaks `--json` output and anything that reads granflow's stdout.  Off unless the
 # user asks for it (ENABLE_TAICHI_HEADER_PRINT=1); set here, before any granflow module can
-# import taichi.  (ti.init's "[Taichi] Starting on arch=..." line has no switch: the CLI
-# sends a --json command's stdout to stderr at the file-descriptor level, granflow.cli.)
+# import taichi.  (ti.init's "[Taichi] Starting on arch=..." line has no switch:
+# granflow.dem.backend swallows it.)
 _os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
 del _os

@@ -55,4 +55,4 @@ def test_a_run_prints_no_engine_warning(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     both = p.stdout + p.stderr
     assert "GranflowWarning" not in both and "warnings.warn" not in both
-    assert "set_state" not in both and "[Taichi] version" not in both
+    assert "set_state" not in both and "[Taichi]" not in both   # banner, "Starting on arch"

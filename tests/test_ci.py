@@ -84,7 +84,9 @@ def test_make_test_prints_the_slowest_tests():
                        timeout=60)
     assert r.returncode == 0, r.stderr
     line = [ln for ln in r.stdout.splitlines() if "-m pytest" in ln]
-    assert len(line) == 1 and "--durations=15" in line[0].split(), r.stdout
+    assert len(line) == 1 and "--durations=25" in line[0].split(), r.stdout
+    words = line[0].split()
+    assert words[words.index("-n") + 1] == "2", r.stdout     # both of CI's cores
 
 
 def test_a_lammps_test_skips_with_the_reason_or_fails_under_ci(monkeypatch, tmp_path):

@@ -138,4 +138,5 @@ def test_json_output_is_one_document_on_stdout(cmd):
     assert isinstance(doc, dict) and doc
     assert r.stdout.count("\n") == 1 and r.stdout.endswith("}\n")
     if cmd == "bench":
-        assert doc["grains"] >= 100 and "[Taichi]" in r.stderr   # logs go to stderr
+        assert doc["grains"] >= 100
+    assert "[Taichi]" not in r.stdout + r.stderr       # no banner, no "Starting on arch"

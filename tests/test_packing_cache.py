@@ -54,7 +54,10 @@ def test_the_tests_use_a_private_cache_and_so_do_their_subprocesses(granflow_cac
     here = cache.cache_dir().resolve()
     assert here == Path(granflow_cache).resolve() != user
     if not os.environ.get("GRANFLOW_TEST_CACHE"):
-        assert tmp_path_factory.getbasetemp().resolve() in here.parents
+        # under pytest-xdist the workers share one cache beside their own temporary dirs
+        base = tmp_path_factory.getbasetemp().resolve()
+        shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+        assert shared in here.parents
     out = subprocess.run([sys.executable, "-c", "from granflow.scenes.cache import cache_dir;"
                           " print(cache_dir())"], capture_output=True, text=True, check=True)
     assert Path(out.stdout.strip()).resolve() == here

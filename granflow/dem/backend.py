@@ -7,6 +7,8 @@ Taichi (invalidating older engines, which then refuse to run).
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 
 _current: tuple | None = None
@@ -45,7 +47,10 @@ def ensure(arch: str = "cpu", precision: str = "float64", threads: int = 0) -> i
     if arch == "cpu":
         kw["cpu_max_num_threads"] = threads
     env = _save_fp_env()
-    ti.init(**kw)
+    # ti.init prints "[Taichi] Starting on arch=..." with print() and has no switch for it: a
+    # line on every worker's stdout that says nothing the run does not already say
+    with contextlib.redirect_stdout(io.StringIO()):
+        ti.init(**kw)
     # Fix: ti.init switches the calling thread to flush-to-zero / denormals-are-zero, so after
     # any DEM run the rest of the process (numpy, scipy, even float("2e-311")) silently
     # flushed subnormals to 0 (it broke tests/test_spec.py's float round trip in the same

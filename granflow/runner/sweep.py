@@ -199,8 +199,9 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
         prof = pr.sampler.averages()
         coord = prof.pop("coord")
         frames = prof.pop("frames")
+        pos = "r" if scene.polar else "z"        # the profile position, named so
         for name, arr in prof.items():
-            point.write_field(name, np.asarray(arr), dims=("line",), coords={"line": coord})
+            point.write_field(name, np.asarray(arr), dims=(pos,), coords={pos: coord})
         res["profile_frames"] = frames
         from granflow.runner.output import _jsonable
 

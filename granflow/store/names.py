@@ -11,14 +11,14 @@ a script's), whose meaning the store cannot know.
 
 The store itself knows nothing physical but these names (used by
 :mod:`granflow.store.runstore` when it writes an array's attributes) and the name of the
-profile coordinate (z across a channel, r in the annulus; :func:`profile_dim`).
+profile coordinate (z across a channel, r in the annulus: the writer names it).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["TIME", "SPEED", "array_attrs", "profile_dim"]
+__all__ = ["TIME", "SPEED", "array_attrs"]
 
 LENGTH = "d"
 TIME = "d sqrt(rho_s/P_wall)"
@@ -106,9 +106,3 @@ def array_attrs(name: str, where: str = "") -> dict[str, Any]:
     return {"long_name": long_name, "units": units}
 
 
-def profile_dim(spec: Any) -> str:
-    """The profile coordinate of a run's spec: ``r`` in the annulus, else ``z``."""
-    try:
-        return "r" if spec["experiment"]["config"] == "annular" else "z"
-    except (KeyError, TypeError):
-        return "z"

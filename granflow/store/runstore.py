@@ -103,7 +103,7 @@ except ImportError:  # pragma: no cover (not POSIX: no lock, one writer at a tim
     fcntl = None
 from zarr.codecs import BloscCodec
 
-from granflow.store.names import array_attrs, profile_dim
+from granflow.store.names import array_attrs
 from granflow.store.rle import RLECodec, expand_runs, rle_encode
 
 # Write every chunk, also one equal to the fill value: then a chunk file that is missing
@@ -719,10 +719,6 @@ class PointStore:
         a = _as_array(array, f"field {name}")
         dims = tuple(dims)
         coords = {k: _as_array(v, f"coordinate {k}") for k, v in (coords or {}).items()}
-        if self.run.format >= 2 and "line" in dims:   # the profile position, named so
-            pos = profile_dim(self.run.spec)
-            dims = tuple(pos if d == "line" else d for d in dims)
-            coords = {pos if k == "line" else k: v for k, v in coords.items()}
         if a.ndim != len(dims) or len(set(dims)) != len(dims):
             raise ValueError(f"field {name!r}: shape {a.shape} does not match distinct dims {dims}")
         sizes = dict(zip(dims, a.shape))
