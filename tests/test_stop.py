@@ -112,7 +112,7 @@ def _start_driver(tmp_path, kind="sleeper", **kw) -> subprocess.Popen:
 def test_a_signal_to_the_driver_alone_stops_every_worker(tmp_path, sig):
     p = _start_driver(tmp_path, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
     try:
-        wait_for(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 30, "two running workers")
+        wait_for(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 90, "two running workers")
         workers = [int(f.read_text()) for f in tmp_path.glob("*.pid")]
         assert set(workers) <= set(session(p.pid)) and p.pid not in workers
         os.kill(p.pid, getattr(signal, sig))               # the driver only, not its group
@@ -130,7 +130,7 @@ def test_a_signal_to_the_driver_alone_stops_every_worker(tmp_path, sig):
 def test_workers_of_a_killed_driver_end_without_writing(tmp_path):
     p = _start_driver(tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        wait_for(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 30, "two running workers")
+        wait_for(lambda: len(list(tmp_path.glob("*.pid"))) == 2, 90, "two running workers")
         before = session(p.pid)
         assert len(before) >= 3                      # driver, 2 workers (+ progress manager)
         os.kill(p.pid, signal.SIGKILL)
@@ -165,15 +165,19 @@ def test_a_closed_output_pipe_stops_the_run_and_its_workers(tmp_path):
         threading.Thread(target=read, daemon=True).start()
 
         def progress():
-            try:
-                return "p0" in lines.get_nowait() or None
-            except queue.Empty:
-                return None
+            # every line read so far (the driver may print thousands a second)
+            seen = False
+            while True:
+                try:
+                    ln = lines.get_nowait()
+                except queue.Empty:
+                    return seen or None
+                seen = seen or "p0" in ln or "p1" in ln
 
-        wait_for(progress, 60, "a progress line")
+        wait_for(progress, 90, "a progress line")
         p.stderr.close()                              # the reader goes away
         p.wait(40)
-        wait_for(lambda: session(p.pid) == [], 30, "the workers to end")
+        wait_for(lambda: session(p.pid) == [], 60, "the workers to end")
     finally:
         kill_session(p)
     assert p.returncode != 0
@@ -257,7 +261,7 @@ def test_killed_driver_leaves_no_worker_and_its_stale_lock_is_taken_over(tmp_pat
         assert len(session(a.pid)) >= 3
         os.kill(a.pid, signal.SIGKILL)                      # kill -9 of the driver
         a.wait(10)
-        wait_for(lambda: session(a.pid) == [], 30, "the orphaned workers to end")
+        wait_for(lambda: session(a.pid) == [], 60, "the orphaned workers to end")
     finally:
         kill_session(a)
     a.stderr.close()

@@ -168,13 +168,13 @@ def test_plain_open_does_not_warn_and_finished_point_keeps_one_checkpoint(tmp_pa
         pt.append_series("s", {"t": float(k), "E": 1.0})
         pt.write_checkpoint({"x": np.full(4, float(k))}, {"step": k})
     assert len(pt.checkpoint_names()) == 2            # while it runs: KEEP_CHECKPOINTS
-    pt.write_field("v", np.zeros(5), ("line",), {"line": np.arange(5.0)})
+    pt.write_field("v", np.zeros(5), ("r",), {"r": np.arange(5.0)})   # the writer names it
     pt.mark_done({"ok": True})
     assert pt.checkpoint_names() == ["c00000002"] and pt.read_checkpoint()[1] == {"step": 2}
     assert pt.problems(checkpoints="all") == []
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         ds = xr.open_zarr(run.path, group="points/p/fields")   # consolidated: no warning
-        assert list(ds.coords) == ["r"] and ds["v"].dims == ("r",)   # the annulus: r
+        assert list(ds.coords) == ["r"] and ds["v"].dims == ("r",)
         assert xr.open_zarr(run.path, group="points/p/s").sizes["t"] == 3
     assert np.array_equal(pt.read_field("line"), np.arange(5.0))

@@ -39,11 +39,15 @@ def ensure(arch: str = "cpu", precision: str = "float64", threads: int = 0) -> i
         ti.reset()
     fp = ti.f64 if precision == "float64" else ti.f32
     archs = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}
-    # float32: every f64 kernel argument (k_n, dt, ...) narrowed into an f32 field makes Taichi
-    # print a "may lose precision" warning per kernel and site; that narrowing is the point
-    # of float32, so only errors are shown (granflow.dem.limits checks what float32 can resolve)
+    # Only Taichi's errors are shown (GRANFLOW_TAICHI_LOG=warn or info for more).  Its warnings
+    # on granflow's path say nothing to act on: in float32 every f64 kernel argument (k_n,
+    # dt, ...) narrowed into an f32 field gives a "may lose precision" line per kernel and
+    # site (the point of float32; granflow.dem.limits checks what it can resolve), and two
+    # processes compiling at once give "Lock .../ticache.lock failed" (the kernel is then
+    # compiled again, not read from the offline cache: slower, not wrong)
+    level = os.environ.get("GRANFLOW_TAICHI_LOG", "error").lower()
     kw = dict(arch=archs[arch], default_fp=fp, default_ip=ti.i32, offline_cache=True,
-              log_level=ti.WARN if precision == "float64" else ti.ERROR)
+              log_level={"warn": ti.WARN, "info": ti.INFO, "trace": ti.TRACE}.get(level, ti.ERROR))
     if arch == "cpu":
         kw["cpu_max_num_threads"] = threads
     env = _save_fp_env()
