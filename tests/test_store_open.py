@@ -178,3 +178,35 @@ def test_plain_open_does_not_warn_and_finished_point_keeps_one_checkpoint(tmp_pa
         assert list(ds.coords) == ["r"] and ds["v"].dims == ("r",)
         assert xr.open_zarr(run.path, group="points/p/s").sizes["t"] == 3
     assert np.array_equal(pt.read_field("line"), np.arange(5.0))
+
+
+@pytest.fixture(scope="module")
+def plain_python(tmp_path_factory):
+    """The Python of a new virtual environment with only zarr and xarray installed (and what
+    pip installs for them: numpy, pandas, ...), as a colleague without granflow has it."""
+    env = tmp_path_factory.mktemp("plain-env")
+    subprocess.run([sys.executable, "-m", "venv", str(env)], check=True, timeout=300)
+    py = env / "bin" / "python"
+    r = subprocess.run([str(py), "-m", "pip", "install", "--quiet", "zarr>=3", "xarray"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, f"pip could not install zarr and xarray: {r.stderr[-2000:]}"
+    return py
+
+
+def test_store_opens_in_an_environment_with_only_zarr_and_xarray(stores, plain_python):
+    from granflow.store import RunStore
+
+    r = subprocess.run([str(plain_python), "-c", "import importlib.util as u, json; print(json."
+                        "dumps([u.find_spec(m) is not None for m in ('granflow', 'taichi')]))"],
+                       capture_output=True, text=True, timeout=120, cwd="/")
+    assert json.loads(r.stdout) == [False, False], r.stdout + r.stderr
+    store, pid = stores["new"]
+    out = subprocess.run([str(plain_python), "-I", "-c", WITHOUT_GRANFLOW, str(store), pid,
+                          "read"], capture_output=True, text=True, timeout=300, cwd="/")
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    pt = RunStore.open(store).point(pid)
+    assert np.array_equal(np.asarray(got["kind"]), pt.read_snapshot(-1)["kind"])
+    assert np.array_equal(np.asarray(got["x_last"]), pt.read_snapshot(-1)["x"])
+    assert np.array_equal(np.asarray(got["mu_wall"]), pt.read_series("series")["mu_wall"])
+    assert got["fields"]["coords"] == ["z"] and "t" in got["series"]["coords"]
