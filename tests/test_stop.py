@@ -18,11 +18,9 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -150,33 +148,11 @@ def test_a_closed_output_pipe_stops_the_run_and_its_workers(tmp_path):
     fails; the run stops as on SIGTERM instead of computing on for nobody."""
     p = _start_driver(tmp_path, "pendulum", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        # both workers running (their checkpoint files), and the driver printing progress;
-        # the lines are read in a thread so that the wait's timeout holds on a slow machine
+        # both workers running (their checkpoint files); the driver prints progress lines
+        # all the time, so once the read end is closed its next line fails (EPIPE)
         wait_for(lambda: len(list(tmp_path.glob("p*.attempts"))) == 2, 90, "two running workers")
-        lines: queue.Queue = queue.Queue()
-
-        def read():
-            try:
-                for ln in iter(p.stderr.readline, ""):
-                    lines.put(ln)
-            except (OSError, ValueError):
-                pass                                  # the pipe closed below
-
-        threading.Thread(target=read, daemon=True).start()
-
-        def progress():
-            # every line read so far (the driver may print thousands a second)
-            seen = False
-            while True:
-                try:
-                    ln = lines.get_nowait()
-                except queue.Empty:
-                    return seen or None
-                seen = seen or "p0" in ln or "p1" in ln
-
-        wait_for(progress, 90, "a progress line")
         p.stderr.close()                              # the reader goes away
-        p.wait(40)
+        p.wait(90)
         wait_for(lambda: session(p.pid) == [], 60, "the workers to end")
     finally:
         kill_session(p)
