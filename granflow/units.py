@@ -22,7 +22,7 @@ def tau_c(k_n: float, e: float, m: float = GRAIN_MASS) -> float:
     """Binary collision time as printed in section 2.1: tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)).
 
     (It is sqrt(2) shorter than the real contact time of two grains of mass m; granflow keeps
-    it as the paper's unit of the time step, see shared/notes/paper-notes.md.)
+    it as the paper's unit of the time step; docs/ngf.md, errata.)
     """
     if k_n <= 0:
         raise ValueError(f"k_n must be > 0, got {k_n}")

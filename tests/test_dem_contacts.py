@@ -2,7 +2,7 @@
 and a numpy re-evaluation of the forces of every step (nothing missed at list rebuilds).
 
 Units d = rho_s = 1; tau_c is the paper's printed collision time (sqrt(2) shorter than the
-true contact time of the mean pair, see shared/notes/paper-notes.md).
+true contact time of the mean pair; docs/ngf.md).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 The flow threshold is the smallest mu_wall > mu_s at which the g = 0 state of eq. (6) loses
 stability (lambda = 0): eq. (8) inclined plane, (12) planar shear with gravity (corrected alpha,
-shared/notes/paper-notes.md), (16) annular shear, (19) vertical chute.  Two independent routes
+docs/ngf.md), (16) annular shear, (19) vertical chute.  Two independent routes
 are compared throughout: the analytic one (closed form / special functions / phase shooting)
 and the finite-volume eigenproblem of eq. (6) (``method="numerical"``).
 

@@ -2,7 +2,7 @@
 (R = 6 d, R_o / R = 2, ~350 free grains) prepared under the outer ring's radial servo, and a
 short slow shear run.
 
-Conventions (shared/notes/paper-notes.md): R is the radius of the inner ring's outermost
+Conventions (docs/walls.md, granflow/scenes/annular/packing.py): R is the radius of the inner ring's outermost
 points, R_o that of the outer ring's innermost points; tau_wall = |T| / (2 pi R^2); the ring
 pressure is the servo normal force over 2 pi R_o.  Units d = rho_s = P_wall = 1.
 """

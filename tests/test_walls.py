@@ -36,7 +36,10 @@ def test_layer_walls_keep_the_flowing_grains_and_sit_inside_the_rows(layer_scene
     assert n_layer > 0
     assert np.sum(pk.kind == 1) == 12 + n_layer and np.sum(pk.kind == 2) == 12 + n_layer
     lo, hi = pk.surfaces
-    assert 1.0 < lo < 3.0 and pk.y_top - 3.0 < hi < pk.y_top - 1.0
+    # a surface lies inside its 1.5 d layer above the row (row grains' tops at 1 d from the
+    # row's base): deeper than half the layer, not beyond the layer's outermost grains
+    assert 1.0 + 0.75 < lo < 1.0 + 1.5 + 0.5, lo
+    assert 1.0 + 0.75 < pk.y_top - hi < 1.0 + 1.5 + 0.5, pk.y_top - hi
     free = pk.kind == 0
     # every flowing grain is between the surfaces (up to its radius: it sits in the pockets)
     assert np.all(pk.x[free, 1] > lo - 0.6) and np.all(pk.x[free, 1] < hi + 0.6)

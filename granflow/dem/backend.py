@@ -55,11 +55,9 @@ def ensure(arch: str = "cpu", precision: str = "float64", threads: int = 0) -> i
     # line on every worker's stdout that says nothing the run does not already say
     with contextlib.redirect_stdout(io.StringIO()):
         ti.init(**kw)
-    # Fix: ti.init switches the calling thread to flush-to-zero / denormals-are-zero, so after
-    # any DEM run the rest of the process (numpy, scipy, even float("2e-311")) silently
-    # flushed subnormals to 0 (it broke tests/test_spec.py's float round trip in the same
-    # pytest run).  Restore the caller's floating-point environment; Taichi's kernels keep
-    # their own.
+    # ti.init switches the calling thread to flush-to-zero / denormals-are-zero, which would
+    # make the rest of the process (numpy, scipy, float("2e-311")) flush subnormals to 0.
+    # Restore the caller's floating-point environment; Taichi's kernels keep their own.
     _restore_fp_env(env)
     if arch != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
         raise BackendUnavailable(f"Taichi backend {arch!r} is not available on this machine "

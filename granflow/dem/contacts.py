@@ -3,8 +3,8 @@
 Hookean spring-dashpot in the normal direction, F_n = k_n delta_n + g_n d(delta_n)/dt, and a
 tangential spring F_t = k_t delta_t (g_t = 0) capped by Coulomb friction |F_t| <= mu_surf |F_n|.
 
-Conventions (chosen to match LAMMPS ``pair_style gran/hooke/history``, the paper's engine, see
-shared/notes/paper-notes.md):
+Conventions (chosen to match LAMMPS ``pair_style gran/hooke/history``, the paper's engine;
+docs/dem.md):
 * F_n is not clipped at zero (it can be slightly attractive while the dashpot separates the
   grains); the Coulomb cap uses |F_n| with the dashpot included, and on sliding the stored
   history is rescaled to the cap.
@@ -19,10 +19,9 @@ shared/notes/paper-notes.md):
 * Rotational relative velocity uses the full radii (as LAMMPS does), torques r_i F_t.
 * Velocities: the dashpot uses the predicted v(t + dt) (``vrel``); the tangential increment
   uses the half-step velocities (``vrel_t``, ``wsum``), i.e. exactly the relative displacement
-  of the contact points over the step's drift.  (Fix: the increment used to take the predicted
-  velocities too, which adds a spurious tangential damping, g_t != 0 in effect: a rolling /
-  rocking disk with e = 1 lost half its energy in 50 tau_c even at dt = 0.01 tau_c, and the
-  loss grew with dt.  tests/test_dem_engine.py checks energy conservation with friction.)
+  of the contact points over the step's drift.  (The predicted velocities would add a spurious
+  tangential damping, g_t != 0 in effect: a rocking disk with e = 1 would lose half its energy
+  in 50 tau_c; tests/test_dem_engine.py checks energy conservation with friction.)
 """
 
 

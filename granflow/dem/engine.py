@@ -1,6 +1,6 @@
 """DEM engine: state, neighbour lists and the time loop (section 2.1).
 
-Design (see shared/notes/prior-art.md for the measurements behind it):
+Design (the measurements behind it: docs/performance.md):
 
 * One kernel launch advances many steps: every step until the Verlet list must be rebuilt
   (largest displacement since the build > skin/2) or the requested count is reached.  Per-step
@@ -328,9 +328,8 @@ class Engine:
         self.v.from_numpy(np.zeros((N, 2)) if v is None else np.asarray(v, dtype=float))
         self.om.from_numpy(np.zeros(N) if omega is None else np.asarray(omega, dtype=float))
         self.vp.copy_from(self.v)
-        # Fix: a new state starts its walls afresh.  Their displacement, angle, radius change,
-        # servo speed and forces used to carry over from an earlier run of the same engine,
-        # so a reused engine moved its wall grains by the old displacement at the first step.
+        # A new state starts its walls afresh: displacement, angle, radius change, servo speed
+        # and forces of an earlier run of a reused (pooled) engine must not carry over.
         self._reset_walls()
         self.sum_steps = 0
         self.n_free[None] = n_free
@@ -363,9 +362,9 @@ class Engine:
             raise ValueError("this scene was built without gravity (Effects.gravity = False)")
         g = np.array(list(map(float, g)))
         if self._have_state:
-            # Fix: the stored forces F(t) feed the next step's first half-kick; they used to
-            # keep the old gravity, so a set_gravity after set_state lost half a step of the
-            # new gravity (x off by g dt t / 2).  Add the change to the free grains' forces.
+            # The stored forces F(t) feed the next step's first half-kick, so they must carry
+            # the new gravity too (else x is off by g dt t / 2): add the change to the free
+            # grains' forces.
             dg = g - self.gravity.to_numpy()
             if np.any(dg != 0):
                 nf = int(self.n_free[None])
@@ -519,7 +518,7 @@ class Engine:
 
     def restore(self, st: dict):
         """Continue from :meth:`state` output of an engine of the same scene."""
-        # (fix: a non-finite checkpoint used to run on silently)
+        # (a non-finite checkpoint is refused: it would run on silently)
         for k in ("x", "v", "om"):
             a = np.asarray(st[k], dtype=float).reshape(self.N, -1)
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
@@ -744,9 +743,9 @@ class Engine:
             self.dsp[i] += step
             m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
             tot += self.dsp[i].dot(self.dsp[i])
-        # Fix: ti.max drops NaN, so a grain that went non-finite mid-run never triggered the
-        # rebuild whose checks report it (the run went on silently with NaNs).  The plain sum
-        # propagates NaN / inf; force the rebuild then (it names the grain).
+        # ti.max drops NaN, so the maximum alone would never trigger the rebuild whose checks
+        # report a non-finite grain.  The plain sum propagates NaN / inf; force the rebuild
+        # then (it names the grain).
         if ti.math.isnan(tot) or ti.math.isinf(tot):
             m2 = ti.cast(1e30, self.real)
         return m2
@@ -849,7 +848,7 @@ class Engine:
                 if self.kind[i] == 0:
                     self.f[i] = self.gravity[None] / self.inv_m[i]
             self.tq[i] = 0.0
-        if ti.static(self.effects.n_walls > 0):  # (fix: was compiled in without walls too)
+        if ti.static(self.effects.n_walls > 0):  # (not compiled in without walls)
             ti.loop_config(serialize=True)
             for w in range(self.W):
                 self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
@@ -908,8 +907,8 @@ class Engine:
                 if self.kind[j] > 0:
                     self._on_wall(j, -fi, self.rad[j] * ft, n, gn)
         if ti.static(self.effects.n_walls > 0):
-            # (fix: step -1 is set_state's force evaluation, not a step: it used to add one
-            # term more to the sums than wall_sums()["steps"] counts)
+            # (step -1 is set_state's force evaluation, not a step: the sums hold exactly the
+            # terms wall_sums()["steps"] counts)
             if step >= 0:
                 ti.loop_config(serialize=True)
                 for w in range(self.effects.n_walls):
@@ -950,10 +949,9 @@ class Engine:
         lim = (0.5 * self.skin_value) ** 2
         s = 0
         while s < nmax:
-            # Fix: the list must be rebuilt *before* the forces of a step whose drift took
-            # a grain past skin/2 (it used to be rebuilt after them, so a pair that closed
-            # the skin in that step was missed: a contact force silently absent for one
-            # step).  Such a step stops after its drift with ``pending`` set; the host
+            # The list is rebuilt *before* the forces of a step whose drift took a grain past
+            # skin/2 (after them, a pair that closed the skin in that step would miss its
+            # contact force for one step).  Such a step stops after its drift with ``pending`` set; the host
             # rebuilds and the next launch finishes it (forces, kick).
             if self.pending[None] == 0:
                 m1 = self._kick_drift(dt)

@@ -1,7 +1,7 @@
 """The parallel time loop of the DEM engine: every loop over grains runs in parallel (GPU design).
 
 :class:`granflow.dem.engine.Engine`'s serial loop is the CPU design: one kernel launch for
-many steps on one thread, which beats per-step launches on a CPU core (shared/notes/prior-art.md)
+many steps on one thread, which beats per-step launches on a CPU core (docs/performance.md)
 but would run on a single GPU thread.  This subclass is the same physics (section 2.1: the
 contact law of :func:`granflow.dem.contacts.hooke_history`, velocity Verlet, the glued-grain
 walls and their servo / load laws of :meth:`Engine._wall_bodies`) with the loops laid out for

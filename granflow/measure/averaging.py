@@ -14,7 +14,7 @@ the grain's distance from the centre, and L = 2 pi rho.
 Per-grain stress (Appendix A): sigma_i = sum_j b_ij (x) f_ij / A_i with f_ij the force on i
 from j and b_ij the branch vector from the centre of i to the contact point.  The paper prints
 r_ij from centre to centre, which counts every contact twice in sum_i A_i sigma_i (twice the
-stress): see shared/notes/paper-notes.md.  Sign convention: compression is negative (the
+stress): granflow counts each contact once.  Sign convention: compression is negative (the
 paper's P = -sigma_zz); with b pointing to the contact and f the repulsive force on i,
 b (x) f is negative for compressive contacts.
 """

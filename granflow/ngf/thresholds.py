@@ -4,7 +4,7 @@ Each function returns the smallest mu_wall > mu_s at which the g = 0 state of eq
 stability (lambda = 0), for any size (grain diameters d = 1):
 
 * inclined plane, eq. (8), closed form:   tan(theta) = mu_s + (pi A / (2 H))^2
-* planar shear with gravity, eq. (12), corrected (shared/notes/paper-notes.md):
+* planar shear with gravity, eq. (12), corrected (docs/ngf.md, errata):
       (sqrt(mu_s) ell/A - alpha) W_{alpha,1/2}(z0) - W_{alpha+1,1/2}(z0) = 0,
       z0 = 2 sqrt(mu_s) ell / A,  alpha = mu_wall ell / (2 sqrt(mu_s) A)
   (the printed alpha drops ell); this form is entire in mu_wall, so it has no poles.

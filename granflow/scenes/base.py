@@ -134,7 +134,9 @@ class SceneBase(SceneGrains):
 
     # ------------------------------------------------------------------ scene
     def drive(self, value: float) -> Drive:
-        raise NotImplementedError
+        """The wall speeds and body forces at sweep value ``value`` (every configuration
+        defines its own: the base class has no drive)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no drive()")
 
     def servo(self, g_p: float) -> Drive:
         """The servo settings at damping ``g_p`` (a cell without a servo: nothing)."""
@@ -180,8 +182,9 @@ class SceneBase(SceneGrains):
         return max(self.prelude_value, value), self.prelude_time
 
     def wall_travel(self, eng) -> float:
-        """Distance the driving wall has moved since the engine's state was set."""
-        raise NotImplementedError
+        """Distance the driving wall has moved since the engine's state was set (each
+        configuration defines its own)."""
+        raise NotImplementedError(f"{type(self).__name__} defines no wall_travel()")
 
     def slip(self, prof: dict, out: dict, layer: float = 1.0) -> dict | None:
         """How the first layer of grains slides along the walls (None: not measured)."""
