@@ -192,21 +192,33 @@ def _cmd_run(args) -> int:
            "overrides": parse_sets(args.set)}
     global _VERBOSITY
     _VERBOSITY = -1 if args.quiet else 1 if args.verbose else 0
-    if args.quiet:
-        from granflow.runner.progress import QUIET_ENV
+    from granflow.runner.progress import QUIET_ENV
 
-        os.environ[QUIET_ENV] = "1"
-    if args.verbose:
-        os.environ["GRANFLOW_PACKING_DEBUG"] = "1"
-    if not args.ngf_only and args.scheduler is None and not _confirm_long_run(spec, ref, args):
-        print("granflow: not started (nothing was prepared or written)", file=sys.stderr)
-        return 1
-    from granflow.runner.run import run_spec
+    # --quiet / --verbose reach the worker processes through the environment, for this run
+    # only: a program (or a test) that calls main() again gets its own settings
+    env = {QUIET_ENV: "1" if args.quiet else None,
+           "GRANFLOW_PACKING_DEBUG": "1" if args.verbose else None}
+    saved = {k: os.environ.get(k) for k in env}
+    for k, v in env.items():
+        if v is not None:
+            os.environ[k] = v
+    try:
+        if not args.ngf_only and args.scheduler is None and not _confirm_long_run(spec, ref,
+                                                                                   args):
+            print("granflow: not started (nothing was prepared or written)", file=sys.stderr)
+            return 1
+        from granflow.runner.run import run_spec
 
-    run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
-             scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress,
-             print_end=True)
-    return 0
+        run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
+                 scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress,
+                 print_end=True)
+        return 0
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _confirm_long_run(spec, ref: dict, args) -> bool:

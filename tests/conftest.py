@@ -59,6 +59,18 @@ def granflow_cache(tmp_path_factory):
         yield d
 
 
+@pytest.fixture(autouse=True)
+def _environment_per_test():
+    """Each test gets the session's environment back: a test that runs ``granflow run --quiet``
+    in-process must not make the subprocesses of a later test (here or in the same xdist
+    worker) quiet -- a leaked GRANFLOW_QUIET once hid the progress lines test_stop reads."""
+    saved = dict(os.environ)
+    yield
+    if os.environ != saved:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
 @pytest.fixture
 def lmp() -> str:
     """The path of LAMMPS's ``lmp`` (skip, or fail under GRANFLOW_REQUIRE_LAMMPS=1, without)."""

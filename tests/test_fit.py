@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -325,8 +326,11 @@ def real_runs(tmp_path_factory):
         spec.write_text((ROOT / "experiments" / f"{cfg}.toml").read_text()
                         + f"\n[profiles.fit]\n{table}\n")
         out = base / f"{cfg}-fit"
+        quiet = os.environ.get("GRANFLOW_QUIET")
         assert main(["run", str(spec), "--profile", "fit", "--out", str(out), "--workers", "1",
                      "--quiet"]) == 0
+        # --quiet is for that run only (it once leaked into later tests' subprocesses)
+        assert os.environ.get("GRANFLOW_QUIET") == quiet
         dirs.append(out)
     return dirs
 

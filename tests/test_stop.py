@@ -19,8 +19,10 @@ from __future__ import annotations
 import json
 import os
 import signal
+import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -99,11 +101,39 @@ if __name__ == "__main__":
 """
 
 
+def _env(**more) -> dict:
+    # progress lines on: these tests read them (and a closed pipe needs writes to fail)
+    env = {k: v for k, v in os.environ.items() if k != "GRANFLOW_QUIET"}
+    env.update(more)
+    return env
+
+
+class Lines:
+    """A process's stderr read by a thread, so that waiting for a line can time out."""
+
+    def __init__(self, stream):
+        self.lines: list[str] = []
+        self._t = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._t.start()
+
+    def _read(self, stream):
+        for line in stream:
+            self.lines.append(line)
+
+    def find(self, pattern: str):
+        rx = re.compile(pattern)
+        return next((ln for ln in list(self.lines) if rx.search(ln)), None)
+
+    def text(self, timeout: float = 10) -> str:
+        self._t.join(timeout)
+        return "".join(self.lines)
+
+
 def _start_driver(tmp_path, kind="sleeper", **kw) -> subprocess.Popen:
     script = tmp_path / "driver.py"
     script.write_text(_DRIVER)
     return subprocess.Popen([sys.executable, str(script), str(TESTS), str(tmp_path), kind],
-                            start_new_session=True, text=True, **kw)
+                            start_new_session=True, text=True, env=_env(), **kw)
 
 
 @pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT"])
@@ -179,18 +209,20 @@ def _run(tmp_path, out, *more, **kw) -> subprocess.Popen:
     if not spec.exists():
         spec.write_text(SHEAR.read_text() + TWO_LONG_POINTS)
     # no periodic checkpoints: every checkpoint below is written by a stop
-    env = dict(os.environ, GRANFLOW_CHECKPOINT_SECONDS="100000")
+    env = _env(GRANFLOW_CHECKPOINT_SECONDS="100000")
     return subprocess.Popen([sys.executable, "-m", "granflow.cli", "run", str(spec), "--profile",
                              "long", "--out", str(out), "--workers", "2", *more], cwd=ROOT,
                             env=env, start_new_session=True, text=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, **kw)
 
 
-def _both_points_running(out: Path, since: float = 0.0) -> bool:
-    # a point (re)writes its grains when its time loop starts
-    files = [out / "store.zarr" / "points" / p / "snapshots" / "radius" / "zarr.json"
-             for p in POINTS]
-    return all(f.is_file() and f.stat().st_mtime > since for f in files)
+def _both_points_stepping(lines: Lines, since: int = 0) -> bool:
+    """Both points reported a step from inside their time loop (a progress line
+    ``s0-0.1 3% step 1234``) in the lines after the first ``since``: a stop from now on is
+    handled by the loop, which checkpoints.  (A stop while a point still sets up -- packing,
+    store writes -- ends it without a checkpoint; a resume then starts it afresh.)"""
+    seen = "".join(lines.lines[since:])
+    return all(re.search(re.escape(p) + r" \d+% step \d+", seen) for p in POINTS)
 
 
 def _checkpoint_steps(out: Path) -> dict:
@@ -201,30 +233,31 @@ def _checkpoint_steps(out: Path) -> dict:
 def test_sigterm_to_granflow_run_checkpoints_its_points_and_ends_every_worker(tmp_path):
     out = tmp_path / "run"
     a = _run(tmp_path, out)
+    err = Lines(a.stderr)
     try:
-        wait_for(lambda: _both_points_running(out), 90, "both points to run")
-        time.sleep(1.0)
+        wait_for(lambda: _both_points_stepping(err), 120, "both points to step")
         assert len(session(a.pid)) >= 3
         lock = json.loads((out / "store.zarr.lock").read_text())
         assert lock["pid"] == a.pid
         # a second driver on the same store stops at once, naming the first
         b = subprocess.run([sys.executable, "-m", "granflow.cli", "run", str(tmp_path / "long.toml"),
                             "--profile", "long", "--out", str(out), "--resume"], cwd=ROOT,
-                           capture_output=True, text=True, timeout=60)
+                           capture_output=True, text=True, timeout=60, env=_env())
         assert b.returncode == 2 and "Traceback" not in b.stderr
         (line,) = b.stderr.strip().splitlines()
         assert f"--out {out}: its run store is in use by another granflow run (pid {a.pid} " \
             f"on host {lock['host']}" in line and f"kill {a.pid}" in line
         assert a.poll() is None
         os.kill(a.pid, signal.SIGTERM)                      # the driver alone
-        _, err = a.communicate(timeout=45)
+        a.wait(45)
     finally:
         kill_session(a)
-    assert a.returncode == 128 + signal.SIGTERM, err[-3000:]
-    assert err.strip().splitlines()[-1] == ("granflow: stopped by SIGTERM (the running points "
-                                            "were checkpointed: continue with --resume)")
+    text = err.text()
+    assert a.returncode == 128 + signal.SIGTERM, text[-3000:]
+    assert text.strip().splitlines()[-1] == ("granflow: stopped by SIGTERM (the running points "
+                                             "were checkpointed: continue with --resume)")
     steps = _checkpoint_steps(out)
-    assert all(s is not None for s in steps.values()), steps   # written by the stop
+    assert all(s is not None and s > 0 for s in steps.values()), steps   # written by the stop
     assert session(a.pid) == []
     assert not (out / "store.zarr.lock").exists() and not (out / "results.json").exists()
 
@@ -232,34 +265,33 @@ def test_sigterm_to_granflow_run_checkpoints_its_points_and_ends_every_worker(tm
 def test_killed_driver_leaves_no_worker_and_its_stale_lock_is_taken_over(tmp_path):
     out = tmp_path / "run"
     a = _run(tmp_path, out)
+    err_a = Lines(a.stderr)
     try:
-        wait_for(lambda: _both_points_running(out), 90, "both points to run")
+        wait_for(lambda: _both_points_stepping(err_a), 120, "both points to step")
         assert len(session(a.pid)) >= 3
         os.kill(a.pid, signal.SIGKILL)                      # kill -9 of the driver
         a.wait(10)
         wait_for(lambda: session(a.pid) == [], 60, "the orphaned workers to end")
     finally:
         kill_session(a)
-    a.stderr.close()
     assert _checkpoint_steps(out) == {p: None for p in POINTS}    # they wrote nothing
     assert json.loads((out / "store.zarr.lock").read_text())["pid"] == a.pid   # stale
     b = _run(tmp_path, out, "--resume")
+    err = Lines(b.stderr)
     try:
-        line = wait_for(lambda: (lambda ln: ln if "store lock" in ln else None)(b.stderr.readline()),
-                        60, "the take-over message")
+        line = wait_for(lambda: err.find("store lock"), 60, "the take-over message")
         assert f"took over the store lock {out / 'store.zarr.lock'}: its holder (pid {a.pid}" \
             in line and "no longer runs" in line
         assert json.loads((out / "store.zarr.lock").read_text())["pid"] == b.pid
-        taken = time.time()
-        wait_for(lambda: _both_points_running(out, since=taken), 90, "B's points to run")
-        time.sleep(1.5)
+        wait_for(lambda: _both_points_stepping(err), 120, "B's points to step")
         os.kill(b.pid, signal.SIGHUP)                       # a closed terminal, to the driver
-        b.communicate(timeout=60)
+        b.wait(60)
     finally:
         kill_session(b)
-    assert b.returncode == 128 + signal.SIGHUP
-    # B's stop wrote them (at the step each point had reached: 0 if it was still compiling)
-    assert all(s is not None for s in _checkpoint_steps(out).values())
+    assert b.returncode == 128 + signal.SIGHUP, err.text()[-3000:]
+    # B's stop wrote them, at the step each point had reached
+    steps = _checkpoint_steps(out)
+    assert all(s is not None and s > 0 for s in steps.values()), steps
     assert session(b.pid) == [] and not (out / "store.zarr.lock").exists()
 
 
