@@ -193,6 +193,44 @@ def test_inconsistent_thresholds_give_large_chi2(tmp_path):
     assert r["planar_gravity"]["mean_sigma"] < -2 and r["annular"]["mean_sigma"] > 2
 
 
+def test_scaled_interval_covers_the_truth_when_the_errors_are_understated():
+    """Three measurements whose true scatter is 4x the error they state (the weighted mean,
+    a fit linear in its parameter): the errors-as-known interval covers the truth ~38 % of
+    the time; the one scaled by the Birge ratio with Student's t (2 dof) covers it 95 %."""
+    rng = np.random.default_rng(2024)
+    truth, sig, n = 0.9, 0.01, 4000
+    hit_known = hit_scaled = 0
+    for _ in range(n):
+        y = truth + rng.normal(0, 4 * sig, 3)
+        m, err = y.mean(), sig / math.sqrt(3)
+        chi2 = float(np.sum(((y - m) / sig) ** 2))
+        lo, hi = F._interval(m, err)["ci95"]
+        hit_known += lo < truth < hi
+        sc = F._scaled_interval(m, err, chi2, 2) or F._interval(m, err)
+        hit_scaled += sc["ci95"][0] < truth < sc["ci95"][1]
+    assert 0.33 < hit_known / n < 0.43
+    assert 0.935 < hit_scaled / n < 0.965
+    assert F._scaled_interval(0.9, 0.01, chi2=1.5, dof=2) is None     # errors cover the scatter
+
+
+def test_fit_A_reports_the_scaled_interval_for_inconsistent_thresholds():
+    sizes = [11.75, 23.5, 47.0]
+    T = [t.mu_wall for t in threshold_locus("planar_gravity", sizes, mu_s=MU_S_TH, A=A0)]
+    pts = [{"config": "planar_gravity", "size": s, "mu_wall": m + d, "err": SIG}
+           for s, m, d in zip(sizes, T, (0.012, -0.012, 0.012))]
+    t = F.fit_A(pts, mu_s=MU_S_TH, profile=False)
+    sc = t["A_scaled"]
+    assert t["chi2_dof"] > 4
+    assert sc["birge_ratio"] == pytest.approx(math.sqrt(t["chi2_dof"]))
+    assert sc["t95"] == pytest.approx(4.303, abs=1e-3)                # t(0.975, 2 dof)
+    assert sc["err"] == pytest.approx(sc["birge_ratio"] * t["A"]["err"])
+    assert sc["ci95"][0] < t["A"]["ci95"][0] and sc["ci95"][1] > t["A"]["ci95"][1]
+    text = F.format_fit({"runs": [], "notes": [], "bounds_only": [], "mu_I": None,
+                         "thresholds": dict(t, mu_s={"value": MU_S_TH, "source": "given"}),
+                         "paper": F.PAPER})
+    assert "scaled, Student t (2 dof): 95% CI" in text
+
+
 def test_joint_mu_s_and_A(tmp_path):
     rng = np.random.default_rng(5)
     sizes = [5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0]

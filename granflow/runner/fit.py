@@ -14,7 +14,10 @@ are fitted to the ``results.json`` of ``granflow run`` folders:
   cell, :mod:`granflow.runner.ngf_cell`), else the paper's analytic root
   (:func:`granflow.ngf.thresholds.threshold_locus`), A in (0.05, 5).  The 95% interval is the
   Jacobian's (+-1.96 / sqrt(J^T J)); with mu_s fixed it is checked against the profile
-  likelihood, the two roots of chi^2(A) = chi^2_min + 3.84.  Optionally mu_s is fitted jointly
+  likelihood, the two roots of chi^2(A) = chi^2_min + 3.84.  When chi^2/dof > 1 (the thresholds
+  disagree with one A by more than their errors) the interval with the errors scaled by the
+  Birge ratio sqrt(chi^2/dof) and Student's t quantile is given too (``A_scaled``): the
+  errors-as-known interval then understates the uncertainty.  Optionally mu_s is fitted jointly
   (``fit_mu_s_with_A``).  With mu_s fixed, its uncertainty (from the planar-shear fit) is
   propagated through dA/dmu_s = -(J_A . J_mu) / (J_A . J_A) and reported separately.
 
@@ -73,6 +76,23 @@ def _num(v):
 def _interval(value: float, err: float) -> dict:
     return {"value": float(value), "err": float(err),
             "ci95": [float(value - Z95 * err), float(value + Z95 * err)]}
+
+
+def _scaled_interval(value: float, err: float, chi2: float, dof: int) -> dict | None:
+    """The interval when the points scatter more than their errors say (chi2/dof > 1).
+
+    The errors are scaled by the Birge ratio sqrt(chi2/dof) (as ``scipy.optimize.curve_fit``
+    does with ``absolute_sigma=False``) and, since that scale is itself estimated from
+    ``dof`` residuals, the 95 % quantile is Student's t with ``dof`` degrees of freedom
+    instead of 1.96.  None when chi2/dof <= 1 (the errors cover the scatter)."""
+    if dof <= 0 or not chi2 > dof:
+        return None
+    from scipy.stats import t as student_t
+
+    ratio = math.sqrt(chi2 / dof)
+    q = float(student_t.ppf(0.975, dof))
+    return {"value": float(value), "err": float(ratio * err), "birge_ratio": ratio,
+            "t95": q, "ci95": [float(value - q * ratio * err), float(value + q * ratio * err)]}
 
 
 def _residual_stats(res: np.ndarray, err: np.ndarray) -> dict:
@@ -252,10 +272,10 @@ def fit_mu_I(points: list[dict], *, tol: float = 1e-12, max_iter: int = 100) -> 
            "chi2": chi2, "dof": dof, "chi2_dof": _chi2_dof(chi2, dof),
            "residuals": _residual_stats(res, eff)}
     # the interval if the errors were underestimated (Birge ratio > 1), for reference
-    if dof > 0 and chi2 > dof:
-        s = math.sqrt(chi2 / dof)
-        out["ci95_scaled"] = {"mu_s": _interval(coef[0], s * err[0])["ci95"],
-                              "b": _interval(coef[1], s * err[1])["ci95"]}
+    sc = _scaled_interval(coef[0], err[0], chi2, dof)
+    if sc is not None:
+        out["ci95_scaled"] = {"mu_s": sc["ci95"],
+                              "b": _scaled_interval(coef[1], err[1], chi2, dof)["ci95"]}
     res_p = y - (PAPER["mu_s"] + PAPER["b"] * x)
     eff_p = np.sqrt(sy**2 + PAPER["b"] ** 2 * sx**2)
     out["chi2_paper"] = float(np.sum((res_p / eff_p) ** 2))
@@ -443,6 +463,9 @@ def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
     out = {"n": len(points), "fit_mu_s": bool(fit_mu_s),
            "A": _interval(A_hat, math.sqrt(cov[0, 0])), "chi2": chi2, "dof": dof,
            "chi2_dof": _chi2_dof(chi2, dof), "at_bound": at_bound,
+           # chi2/dof > 1: the thresholds disagree with one A by more than their errors (a
+           # model or systematic error they do not include); this interval allows for it
+           "A_scaled": _scaled_interval(A_hat, math.sqrt(cov[0, 0]), chi2, dof),
            "n_per_config": {c: int(ix.size) for c, ix in model.idx.items()},
            "residuals": model.per_config(A_hat, mu_hat)}
     if fit_mu_s:
@@ -577,6 +600,12 @@ def format_fit(result: dict) -> str:
                          f"{ms['value']:.4f} fixed ({ms['source']})")
         lines.append(f"  A    = {_fmt_iv(t['A'], 3)}   paper {P['A']:.2f}"
                      + ("   AT BOUND" if t["at_bound"] else ""))
+        if t.get("A_scaled"):
+            sc = t["A_scaled"]
+            lo, hi = sc["ci95"]
+            lines.append(f"         chi2/dof > 1, the thresholds scatter {sc['birge_ratio']:.2g}x "
+                         f"their errors: scaled, Student t ({t['dof']} dof): 95% CI "
+                         f"{lo:.3f} .. {hi:.3f}")
         if t.get("profile"):
             lo, hi = t["profile"]["ci95"]
             o = t["profile"]["open"]
