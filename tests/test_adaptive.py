@@ -84,6 +84,65 @@ def test_an_arrested_chute_stops_early():
     assert r["steps"] < 0.5 * pr.total_steps
 
 
+def test_warm_chute_bisection_plans_each_target_from_the_nearest_flowing_one():
+    """With run.warm_start a bisection target continues from the nearest flowing target above
+    it (its final state kept for the next round); without, every target starts afresh."""
+    from granflow.runner import dem_job
+    from granflow.runner.thresholds import refine_targets
+
+    def result(v, ek):
+        return {"id": f"s0-{v:g}", "index": 0, "value": v, "ekin": ek, "ekin_filtered": ek,
+                "mu_wall": v}
+
+    listed = [result(0.30, 1e-25), result(0.45, 0.02), result(0.60, 0.3)]
+    base = [{"id": r["id"], "index": 0, "value": r["value"]} for r in listed]
+    for warm in (True, False):
+        spec = gf.load(CHUTE, profile="quick", overrides={
+            "geometry.sizes": [10.0], "sweep.mu_wall": [0.30, 0.45, 0.60],
+            "run.warm_start": warm})
+        planned = []
+
+        def run_tasks(fn, tasks, **kw):
+            planned.extend(tasks)
+            return [result(t["value"], 0.02) for t in tasks]     # every new target flows
+
+        dem_job._refine_chute(spec, {}, "store", base, list(listed), run_tasks, None, 1,
+                              lambda m: None, refine_targets, None, rounds=2)
+        first, second = planned[0], planned[1]
+        assert first["value"] == 0.375 and second["value"] == 0.3375
+        if warm:
+            assert first["warm_from"] == "s0-0.45" and first["keep_final"]
+            assert second["warm_from"] == "s0-0.375"     # the first round's target flowed
+        else:
+            assert "warm_from" not in first and "warm_from" not in second
+
+
+def test_warm_chute_chain_stops_at_arrest_and_a_target_continues_from_a_kept_state(tmp_path):
+    """A W = 10 d chute in a 20 d cell jams even at mu_wall = 0.6 (docs/walls.md): with
+    run.warm_start its chain stops there, the lower listed target is not run.  A task that
+    continues from that point's kept final state starts without the flowing start: fewer
+    steps, and it says where it started."""
+    from granflow.runner.sweep import plan, run_task
+
+    over = {"geometry.sizes": [10.0], "geometry.length_over_d": 20.0,
+            "sweep.mu_wall": [0.5, 0.6], "sweep.refine_bounds": True,
+            "run.warm_start": True, "run.warm_steady_fraction": 0.5,
+            "run.steady_time": 50.0, "run.average_time": 50.0, "run.snapshots": 50,
+            "run.median_filter_width": 11, "output.figures": False}
+    spec = gf.load(CHUTE, profile="quick", overrides=over)
+    res = gf.run(spec, tmp_path / "run", workers=1).results
+    (p6,) = res["points"]
+    assert p6["value"] == 0.6 and p6["ekin_filtered"] < spec.run.ekin_arrest
+    assert "the lower targets 0.5 were not run" in p6["chain_stopped"]
+    ref = {"path": str(CHUTE), "profile": "quick", "overrides": over}
+    (task,) = [t for t in plan(spec, ref, str(tmp_path / "run" / "store.zarr"))
+               if t["value"] == 0.5]
+    r = run_task(dict(task, warm_from=p6["id"]))
+    assert r["warm_start"] and r["warm_from"] == p6["id"]
+    assert r["steps"] < 0.5 * p6["steps"]      # no 200-unit flowing start, half the steady
+    assert r["ekin_filtered"] < spec.run.ekin_arrest          # a jammed state stays jammed
+
+
 def test_an_adaptive_sweep_stops_once_its_plateau_is_resolved(tmp_path):
     """Planar shear on its rate-dependent branch (mu rises by ~0.1 per doubling of I) with a
     lax target (0.5): the "plateau" is resolved by the first three speeds, so the fourth,

@@ -65,10 +65,12 @@ def plan_tasks(spec, spec_ref: dict, store_path) -> list[dict]:
     from granflow.runner.ramp import plan_ramps
 
     point_tasks = plan(spec, spec_ref, str(store_path))
+    bounds = configuration(spec.experiment.config).thresholds == "bounds"
     if spec.sweep.adaptive:
         tasks = chain_tasks(point_tasks, adaptive=float(spec.sweep.target_error))
     elif spec.run.warm_start:
-        tasks = chain_tasks(point_tasks)
+        tasks = chain_tasks(point_tasks,
+                            arrest=float(spec.run.ekin_arrest) if bounds else None)
     else:
         tasks = list(point_tasks)
     return tasks + plan_ramps(spec, spec_ref, str(store_path))
@@ -327,8 +329,20 @@ def _row(spec, r):
             f"{r['mu_wall_err']:.4f}", f"{r['steps']:.3g}", f"{r['seconds']:.0f}"]
 
 
+def _nearest_flowing(results: list[dict], index: int, mu: float, flow: float) -> str | None:
+    """The id of the flowing point (mean E_kin >= ``flow``) of size ``index`` with the
+    smallest value above ``mu``, or None."""
+    above = [r for r in results if r["index"] == index and r["value"] > mu
+             and r.get("ekin", 0.0) >= flow]
+    return min(above, key=lambda r: r["value"])["id"] if above else None
+
+
 def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, scheduler, workers,
                   say, refine_targets, checkpoint_seconds, rounds: int = 3):
+    """Bisect the bounds of the gravity-driven configurations (``sweep.refine_bounds``).
+    With ``run.warm_start`` each new target continues from the final state of the nearest
+    flowing target above it (no flowing start, run.warm_steady_fraction of the steady phase)
+    instead of starting over from the prepared packing."""
     from granflow.runner.progress import Progress
     from granflow.runner.thresholds import chute_bounds
 
@@ -344,6 +358,10 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
                     continue
                 base = next(t for t in tasks if t["index"] == i)
                 t = dict(base, id=pid, value=mu)
+                if spec.run.warm_start:
+                    src = _nearest_flowing(results, i, mu, float(spec.run.ekin_flow))
+                    if src is not None:
+                        t.update(warm_from=src, keep_final=True)
                 if checkpoint_seconds is not None:
                     t["checkpoint_seconds"] = checkpoint_seconds
                 new.append(t)

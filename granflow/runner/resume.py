@@ -109,6 +109,9 @@ def point_dependencies(spec: dict, task: dict) -> dict[str, Any]:
                     out[f"{key} (the warm-start chain before it)"] = sorted(
                         (float(x) for x in (v if isinstance(v, list) else []) if float(x) > value),
                         reverse=True)
+    if task.get("warm_from"):
+        # a bisection target continuing from another point's final state
+        out["(warm-started from point)"] = str(task["warm_from"])
     if kind == "ramp" and task.get("direction") == "down":
         st = spec.get("stress", {})
         vt = spec.get("sweep", {}).get("v_tilde") or []

@@ -106,8 +106,12 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     """Run (or resume, or just read back) one point; returns its result dict.
 
     ``warm``: the engine state to start from (a warm-start chain's previous point) instead of
-    the prepared packing; ``keep_final``: leave the final state as the point's checkpoint
-    (a chain's next point starts from it, :func:`final_engine_state`)."""
+    the prepared packing; ``keep_final`` (or ``task["keep_final"]``): leave the final state as
+    the point's checkpoint (a chain's next point starts from it, :func:`final_engine_state`).
+    ``task["warm_from"]``: the id of a finished point of the same store whose kept final state
+    this point starts from (a bisection target of the chute or the inclined plane continuing
+    from the nearest flowing target, :func:`granflow.runner.dem_job.refine_bounds`); if that
+    state was not kept, the point starts as a listed one does and its ``warm_start`` says so."""
     from granflow.runner.dem_point import PointRun
     from granflow.scenes import build_scene
     from granflow.store.contacts import append_contacts, sync_contacts
@@ -132,6 +136,11 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
                             depends=dependency_record(spec.to_dict(), task), same=same_record)
         if point.is_done:
             return point.result
+    keep_final = keep_final or bool(task.get("keep_final"))
+    warm_from = None
+    if warm is None and task.get("warm_from"):
+        warm = final_engine_state({"store": task.get("store"), "id": task["warm_from"]}, {})
+        warm_from = task["warm_from"] if warm is not None else None
     scene = build_scene(spec, task["index"])
     pl = point_plan(scene, task["value"], spec)
     if warm is not None:
@@ -184,6 +193,8 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     res["id"] = task["id"]
     res["index"] = task["index"]
     res["warm_start"] = warm is not None
+    if warm_from is not None:
+        res["warm_from"] = warm_from
     res.update(start)
     if task.get("log"):
         from granflow.runner.runlog import append, point_done_line
@@ -216,14 +227,17 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
 
 
 # ---------------------------------------------------------------------- warm-start chains
-def chain_tasks(tasks: list[dict], adaptive: float | None = None) -> list[dict]:
+def chain_tasks(tasks: list[dict], adaptive: float | None = None,
+                arrest: float | None = None) -> list[dict]:
     """Warm-start continuation (``run.warm_start``): one chain task per size, its points from
     the most fluid value down (largest v_tilde or chute mu_wall), each starting from the
     previous one's final state.  Chains of different sizes run in parallel.
 
     ``adaptive`` (``sweep.adaptive``: the target error): the chain stops as soon as its
     points resolve the plateau (:func:`granflow.runner.stopping.plateau_found`); its cost is
-    then at most the listed one."""
+    then at most the listed one.  ``arrest`` (the gravity-driven configurations:
+    ``run.ekin_arrest``): the chain stops at its first arrested point -- a static packing
+    under less gravity stays static, so the lower targets would only repeat the answer."""
     chains = []
     for i in sorted({t["index"] for t in tasks}):
         pts = sorted((t for t in tasks if t["index"] == i), key=lambda t: -t["value"])
@@ -232,6 +246,8 @@ def chain_tasks(tasks: list[dict], adaptive: float | None = None) -> list[dict]:
               "steps": sum(t["steps"] for t in pts), "cost": sum(t["cost"] for t in pts)}
         if adaptive is not None:
             ch["adaptive"] = float(adaptive)
+        if arrest is not None:
+            ch["arrest"] = float(arrest)
         chains.append(ch)
     return chains
 
@@ -266,6 +282,14 @@ def run_chain(task: dict) -> dict:
         res = run_task(sub, warm=warm, keep_final=True)
         warm = final_engine_state(sub, res)
         results.append(res)
+        if "arrest" in task and res.get("ekin_filtered", res.get("ekin", math.inf)) \
+                < task["arrest"]:
+            if k + 1 < len(pts):
+                res["chain_stopped"] = ("arrested: the lower targets "
+                                        + ", ".join(f"{p['value']:g}" for p in pts[k + 1:])
+                                        + " were not run (a static packing stays static "
+                                          "under less gravity)")
+            break
         if "adaptive" in task:
             done, _ = plateau_found([r["v_tilde"] for r in results],
                                     [r["mu_wall"] for r in results],

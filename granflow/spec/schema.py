@@ -417,7 +417,10 @@ SECTIONS: tuple[Section, ...] = (
                   "in one chain from the most to the least fluid value (fastest wall speed, largest chute "
                   "mu_wall), each starting from its neighbour's final state instead of the prepared "
                   "packing (as section 4.3 lowers the chute's G from a flowing state); the chain runs "
-                  "serially, sizes in parallel (docs/stress.md)."),
+                  "serially, sizes in parallel (docs/stress.md). For the chute and the inclined plane "
+                  "the chain stops at its first arrested target (a static packing stays static under "
+                  "less gravity) and each bisection target of sweep.refine_bounds continues from the "
+                  "final state of the nearest flowing target above it instead of a new flowing start."),
             Field("warm_steady_fraction", "float", 0.5, doc="Warm-started points run this fraction of the "
                   "steady phase (steady_displacement_over_d or steady_time) before averaging; the first "
                   "point of a chain runs all of it.", min=0.0, max=1.0, min_inclusive=False),
