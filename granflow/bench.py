@@ -20,6 +20,7 @@ import statistics
 import time
 
 from granflow import units
+from granflow.provenance import provenance
 from granflow.dem import wall_sum
 from granflow.scenes import configuration, planar_packing
 
@@ -75,9 +76,6 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
     ``friction=False`` builds the frictionless scene (no tangential history compiled or
     allocated): what the specialisation saves.
     """
-    # late: Taichi (its import prints a banner; `granflow --help` must not pay it)
-    import taichi as ti
-
     if grains < 10 or steps < 1 or repeats < 1:
         raise ValueError("need grains >= 10, steps >= 1 and repeats >= 1")
     if precision not in PRECISION_ALIASES:
@@ -158,9 +156,8 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
         "tile": tile,
         "friction": bool(friction),
         "engine_sources": engine_source_hash(),
-        "machine": {"cpu": cpu_model(), "nproc": os.cpu_count(),
-                    "python": platform.python_version(), "taichi": ".".join(
-                        map(str, ti.__version__))},
+        "machine": {"cpu": cpu_model(), "nproc": os.cpu_count()},
+        "software": provenance(),
     }
 
 

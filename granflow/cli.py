@@ -284,8 +284,6 @@ def _cmd_render(args) -> int:
     import numpy as np
 
     from granflow.plots.snapshot import render_movie, render_snapshot
-    from granflow.store import RunStore
-
     from granflow.store import StoreDamaged
 
     st = _open_store(args.store)

@@ -105,7 +105,7 @@ def test_rle_codec_of_format1_stores(tmp_path):
     stored = sum(f.stat().st_size for f in chunks.rglob("*") if f.is_file())
     assert kind.nbytes / stored > 100
     assert np.array_equal(zarr.open_array(chunks.parent)[:], kind)
-    assert np.array_equal(run.point("p")._snap()["wall"][:], kind != 1)
+    assert np.array_equal(run.point("p").snapshots_group()["wall"][:], kind != 1)
 
 
 def test_rle_codec_via_entry_point_without_import(tmp_path):

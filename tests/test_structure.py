@@ -6,7 +6,9 @@ functions count as imports):
   model (granflow/ngf/): the runner, the plots, the CLI and the spec look a configuration up
   in the table (granflow.scenes.registry) instead of comparing ``config == "chute"``;
 * no module outside granflow/dem/ reads a Taichi field of the engine: it goes through the
-  engine's read-out (``snapshot()``, ``walls()``, ``wall_displacement()``...).
+  engine's read-out (``snapshot()``, ``walls()``, ``wall_displacement()``...);
+* no private name (``_name``) is imported from another granflow module or read off an imported
+  granflow module: what one module offers another is public and documented.
 """
 
 from __future__ import annotations
@@ -184,3 +186,40 @@ def test_no_module_outside_the_engine_reads_an_engine_field():
 def test_the_field_check_finds_a_read():
     tree = ast.parse("a = eng.w_disp.to_numpy()[1]\nb = eng.n_free[None]\nc = eng.snapshot()\n")
     assert _field_reads(tree) == [1, 2]
+
+
+def _private_uses(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, what) of each ``from granflow... import _x`` and ``mod._x`` on an imported
+    granflow module."""
+    out, mods = [], set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("granflow"):
+            for a in node.names:
+                if a.name.startswith("_") and not a.name.startswith("__"):
+                    out.append((node.lineno, f"from {node.module} import {a.name}"))
+                else:
+                    mods.add(a.asname or a.name)
+        elif isinstance(node, ast.Import):
+            mods.update(a.asname or a.name.split(".")[0] for a in node.names
+                        if a.name.startswith("granflow"))
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and node.value.id in mods and node.attr.startswith("_")
+                and not node.attr.startswith("__")):
+            out.append((node.lineno, f"{node.value.id}.{node.attr}"))
+    return out
+
+
+def test_no_private_name_is_used_across_modules():
+    found = [f"{p.relative_to(PKG.parent)}:{line}: {what}" for p in sorted(PKG.rglob("*.py"))
+             for line, what in _private_uses(ast.parse(p.read_text()))]
+    assert found == [], "\n".join(found)
+
+
+def test_the_private_name_check_finds_a_use():
+    src = ("from granflow.runner.output import _jsonable\n"
+           "from granflow.plots import ngf\n"
+           "import granflow.units as u\n"
+           "x = ngf._save\ny = u._private\nz = ngf.public\n")
+    assert [w for _, w in _private_uses(ast.parse(src))] == [
+        "from granflow.runner.output import _jsonable", "ngf._save", "u._private"]

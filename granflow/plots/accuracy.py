@@ -7,7 +7,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from granflow.plots.ngf import _save  # noqa: E402
+from granflow.plots.files import save_figure  # noqa: E402
 
 
 def plot_accuracy(res: dict, path) -> None:
@@ -35,4 +35,4 @@ def plot_accuracy(res: dict, path) -> None:
     ax.set_ylabel(f"|{res['metric']} - reference|")
     ax.set_title("DEM: what accuracy costs in time", fontsize=10)
     ax.legend(fontsize=7)
-    _save(fig, path)
+    save_figure(fig, path)

@@ -17,7 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from granflow.plots.labels import LabelMap, is_gravity_driven, labels  # noqa: E402
-from granflow.plots.ngf import EQ, MU_LABEL, SIZE_LABEL, _save  # noqa: E402
+from granflow.plots.files import save_figure  # noqa: E402
+from granflow.plots.ngf import EQ, MU_LABEL, SIZE_LABEL  # noqa: E402
 
 
 def plot_fig1b(mu_I: list, path, mu_s: float = 0.272, b: float = 1.168) -> None:
@@ -36,7 +37,7 @@ def plot_fig1b(mu_I: list, path, mu_s: float = 0.272, b: float = 1.168) -> None:
     ax.set_xlim(0, I[-1])
     ax.set_title("planar shear, steady state (Fig. 1b)", fontsize=10)
     ax.legend(fontsize=8, loc="upper left")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_dem_flowcurves(config: str, curves: list, ngf: dict | None, path,
@@ -60,7 +61,7 @@ def plot_dem_flowcurves(config: str, curves: list, ngf: dict | None, path,
     ax.set_ylabel(r"$\mu_{\rm wall}$")
     ax.set_title(f"{config}: DEM (symbols), NGF (2)+(3) in the same cell (lines)", fontsize=9)
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_dem_locus(config: str, thresholds: list, ngf: dict | None, path) -> None:
@@ -167,7 +168,7 @@ def plot_dem_profiles(config: str, profiles: list, path) -> None:
              "no NGF solution for this cell")
     ax.set_title(f"{config}: steady profiles, DEM (symbols),\n{lines}", fontsize=9)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 #: the coordinate of a configuration's steady profiles
@@ -198,4 +199,4 @@ def plot_chute_energy(points: list, path, ekin_flow: float, ekin_arrest: float,
     name = labels(config).title
     ax.set_title(f"{name}: kinetic energy (o: raw, x: median-filtered)", fontsize=9)
     ax.legend(fontsize=7)
-    _save(fig, path)
+    save_figure(fig, path)

@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from granflow.plots.files import save_figure  # noqa: E402
 from granflow.plots.labels import LabelMap  # noqa: E402
 from granflow.plots.ngf import SIZE_LABEL  # noqa: E402
 
@@ -40,15 +41,9 @@ def _drawn(y) -> bool:
     return bool(np.isfinite(y).any())
 
 
-def _save_tight(fig, path) -> None:
-    """Save with the legends outside the axes inside the picture."""
-    fig.savefig(path, dpi=130, bbox_inches="tight")
-    plt.close(fig)
-
-
 def plot_fluidity(config: str, fields: dict, path) -> None:
     """fields_g.png (:func:`fluidity_figure`)."""
-    _save_tight(fluidity_figure(config, fields), path)
+    save_figure(fluidity_figure(config, fields), path, bbox_tight=True)
 
 
 def fluidity_figure(config: str, fields: dict):
@@ -157,7 +152,7 @@ def plot_F_phi(fields: dict, path, config: str | None = None) -> None:
         fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label=clabel)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(0.0, -0.15), frameon=False,
               ncol=2)
-    _save_tight(fig, path)
+    save_figure(fig, path, bbox_tight=True)
 
 
 def _size_legend(ax, sizes, config) -> None:
@@ -173,7 +168,7 @@ def _size_legend(ax, sizes, config) -> None:
 def plot_local_mu_I(fields: dict, path, mu_s: float, b: float,
                     config: str | None = None) -> None:
     """fields_mu_I.png (:func:`local_mu_I_figure`)."""
-    _save_tight(local_mu_I_figure(fields, mu_s, b, config), path)
+    save_figure(local_mu_I_figure(fields, mu_s, b, config), path, bbox_tight=True)
 
 
 def local_mu_I_figure(fields: dict, mu_s: float, b: float, config: str | None = None):

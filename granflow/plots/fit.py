@@ -8,10 +8,6 @@ error bars (chute widths with only one bound as triangles), the NGF locus for th
 
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
-
 import matplotlib
 
 matplotlib.use("Agg")
@@ -19,25 +15,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import NullFormatter, ScalarFormatter  # noqa: E402
 
+from granflow.plots.files import save_figure  # noqa: E402
 from granflow.plots.labels import LabelMap  # noqa: E402
 
 #: by configuration name: its colour and its size's symbol (the scene table's labels)
 COLORS = LabelMap("color")
 SIZE_NAME = LabelMap("symbol")
-
-
-def _save_atomic(fig, path) -> None:
-    path = Path(path)
-    fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=130)
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _panel_mu_I(ax, fit: dict) -> None:
@@ -126,7 +109,7 @@ def plot_fit(fit: dict, path) -> None:
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.2))
     _panel_mu_I(a1, fit)
     _panel_thresholds(a2, fit)
-    _save_atomic(fig, path)
+    save_figure(fig, path)
 
 
 __all__ = ["plot_fit"]

@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from granflow.plots.files import save_figure  # noqa: E402
 from granflow.plots.labels import LabelMap, is_gravity_driven  # noqa: E402
 from granflow.scenes import configuration  # noqa: E402
 
@@ -19,12 +20,6 @@ SIZE_LABEL = LabelMap("size")
 MU_LABEL = LabelMap("mu")
 EQ = LabelMap("eq")
 X_LABEL = LabelMap("x_ngf")
-
-
-def _save(fig, path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
 
 
 def plot_locus(ngf: dict, path) -> None:
@@ -44,7 +39,7 @@ def plot_locus(ngf: dict, path) -> None:
     ax.text(0.97, 0.5, "flow", transform=ax.transAxes, ha="right", color="0.4")
     ax.text(0.03, 0.03, "no flow", transform=ax.transAxes, ha="left", va="bottom", color="0.4")
     ax.legend(loc="upper right", fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_flowcurves(ngf: dict, path) -> None:
@@ -63,7 +58,7 @@ def plot_flowcurves(ngf: dict, path) -> None:
     ax.set_title(f"NGF flow curves (2)+(3), {c}\n(dashed: analytic threshold {EQ[c]})",
                  fontsize=9)
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_profiles(ngf: dict, path) -> None:
@@ -83,7 +78,7 @@ def plot_profiles(ngf: dict, path) -> None:
     ax.set_title(rf"NGF steady profiles at $\tilde v_{{\rm wall}}$ = {ngf['profile_v_tilde']:g}, {c}",
                  fontsize=9)
     ax.legend(fontsize=8, loc="lower left")
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_mu_I(ngf: dict, path) -> None:
@@ -97,7 +92,7 @@ def plot_mu_I(ngf: dict, path) -> None:
     ax.set_xlabel(r"$I$")
     ax.set_ylabel(r"$\mu$")
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def plot_fig5(loci: dict, path) -> None:
@@ -112,7 +107,7 @@ def plot_fig5(loci: dict, path) -> None:
     ax.set_ylim(0, 100)
     ax.set_title("NGF flow thresholds (Fig. 5)", fontsize=10)
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 def ngf_figures(ngf: dict) -> list:

@@ -26,32 +26,8 @@ from granflow.runner.runlog import LOG_NAME, write_header
 from granflow.runner.summary import point_table, report_table, size_name
 from granflow.runner.sweep import (chain_tasks, cost_summary, flatten_results,
                                    plan, point_id, reduce_results, run_task)
+from granflow.provenance import provenance
 from granflow.scenes import configuration
-
-
-def _versions() -> dict:
-    import platform
-    import subprocess
-
-    import numpy
-    import scipy
-
-    import granflow
-
-    out = {"granflow": granflow.__version__, "python": platform.python_version(),
-           "numpy": numpy.__version__, "scipy": scipy.__version__}
-    for mod in ("taichi", "zarr"):
-        try:
-            out[mod] = __import__(mod).__version__
-        except Exception:  # pragma: no cover - optional in odd installs
-            out[mod] = None
-    try:
-        out["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                                    text=True, timeout=5,
-                                    cwd=Path(__file__).parent).stdout.strip() or None
-    except Exception:
-        out["git"] = None
-    return out
 
 
 def store_path_of(out_dir) -> Path:
@@ -143,7 +119,7 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
         RunStore.open(str(store_path), mode="a")
         repair_store(store_path, tasks, say)
     else:
-        RunStore.create(str(store_path), spec.to_dict(), _versions())
+        RunStore.create(str(store_path), spec.to_dict(), provenance())
     log = out_dir / LOG_NAME
     for t in tasks + stored_tasks(tasks):
         t["lock"] = lock.token
@@ -158,7 +134,7 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
             + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
     from granflow.spec import format_spec
 
-    write_header(log, spec_text=format_spec(spec), versions=_versions(), cost=cost,
+    write_header(log, spec_text=format_spec(spec), provenance=provenance(), cost=cost,
                  tasks=stored_tasks(tasks), workers=workers, scheduler=scheduler,
                  resume=resume)
     say(f"cost{',' if adaptive else ':'} {cost}")
@@ -241,7 +217,7 @@ def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
     over :func:`long_run_threshold`), and the faster ways; [] for a shorter run.  Plans from
     the spec alone: nothing is prepared or written."""
     from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
-    from granflow.runner.sweep import _duration
+    from granflow.runner.sweep import duration_words
 
     tasks = plan_tasks(spec, spec_ref, None)
     if not tasks:
@@ -271,8 +247,8 @@ def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
     if spec_ref.get("overrides"):
         what += " with " + ", ".join(f"--set {k}={v}" for k, v in spec_ref["overrides"].items())
     one_core = sum(float(t["cost"]) for t in tasks) * SECONDS_PER_GRAIN_STEP
-    lines = [f"warning: this run is long: about {_duration(sec)} with {k} worker "
-             f"process{'es' if k > 1 else ''} ({_duration(one_core)} on one core).",
+    lines = [f"warning: this run is long: about {duration_words(sec)} with {k} worker "
+             f"process{'es' if k > 1 else ''} ({duration_words(one_core)} on one core).",
              f"  It is {what}:",
              f"  {spec.experiment.description}",
              f"  {len(units_) - n_ramps} DEM points"
@@ -299,7 +275,7 @@ def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
         sp = wall_estimate(ts, kp)
         if sp >= sec:
             continue
-        lines.append(f"    {prog} --profile {p}   about {_duration(sp)} with {kp} worker"
+        lines.append(f"    {prog} --profile {p}   about {duration_words(sp)} with {kp} worker"
                      f"{'s' if kp > 1 else ''}: {PROFILE_WORDS.get(p, f'its [profiles.{p}]')}")
     lines.append(f"    {prog} --scheduler tcp://HOST:8786   the same run on a Dask "
                  f"cluster, its points in parallel (docs/cluster.md)")

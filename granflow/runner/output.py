@@ -25,11 +25,12 @@ def default_run_dir(spec) -> Path:
     return Path("runs") / name
 
 
-def _jsonable(obj):
+def jsonable(obj):
+    """``obj`` with numpy values as lists and numbers, NaN as null (JSON-writable)."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if hasattr(obj, "tolist"):
         return obj.tolist()
     if isinstance(obj, float) and obj != obj:  # NaN is not JSON
@@ -64,7 +65,7 @@ def write_run(out_dir: Path, results: dict, tables: dict[str, list[dict]], figur
         results["files"] = sorted([f"{n}.csv" for n, r in tables.items() if r] + written
                                   + ["results.json"])
         with open(tmp / "results.json", "w") as fh:
-            json.dump(_jsonable(results), fh, indent=1)
+            json.dump(jsonable(results), fh, indent=1)
             fh.write("\n")
         out_dir.mkdir(parents=True, exist_ok=True)
         names = sorted(p.name for p in tmp.iterdir() if p.name != "results.json")

@@ -272,9 +272,9 @@ def run_ramp_task(task: dict) -> dict:
 
         check_lock(task)
         point.write_series("series", rr.series())
-        from granflow.runner.output import _jsonable
+        from granflow.runner.output import jsonable
 
-        point.mark_done(_jsonable(res))
+        point.mark_done(jsonable(res))
     return res
 
 

@@ -190,8 +190,8 @@ def check_resume(spec: dict, tasks: list[dict], store_path, *, folder=None) -> i
 
     store_path = Path(store_path)
     folder = folder if folder is not None else store_path.parent
-    ways = (f"nothing was written. Either run again without --resume into a new folder "
-            f"(--out NEW_FOLDER), or undo the edit and resume")
+    ways = ("nothing was written. Either run again without --resume into a new folder "
+            "(--out NEW_FOLDER), or undo the edit and resume")
     try:
         store = RunStore.open(store_path, "r")
         root_spec = store.spec

@@ -10,17 +10,12 @@ the tables, the figures, report.md and the end-of-run summary.
 
 from __future__ import annotations
 
-import platform
 import time
 from pathlib import Path
 
-import mpmath
-import numpy
-import scipy
-
-import granflow
 from granflow.dem.backend import BackendUnavailable, ensure
 from granflow.plots.ngf import ngf_figures
+from granflow.provenance import provenance
 from granflow.runner.advice import run_warnings, silence_engine_warnings
 from granflow.runner import dem_job
 from granflow.runner.dem_job import (attach_ngf, check_run_folder, figures, point_flags, report,
@@ -88,7 +83,7 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
     ngf, tables = run_ngf(spec, progress=say)
     results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
                "profile": spec.profile, "overrides": dict(ref.get("overrides") or {}),
-               "spec": spec.to_dict(), "ngf": ngf, "software": results_versions()}
+               "spec": spec.to_dict(), "ngf": ngf, "software": provenance()}
     figs = ngf_figures(ngf) if spec.output.figures else []
     if not ngf_only:
         dem, _ = dem_job.run_dem(spec, ref, out, resume=resume, workers=workers,
@@ -138,8 +133,3 @@ def check_backend(spec) -> None:
     except BackendUnavailable as exc:
         raise SpecError(f'run.backend = "{b}": {exc}', keys=("run.backend",)) from None
 
-
-def results_versions() -> dict:
-    """The software versions results.json records ("software")."""
-    return {"granflow": granflow.__version__, "python": platform.python_version(),
-            "numpy": numpy.__version__, "scipy": scipy.__version__, "mpmath": mpmath.__version__}

@@ -89,7 +89,7 @@ def append(path, text: str) -> None:
         os.close(fd)
 
 
-def write_header(path, *, spec_text: str, versions: dict, cost: str, tasks: list[dict],
+def write_header(path, *, spec_text: str, provenance: dict, cost: str, tasks: list[dict],
                  workers, scheduler, resume: bool) -> Path:
     """Start the log of a run (a fresh run replaces an old log; a resume appends)."""
     path = Path(path)
@@ -101,7 +101,8 @@ def write_header(path, *, spec_text: str, versions: dict, cost: str, tasks: list
     lines = [f"granflow run.log ({'resumed' if resume else 'started'} {stamp} on "
              f"{socket.gethostname()}, pid {os.getpid()})",
              "command: " + " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
-             "versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v),
+             "versions: " + ", ".join(f"{k} {v}" for k, v in provenance["versions"].items() if v)
+             + (f", git {provenance['git_revision']}" if provenance.get("git_revision") else ""),
              f"tasks: {len(points)} point task(s), {len(ramps)} stress ramp(s), {where}",
              f"cost: {cost}",
              "", "# ---- the resolved spec (spec.resolved.toml) ----", spec_text.rstrip(),

@@ -63,11 +63,12 @@ def plan(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
 def cost_summary(tasks: list[dict], seconds_per_grain_step: float) -> str:
     gs = sum(t["cost"] for t in tasks)
     sec = gs * seconds_per_grain_step
-    return (f"{len(tasks)} points, {gs:.3g} grain-steps, about {_duration(sec)} on one core "
+    return (f"{len(tasks)} points, {gs:.3g} grain-steps, about {duration_words(sec)} on one core "
             f"of this machine at {1.0 / seconds_per_grain_step:.3g} grain-steps/s")
 
 
-def _duration(sec: float) -> str:
+def duration_words(sec: float) -> str:
+    """A duration as a person says it: 90 s, 25 min, 1.5 h, 3.0 days."""
     if sec < 120:
         return f"{sec:.0f} s"
     if sec < 7200:
@@ -214,13 +215,13 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
         for name, arr in prof.items():
             point.write_field(name, np.asarray(arr), dims=(pos,), coords={pos: coord})
         res["profile_frames"] = frames
-        from granflow.runner.output import _jsonable
+        from granflow.runner.output import jsonable
 
         if keep_final:
             point.write_checkpoint(flatten_state(pr.state()), {"snapshots": counters["snapshots"],
                                                           "step": int(pr.eng.step),
                                                           "final": True})
-        point.mark_done(_jsonable(res))
+        point.mark_done(jsonable(res))
     elif keep_final:
         res["_final_engine"] = pr.eng.state()
     return res

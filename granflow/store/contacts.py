@@ -41,7 +41,7 @@ def append_contacts(point, contacts: dict) -> int:
 def _ends(point) -> np.ndarray:
     if not point.n_snapshots:
         return np.zeros(0, np.int64)
-    g = point._snap()
+    g = point.snapshots_group()
     if "contacts_end" not in g.array_keys():
         return np.zeros(0, np.int64)
     return np.asarray(g["contacts_end"][: point.n_snapshots], dtype=np.int64)
@@ -66,5 +66,5 @@ def read_contacts(point, k: int) -> dict:
     k %= n
     lo = int(ends[k - 1]) if k else 0
     hi = int(ends[k])
-    g = point._series_group(SERIES)
+    g = point.series_group(SERIES)
     return {name: g[name][lo:hi] for name in ("i", "j", "f_n", "f_t")}

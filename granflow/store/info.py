@@ -114,7 +114,7 @@ def _point_line(pt) -> str:
     if names:
         dim = pt.profile_dim()
         bits.append(f"{len(names)} fields" + (f" over {dim}" if dim else ""))
-    if pt.n_snapshots or pt._has("snapshots"):
+    if pt.n_snapshots or pt.has_group("snapshots"):
         bits.append(f"{pt.n_snapshots} snapshots")
     ck = pt.checkpoint_info()
     if ck:

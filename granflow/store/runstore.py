@@ -88,8 +88,6 @@ import math
 import os
 import re
 import shutil
-import subprocess
-import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -285,34 +283,12 @@ def _as_array(value: Any, what: str) -> np.ndarray:
     return a
 
 
-def _git_revision(path: Path) -> str | None:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=path, capture_output=True, text=True, timeout=10)
-        if rev.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=path,
-                               capture_output=True, text=True, timeout=10)
-        return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
 def software_meta(**extra: Any) -> dict[str, Any]:
-    """Software versions and the git revision of the granflow checkout, for ``meta``."""
-    import numcodecs
+    """Software versions, git revision and host (:func:`granflow.provenance.provenance`),
+    for ``meta``."""
+    from granflow.provenance import provenance
 
-    import granflow
-
-    versions = {"python": sys.version.split()[0], "numpy": np.__version__, "zarr": zarr.__version__,
-                "numcodecs": numcodecs.__version__, "granflow": granflow.__version__}
-    for mod in ("scipy", "taichi", "xarray", "dask"):
-        m = sys.modules.get(mod)
-        if m is not None and hasattr(m, "__version__"):
-            versions[mod] = m.__version__
-    meta = {"versions": versions, "git_revision": _git_revision(Path(granflow.__file__).resolve().parent),
-            "host": os.uname().nodename if hasattr(os, "uname") else None}
-    meta.update(extra)
-    return _jsonable(meta)
+    return _jsonable(provenance(**extra))
 
 
 # --------------------------------------------------------------------------- RunStore
@@ -578,7 +554,8 @@ class PointStore:
                 return _open_group(self._store, path=path, mode="w", zarr_format=3, attributes=attributes or {})
         return _open_group(self._store, path=path, mode="r+" if self._writable else "r", zarr_format=3)
 
-    def _has(self, sub: str) -> bool:
+    def has_group(self, sub: str) -> bool:
+        """Whether the point has the sub-group ``sub`` ("series", "snapshots", ...)."""
         return (self.run.path / self.path / sub / "zarr.json").is_file()
 
     # -- status
@@ -610,7 +587,7 @@ class PointStore:
         only its last checkpoint (``drop_checkpoints``: none) and consolidate the store's
         metadata (:meth:`RunStore.consolidate`).  A running point keeps KEEP_CHECKPOINTS."""
         self._group().update_attributes({"status": "done", "result": _jsonable(dict(result))})
-        if self._has("checkpoints"):
+        if self.has_group("checkpoints"):
             if drop_checkpoints:
                 del self._group()["checkpoints"]
             else:
@@ -633,10 +610,11 @@ class PointStore:
 
     def series_names(self) -> list[str]:
         if self.run.format < 2:
-            return sorted(self._group("series").group_keys()) if self._has("series") else []
+            return sorted(self._group("series").group_keys()) if self.has_group("series") else []
         return [k for k in _children(self.run.path / self.path) if k not in RESERVED]
 
-    def _series_group(self, name: str) -> zarr.Group:
+    def series_group(self, name: str) -> zarr.Group:
+        """The zarr group of the time series ``name``."""
         return self._group(self._series_sub(name))
 
     def write_series(self, name: str, data: Mapping[str, Any], dim: str | None = None) -> None:
@@ -677,9 +655,9 @@ class PointStore:
         if not vals or len(m) != 1 or len(next(iter(m))) != 1:
             raise ValueError(f"series {name!r}: a row is scalars or equal-length 1-D arrays, got shapes {m}")
         m = next(iter(m))[0]
-        if not self._has(self._series_sub(name)):
+        if not self.has_group(self._series_sub(name)):
             self.write_series(name, {k: v[:0] for k, v in vals.items()}, dim=dim)
-        g = self._series_group(name)
+        g = self.series_group(name)
         if dim is not None and dim != g.attrs["dim"]:
             raise ValueError(f"series {name!r} has dim {g.attrs['dim']!r}, not {dim!r}")
         if set(vals) != set(g.attrs["columns"]):
@@ -693,16 +671,16 @@ class PointStore:
         return n + m
 
     def n_samples(self, name: str) -> int:
-        return int(self._series_group(name).attrs["n"]) if self._has(self._series_sub(name)) else 0
+        return int(self.series_group(name).attrs["n"]) if self.has_group(self._series_sub(name)) else 0
 
     def read_series(self, name: str) -> dict[str, np.ndarray]:
-        g = self._series_group(name)
+        g = self.series_group(name)
         n = int(g.attrs["n"])
         return {k: g[k][:n] for k in g.attrs["columns"]}
 
     # -- fields (time-averaged profiles)
     def field_names(self) -> list[str]:
-        if not self._has("fields"):
+        if not self.has_group("fields"):
             return []
         g = self._group("fields")
         coords = set(g.attrs.get("coords", []))
@@ -755,7 +733,7 @@ class PointStore:
     def profile_dim(self) -> str | None:
         """The fields' profile coordinate: ``z`` or ``r`` (``line`` in format-1 stores), or
         None when there is none."""
-        if not self._has("fields"):
+        if not self.has_group("fields"):
             return None
         coords = self._group("fields").attrs.get("coords", [])
         return next((c for c in ("z", "r", "line") if c in coords), None)
@@ -770,12 +748,13 @@ class PointStore:
         return g[name][...]
 
     # -- snapshots
-    def _snap(self, create: bool = False) -> zarr.Group:
+    def snapshots_group(self, create: bool = False) -> zarr.Group:
+        """The zarr group of the snapshots (created empty with ``create``)."""
         return self._group("snapshots", create=create, attributes={"n": 0, "chunk": SNAPSHOT_CHUNK})
 
     @property
     def n_snapshots(self) -> int:
-        return int(self._snap().attrs["n"]) if self._has("snapshots") else 0
+        return int(self.snapshots_group().attrs["n"]) if self.has_group("snapshots") else 0
 
     def _n_grains(self, g: zarr.Group) -> int | None:
         for k in g.array_keys():
@@ -860,7 +839,7 @@ class PointStore:
                 raise ValueError(f"grain array {k!r} must be 1-D of length {n[0] if n else '?'}, got {v.shape}")
             if k != "radius" and v.dtype.kind not in "biu":
                 raise TypeError(f"grain array {k!r} is categorical and must be int/bool, got {v.dtype}")
-        g = self._snap(create=True)
+        g = self.snapshots_group(create=True)
         ng = self._n_grains(g)
         if ng is not None and ng != n[0]:
             raise ValueError(f"{n[0]} grains given, the snapshots have {ng}")
@@ -885,7 +864,7 @@ class PointStore:
         grains = {v.shape[0] for v in vals.values() if v.ndim}
         if len(grains) > 1:
             raise ValueError(f"per-grain snapshot arrays disagree on the number of grains: {sorted(grains)}")
-        g = self._snap(create=True)
+        g = self.snapshots_group(create=True)
         n = int(g.attrs["n"])
         per_frame = [k for k, f in self._snapshot_arrays(g).items() if f]
         if n == 0 and not per_frame:
@@ -925,7 +904,7 @@ class PointStore:
     def read_snapshot(self, k: int) -> dict[str, Any]:
         """Frame ``k`` (negative counts from the end) plus the per-grain constants
         (categorical arrays expanded)."""
-        g = self._snap()
+        g = self.snapshots_group()
         n = int(g.attrs["n"])
         if not -n <= k < n:
             raise IndexError(f"snapshot {k} out of range ({n} snapshots)")
@@ -947,15 +926,15 @@ class PointStore:
         if n_samples is not None:
             want = n_samples if isinstance(n_samples, Mapping) else {s: n_samples for s in self.series_names()}
             for s, m in want.items():
-                if not self._has(self._series_sub(s)):
+                if not self.has_group(self._series_sub(s)):
                     continue
-                g = self._series_group(s)
+                g = self.series_group(s)
                 m = min(int(m), int(g.attrs["n"]))
                 g.update_attributes({"n": m})  # un-commit first: then a kill mid-way is harmless
                 for k in g.attrs["columns"]:
                     g[k].resize((m,))
-        if n_snapshots is not None and self._has("snapshots"):
-            g = self._snap()
+        if n_snapshots is not None and self.has_group("snapshots"):
+            g = self.snapshots_group()
             m = min(int(n_snapshots), int(g.attrs["n"]))
             g.update_attributes({"n": m})  # un-commit first: then a kill mid-way is harmless
             for k, per_frame in self._snapshot_arrays(g).items():
@@ -981,7 +960,7 @@ class PointStore:
         return [k for k in _children(self.run.path / self.path / "checkpoints") if re.fullmatch(r"c\d{8}", k)]
 
     def _latest_name(self) -> str | None:
-        if not self._has("checkpoints"):
+        if not self.has_group("checkpoints"):
             return None
         return self._group("checkpoints").attrs.get("latest")
 
@@ -1208,12 +1187,12 @@ class PointStore:
                     continue
                 for k in g.attrs.get("columns", []):
                     array(g, sub, k, n)
-        if fields and self._has("fields"):
+        if fields and self.has_group("fields"):
             g = group("fields")
             if g is not None:
                 for k in _children(base / self.path / "fields"):
                     array(g, "fields", k, None)
-        if snapshots and self._has("snapshots"):
+        if snapshots and self.has_group("snapshots"):
             g = group("snapshots")
             if g is not None:
                 n = int(g.attrs.get("n", 0)) if lengths.get("snapshots") is None else int(lengths["snapshots"])
