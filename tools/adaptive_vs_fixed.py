@@ -3,8 +3,10 @@
 Runs one experiment profile twice in this process's machine, one after the other, into
 OUT/fixed and OUT/adaptive: once as the profile says (fixed windows, every listed point),
 once with ``run.adaptive`` (steady phase until stationary, averaging to ``--target`` on
-mu_wall, or on E_kin's relative error for the chute) and ``sweep.adaptive`` (boundary-driven:
-walk down the speeds, stop at a resolved plateau).  Prints per size both thresholds with
+mu_wall, or on E_kin's relative error for the chute) and, boundary-driven, ``sweep.adaptive``
+(walk down the speeds, stop at a resolved plateau) or, gravity-driven, ``run.warm_start``
+(targets from the most fluid down, stop at the first arrest, bisect from the nearest flowing
+target).  Prints per size both thresholds with
 their errors and whether they agree within the combined error bars, the wall time of each
 run (the whole ``granflow run``: packings cached first, so neither pays for them) and their
 ratio, and writes OUT/comparison.json.
@@ -59,9 +61,15 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     from granflow.spec import load_spec
 
+    from granflow.scenes import configuration
+
     cfg = load_spec(a.spec, profile=a.profile).experiment.config
     adaptive = ["run.adaptive=true", f"run.target_error={a.target}"]
-    if cfg in ("planar_gravity", "annular", "planar_shear"):
+    if configuration(cfg).thresholds == "bounds":
+        # chute, inclined plane: targets from the most fluid down, each from its neighbour's
+        # state, stopping at the first arrest; bisection from the nearest flowing target
+        adaptive += ["run.warm_start=true"]
+    else:
         adaptive += ["sweep.adaptive=true", f"sweep.target_error={a.target}"]
     # the fixed run goes first and prepares the packings; the adaptive run reuses them from
     # the cache, so it does not pay for them (run the pair twice to see the fixed run without)
