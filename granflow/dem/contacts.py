@@ -1,4 +1,5 @@
-"""The contact law of section 2.1 as a pure Taichi function.
+"""The contact law of section 2.1: a pure Taichi function for the time loops and its NumPy
+twin for read-outs (one file: a new contact law is written here, both forms side by side).
 
 Hookean spring-dashpot in the normal direction, F_n = k_n delta_n + g_n d(delta_n)/dt, and a
 tangential spring F_t = k_t delta_t (g_t = 0) capped by Coulomb friction |F_t| <= mu_surf |F_n|.
@@ -27,6 +28,7 @@ docs/dem.md):
 
 import math
 
+import numpy as np
 import taichi as ti
 
 
@@ -74,3 +76,20 @@ def hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu, hist, dt,
         ft = ti.select(slide, fcap, ft)
         f += ft * t
     return f, ft, hnew
+
+
+def stored_contact_force(n, vn, overlap, meff, kn, cdamp, kt=None, hist=None):
+    """NumPy form of :func:`hooke_history` for contacts whose history is already updated:
+    the force on grain i from grain j of each contact, (n_contacts, 2).
+
+    n: unit vectors from i to j (n, 2); vn = (v_i - v_j).n with the dashpot's (predicted)
+    velocities; overlap > 0; meff the reduced masses.  With friction, ``hist`` is the stored
+    history after the step (already capped by Coulomb), so F_t = -k_t hist along
+    t = rot90(n) -- the force the last step applied, to round-off.  Used by
+    :meth:`granflow.dem.engine.Engine.pair_forces` (Appendix A stresses)."""
+    fn = kn * overlap + cdamp * np.sqrt(meff * kn) * vn
+    f = -fn[:, None] * n
+    if hist is not None:
+        t = np.stack([-n[:, 1], n[:, 0]], axis=1)
+        f += (-kt * np.asarray(hist, dtype=float))[:, None] * t
+    return f

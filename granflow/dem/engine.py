@@ -45,10 +45,12 @@ from granflow.dem import backend, limits
 from granflow.dem.errors import (ERR_CELLS, ERR_LOST, ERR_NONE, ERR_NONFINITE, ERR_OVERFLOW,
                                  ERR_OVERLAP, ERR_TEXT, EngineError)
 from granflow.dem.material import Material
-from granflow.dem.contacts import damping_ratio, hooke_history, pair_damping
+from granflow.dem.contacts import (damping_ratio, hooke_history, pair_damping,
+                                   stored_contact_force)
 from granflow.dem.drive import Drive, WallState
 from granflow.dem.effects import Effects, WallMode
-from granflow.dem.walls import MODE_CODE, SERVO_CODE, radial_unit, rotating_grain
+from granflow.dem.walls import (MODE_CODE, SERVO_CODE, load_acceleration, radial_unit,
+                                rotating_grain, servo_speed)
 
 #: compiled engines by shape, for :meth:`Engine.acquire`
 _POOL: dict = {}
@@ -690,15 +692,10 @@ class Engine:
         touch = r < rsum
         pi, pj, d, r, rsum = pi[touch], pj[touch], d[touch], r[touch], rsum[touch]
         nrm = d / r[:, None]
-        overlap = rsum - r
         meff = 1.0 / (inv_m[pi] + inv_m[pj])
         vn = np.sum((vp[pi] - vp[pj]) * nrm, axis=1)
-        fn = self._kn * overlap + self._cdamp * np.sqrt(meff * self._kn) * vn
-        f = -fn[:, None] * nrm
-        if self.hist is not None:
-            h = hist[touch].astype(float)
-            t = np.stack([-nrm[:, 1], nrm[:, 0]], axis=1)
-            f += (-self._kt * h)[:, None] * t
+        f = stored_contact_force(nrm, vn, rsum - r, meff, self._kn, self._cdamp, self._kt,
+                                 hist[touch] if self.hist is not None else None)
         return {"pairs": np.stack([pi, pj], axis=1), "force": f}
 
     # ------------------------------------------------------------------ kernels
@@ -786,30 +783,23 @@ class Engine:
         """Each wall's servo, rigid-body (load) and kinematic state, advanced by dt."""
         if ti.static(self.effects.n_walls > 0):
             for w in ti.static(range(self.effects.n_walls)):
-                # Servo law (section 2.2), semi-implicit in the wall contacts' dashpots: the
-                # force F_n that sets the wall speed itself depends on that speed through the
-                # dashpots, F_n(w) ~ F_n(w_old) - G (w - w_old).  The explicit update
-                # w = (F_n(w_old) - P L) / g_p therefore feeds back with gain G / g_p and chatters
-                # (the speed flips sign every step) once G > g_p, i.e. below g_p ~ 1 sqrt(m k_n)
-                # per unit wall length -- the paper's g_p = 100 at L ~ 100.  Solving the linear
-                # part exactly, w = (F_n - P L + G w_old) / (g_p + G), keeps the law and its
-                # fixed points and removes the loop (tests/test_hard_cases.py).
+                # the wall laws of granflow.dem.walls: the pressure servo (translating wall
+                # or radial ring), then stress control (translating or rotating)
                 if ti.static(self._servo[w] == 1):
-                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]
-                                    + self.w_G[w] * self.w_sv[w]) / (self.w_gp[w] + self.w_G[w])
+                    self.w_sv[w] = servo_speed(self.w_fn[w], self.w_P[w], self.w_L[w],
+                                               self.w_G[w], self.w_gp[w], self.w_sv[w])
                     self.w_disp[w] += self.w_sv[w] * dt * self.w_dir[w]
                 if ti.static(self._servo[w] == 2):
-                    self.w_sv[w] = (self.w_fn[w] - self.w_P[w] * self.w_L[w]
-                                    + self.w_G[w] * self.w_sv[w]) / (self.w_gp[w] + self.w_G[w])
+                    self.w_sv[w] = servo_speed(self.w_fn[w], self.w_P[w], self.w_L[w],
+                                               self.w_G[w], self.w_gp[w], self.w_sv[w])
                     self.w_dR[w] += self.w_sv[w] * dt
-                # Stress control: leapfrog for the wall as a rigid body, with the grains' force
-                # (torque) of the last force evaluation -- the velocity at the half step, the
-                # same scheme as the grains' kick-drift-kick.
                 if ti.static(self._load[w] and self._mode[w] == 1):
-                    a = (self.w_load[w] + self.w_force[w].dot(self.w_ddir[w])) / self.w_inertia[w]
+                    a = load_acceleration(self.w_load[w], self.w_force[w].dot(self.w_ddir[w]),
+                                          self.w_inertia[w])
                     self.w_vel[w] += a * dt * self.w_ddir[w]
                 if ti.static(self._load[w] and self._mode[w] == 2):
-                    self.w_omega[w] += (self.w_load[w] + self.w_torque[w]) / self.w_inertia[w] * dt
+                    self.w_omega[w] += load_acceleration(self.w_load[w], self.w_torque[w],
+                                                         self.w_inertia[w]) * dt
                 if ti.static(self._mode[w] == 1):
                     self.w_disp[w] += self.w_vel[w] * dt
                 if ti.static(self._mode[w] == 2):

@@ -268,7 +268,7 @@ def check_servo(g_p: float, dt: float, k_n: float, L: float, *, e: float = 0.1,
                 m: float = GRAIN_MASS, strict: bool = True) -> list[str]:
     """Warnings for a servo damping: the paper's under- and over-damped regimes (section 4.3).
     ``strict`` is accepted for compatibility; nothing is refused since the engine's servo
-    update became semi-implicit (granflow.dem.engine, _move_walls)."""
+    update became semi-implicit (granflow.dem.walls.servo_speed)."""
     if not (g_p > 0 and L > 0 and dt > 0):
         raise ValueError("servo needs g_p > 0, L > 0 and dt > 0")
     unit = math.sqrt(m * k_n)
