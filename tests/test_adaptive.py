@@ -84,6 +84,22 @@ def test_an_arrested_chute_stops_early():
     assert r["steps"] < 0.5 * pr.total_steps
 
 
+def test_an_adaptive_flowing_chute_waits_for_its_wall_pressure():
+    """A flowing chute (W = 10 d, L = 40 d, mu_wall = 0.6 after the flowing start): log E_kin
+    looks stationary within tens of time units, while the servo, at the paper's g_p, is
+    still bringing the wall pressure back to P_wall. The steady phase must wait for the
+    pressure too, so the point averages at the pressure it was asked for."""
+    over = {"geometry.sizes": [10.0], "geometry.length_over_d": 40.0,
+            "sweep.mu_wall": [0.6], "run.adaptive": True, "run.target_error": 0.1,
+            "run.steady_time": 400.0, "run.average_time": 100.0, "run.snapshots": 100,
+            "run.median_filter_width": 11, "sweep.refine_bounds": False}
+    spec, pr = _point(CHUTE, over, 0.6)
+    pr.advance()
+    r = pr.result()
+    assert r["ekin"] > spec.run.ekin_flow
+    assert abs(r["P_meas"] / spec.loading.P_wall - 1.0) < 0.05, (r["P_meas"], r["stopped"])
+
+
 def test_warm_chute_bisection_plans_each_target_from_the_nearest_flowing_one():
     """With run.warm_start a bisection target continues from the nearest flowing target above
     it (its final state kept for the next round); without, every target starts afresh."""

@@ -206,15 +206,14 @@ class PointRun:
         if self.steady_end is None:
             done = self.done_steps - self.n_prelude
             k0 = max(0, (self.n_startup - self.n_prelude) // every)
-            mu, ke = s["mu_wall"][k0:], s["ekin"][k0:]
+            mu, ke, P = s["mu_wall"][k0:], s["ekin"][k0:], s["P_meas"][k0:]
             if done >= pl["n_steady"]:
                 self.steady_end, self.stopped["steady"] = self.done_steps, "cap"
             elif done >= pl["n_steady_min"]:
                 if gravity and arrest > 0 and ke.size >= MIN_ROWS // 4 and \
                         np.all(ke[-(MIN_ROWS // 4):] < arrest):
                     self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
-                elif (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity else
-                      is_steady(mu, ke)):
+                elif (self._gravity_steady(ke, P) if gravity else is_steady(mu, ke)):
                     self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
             return
         rows = self.n_average_rows
@@ -238,6 +237,23 @@ class PointRun:
             if error_reached((tau - mu * P) / np.mean(P), target,
                              min_rows=pl["rows_average_min"]):
                 self._average_done, self.stopped["average"] = True, "target"
+
+    def _gravity_steady(self, ke, P) -> bool:
+        """A gravity-driven point is steady when log E_kin is stationary and, with a servo
+        wall, so is the wall pressure, back within half the pressure tolerance of P_wall: after
+        the flowing start the kinetic energy settles within tens of time units, while the
+        paper's g_p brings the pressure back over hundreds (averaging then would measure
+        the flow at the wrong confinement)."""
+        from granflow.runner.stopping import MIN_ROWS, is_steady
+
+        if not is_steady(np.log10(np.maximum(ke, 1e-300))):
+            return False
+        if not self.eng.effects.any_servo:
+            return True
+        if not is_steady(P):
+            return False
+        p_wall = float(self.scene.p_wall)
+        return abs(float(np.mean(P[-MIN_ROWS:])) / p_wall - 1.0) <= 0.5 * PRESSURE_TOLERANCE
 
     def _sample(self, averaging: bool) -> None:
         eng = self.eng
