@@ -213,7 +213,8 @@ class PointRun:
                 if gravity and arrest > 0 and ke.size >= MIN_ROWS // 4 and \
                         np.all(ke[-(MIN_ROWS // 4):] < arrest):
                     self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
-                elif (self._gravity_steady(ke, P) if gravity else is_steady(mu, ke)):
+                elif (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity
+                      else is_steady(mu, ke)) and self._pressure_settled(P):
                     self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
             return
         rows = self.n_average_rows
@@ -238,16 +239,15 @@ class PointRun:
                              min_rows=pl["rows_average_min"]):
                 self._average_done, self.stopped["average"] = True, "target"
 
-    def _gravity_steady(self, ke, P) -> bool:
-        """A gravity-driven point is steady when log E_kin is stationary and, with a servo
-        wall, so is the wall pressure, back within half the pressure tolerance of P_wall: after
-        the flowing start the kinetic energy settles within tens of time units, while the
-        paper's g_p brings the pressure back over hundreds (averaging then would measure
-        the flow at the wrong confinement)."""
+    def _pressure_settled(self, P) -> bool:
+        """With a servo wall: the wall pressure is stationary and back within half the
+        pressure tolerance of P_wall.  The series that decide steadiness (mu_wall, E_kin)
+        settle within tens of time units after a start or a change of speed, while the
+        paper's g_p brings the pressure back over hundreds: averaging before would measure
+        the flow at the wrong confinement (P_meas 0.85-0.88 P_wall measured at the quick
+        chute's flowing targets).  True without a servo."""
         from granflow.runner.stopping import MIN_ROWS, is_steady
 
-        if not is_steady(np.log10(np.maximum(ke, 1e-300))):
-            return False
         if not self.eng.effects.any_servo:
             return True
         if not is_steady(P):
