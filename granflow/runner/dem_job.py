@@ -1,7 +1,6 @@
 """``granflow run``: a spec in, a run folder out (the DEM sweep, the NGF overlays, figures).
 
 Layout of a run folder (``runs/<name>[-<profile>]``)::
-
     store.zarr/          the run store: one group per point (series, profiles, snapshots,
                          checkpoints, result) -- survives interruption, ``--resume`` continues
     results.json         every number below, for scripts ("mu_I", "flow_curves",
@@ -16,18 +15,32 @@ interrupted by Ctrl-C, SIGTERM or a dead worker continues where it stopped.
 
 from __future__ import annotations
 
+import heapq
 import os
 import shutil
+import tomllib
 from pathlib import Path
 
 import numpy as np
 
+from granflow.plots import dem as P
+from granflow.plots.stress import plot_stress_ramps
+from granflow.provenance import provenance
+from granflow.runner.dem_point import PRESSURE_TOLERANCE, SECONDS_PER_GRAIN_STEP
+from granflow.runner.executors import run_tasks
+from granflow.runner.fields_job import figures as fields_figures
+from granflow.runner.progress import Progress
+from granflow.runner.ramp import plan_ramps, stress_summary
+from granflow.runner.resume import check_resume, repair_store, stored_tasks
 from granflow.runner.runlog import LOG_NAME, write_header
 from granflow.runner.summary import point_table, report_table, size_name
-from granflow.runner.sweep import (chain_tasks, cost_summary, flatten_results,
+from granflow.runner.sweep import (chain_tasks, cost_summary, duration_words, flatten_results,
                                    plan, point_id, reduce_results, run_task)
-from granflow.provenance import provenance
+from granflow.runner.thresholds import chute_bounds, refine_targets
 from granflow.scenes import configuration
+from granflow.spec import format_spec, load_spec
+from granflow.store import RunStore
+from granflow.store.lock import acquire, check_free
 
 
 def store_path_of(out_dir) -> Path:
@@ -38,7 +51,6 @@ def store_path_of(out_dir) -> Path:
 def plan_tasks(spec, spec_ref: dict, store_path) -> list[dict]:
     """Every task of a run: the points (warm-start chains with ``run.warm_start``) and the
     stress ramps."""
-    from granflow.runner.ramp import plan_ramps
 
     point_tasks = plan(spec, spec_ref, str(store_path))
     bounds = configuration(spec.experiment.config).thresholds == "bounds"
@@ -56,8 +68,6 @@ def check_run_folder(spec, spec_ref: dict, out_dir, *, resume: bool) -> None:
     """Before any work, reading only: the run folder's store is not in use by another
     ``granflow run`` (StoreLocked naming it), and a resume reuses only points computed from
     what the spec and engine give now (ResumeRefused naming the keys)."""
-    from granflow.runner.resume import check_resume
-    from granflow.store.lock import check_free
 
     store_path = store_path_of(out_dir)
     check_free(store_path)
@@ -69,7 +79,6 @@ def check_run_folder(spec, spec_ref: dict, out_dir, *, resume: bool) -> None:
 def take_lock(out_dir, say):
     """The store lock of a run folder (granflow.store.lock), saying so when a stale one of a
     process that no longer runs is taken over."""
-    from granflow.store.lock import acquire
 
     lock = acquire(store_path_of(out_dir))
     h = lock.taken_over
@@ -95,12 +104,6 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
                            lock=lock)
         finally:
             lock.release()
-    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
-    from granflow.runner.executors import run_tasks
-    from granflow.runner.progress import Progress
-    from granflow.runner.resume import check_resume, repair_store, stored_tasks
-    from granflow.runner.thresholds import refine_targets
-    from granflow.store import RunStore
 
     out_dir = Path(out_dir)
     store_path = store_path_of(out_dir)
@@ -109,7 +112,6 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     if (out_dir / "dumps").is_dir() and not resume:
         shutil.rmtree(out_dir / "dumps")     # (the live dumps of the run it replaces)
     out_dir.mkdir(parents=True, exist_ok=True)
-    from granflow.runner.ramp import stress_summary
 
     tasks = plan_tasks(spec, spec_ref, store_path)
     point_tasks = [t for t in stored_tasks(tasks) if t.get("kind") != "ramp"]
@@ -132,7 +134,6 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     adaptive = bool(spec.run.adaptive or spec.sweep.adaptive)
     cost = (("at most (an adaptive protocol stops earlier): " if adaptive else "")
             + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
-    from granflow.spec import format_spec
 
     write_header(log, spec_text=format_spec(spec), provenance=provenance(), cost=cost,
                  tasks=stored_tasks(tasks), workers=workers, scheduler=scheduler,
@@ -172,9 +173,6 @@ def wall_estimate(tasks: list, workers: int) -> float:
     """Seconds of wall time of ``tasks`` at the engine's bench speed, shared out over
     ``workers`` processes (longest first, each to the least loaded process; a task --
     a point, a warm-start chain, a ramp -- runs in one process)."""
-    import heapq
-
-    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
 
     loads = [0.0] * max(1, int(workers))
     for c in sorted((float(t.get("cost", 0.0)) for t in tasks), reverse=True):
@@ -203,8 +201,6 @@ def _paper_spec(spec) -> bool:
 
 
 def _profiles_of(spec) -> list[str]:
-    import tomllib
-
     try:
         with open(spec.source, "rb") as fh:
             return list((tomllib.load(fh).get("profiles") or {}))
@@ -216,8 +212,6 @@ def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
     """What a run is, when it is long (its estimate with the local workers it will use is
     over :func:`long_run_threshold`), and the faster ways; [] for a shorter run.  Plans from
     the spec alone: nothing is prepared or written."""
-    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
-    from granflow.runner.sweep import duration_words
 
     tasks = plan_tasks(spec, spec_ref, None)
     if not tasks:
@@ -226,7 +220,6 @@ def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
     sec = wall_estimate(tasks, k)
     if sec <= long_run_threshold():
         return []
-    from granflow.runner.resume import stored_tasks
 
     cfg = spec.experiment.config
     units_ = stored_tasks(tasks)
@@ -258,7 +251,6 @@ def long_run_notice(spec, spec_ref: dict, workers: int | None) -> list[str]:
              f"(at the engine's {1.0 / SECONDS_PER_GRAIN_STEP:.3g} grain-steps/s per core, "
              f"docs/performance.md).",
              "  Faster ways:"]
-    from granflow.spec import load_spec
 
     prog = "granflow run " + shown
     for p in _profiles_of(spec):
@@ -319,8 +311,6 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
     With ``run.warm_start`` each new target continues from the final state of the nearest
     flowing target above it (no flowing start, run.warm_steady_fraction of the steady phase)
     instead of starting over from the prepared packing."""
-    from granflow.runner.progress import Progress
-    from granflow.runner.thresholds import chute_bounds
 
     # (targets at or above the flowing start's value would not start below it)
     start = configuration(spec.experiment.config).prelude_value
@@ -352,7 +342,6 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
 
 def figures(spec, dem: dict, ngf: dict | None) -> list:
     """(filename, draw(path)) pairs for the DEM results."""
-    from granflow.plots import dem as P
 
     cfg = spec.experiment.config
     conf = configuration(cfg)
@@ -382,12 +371,9 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
             p["v_first"] = w.get("v_first_top_over_v_wall", w.get("v_first_over_v_wall"))
             p["ngf_v_first"] = ngf_first.get(p.get("point"))
         figs.append(("dem_profiles.png", lambda p, prof=prof: P.plot_dem_profiles(cfg, prof, p)))
-    from granflow.runner.fields_job import figures as fields_figures
 
     figs += fields_figures(spec, dem)
     if dem.get("stress"):
-        from granflow.plots.stress import plot_stress_ramps
-
         figs.append(("stress_ramps.png",
                      lambda p: plot_stress_ramps(cfg, dem["ramps"], dem["stress"],
                                                  dem.get("flow_curves"), p)))
@@ -461,7 +447,6 @@ def with_pressure_column(table: list[str], dem: dict) -> list[str]:
     measured wall pressure P_meas against its target P_wall (the relative deviation, **off**
     beyond dem_point.PRESSURE_TOLERANCE) and which steady checks failed (mu_wall, P_meas,
     gap)."""
-    from granflow.runner.dem_point import PRESSURE_TOLERANCE
 
     by_id = {p.get("id"): p for p in dem.get("points") or []}
     out = []
@@ -484,7 +469,6 @@ def with_pressure_column(table: list[str], dem: dict) -> list[str]:
 def point_flags(results: dict) -> list[str]:
     """End-of-run lines naming the points whose pressure is off its target or that are not
     steady (granflow run prints them after the table)."""
-    from granflow.runner.dem_point import PRESSURE_TOLERANCE
 
     pts = results.get("points") or []
     off = [p for p in pts if p.get("pressure_off")]

@@ -26,8 +26,10 @@ import time
 import numpy as np
 
 from granflow.measure import ProfileSampler, block_error, steady_start
-from granflow.runner.stopping import MIN_ROWS
+from granflow.runner.fields_job import point_fields
+from granflow.runner.stopping import MIN_ROWS, error_reached, is_steady, trend
 from granflow.runner.thresholds import ekin_measures
+
 
 #: servo damping during the start-up (first half of the steady phase), times the spec's g_p
 STARTUP_GP_FACTOR = 0.1
@@ -196,7 +198,6 @@ class PointRun:
         """The adaptive protocol's decisions after a row (granflow.runner.stopping): end the
         steady phase when the series since the start-up servo are stationary (or the chute's
         packing has arrested), end the averaging when the error target is met."""
-        from granflow.runner.stopping import MIN_ROWS, error_reached, is_steady
 
         pl = self.plan
         every = pl["every"]
@@ -246,7 +247,6 @@ class PointRun:
         paper's g_p brings the pressure back over hundreds: averaging before would measure
         the flow at the wrong confinement (P_meas 0.85-0.88 P_wall measured at the quick
         chute's flowing targets).  True without a servo."""
-        from granflow.runner.stopping import MIN_ROWS, is_steady
 
         if not self.eng.effects.any_servo:
             return True
@@ -349,7 +349,6 @@ class PointRun:
         walls = scene.slip(prof, out)
         if walls is not None:
             out["walls"] = walls
-        from granflow.runner.fields_job import point_fields  # the NGF fields (section 3)
 
         out.update(point_fields(scene, prof, out))
         return out
@@ -366,7 +365,6 @@ def steadiness(series: dict, n_avg: int, p_wall: float, p_meas: float) -> dict:
     run, as in the paper's protocols: MSER looks only at the first half, so (a) alone passes
     any such window.  ``P_meas_rel_dev`` = P_meas / P_wall - 1 and ``pressure_off`` when its
     size exceeds :data:`PRESSURE_TOLERANCE`."""
-    from granflow.runner.stopping import trend
 
     checks = {}
     for name in STEADY_SERIES:

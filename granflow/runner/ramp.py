@@ -38,8 +38,13 @@ import numpy as np
 
 from granflow.measure import block_error
 from granflow.runner.dem_point import STARTUP_GP_FACTOR
+from granflow.runner.output import jsonable
+from granflow.runner.resume import dependency_record, same_record
 from granflow.runner.task import check_lock, drive_task, load_task_spec
-from granflow.scenes import configuration
+from granflow.scenes import build_scene, configuration
+from granflow.scenes.options import material_from_spec
+from granflow.store import RunStore
+
 
 #: samples (rows of the series) per held step
 SAMPLES_PER_HOLD = 20
@@ -221,7 +226,6 @@ def start_value(spec) -> float:
 
 def plan_ramps(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
     """One task per size and ramp direction (none without stress.mu_applied)."""
-    from granflow.scenes.options import material_from_spec
 
     if spec.stress.mu_applied is None or not len(spec.stress.mu_applied):
         return []
@@ -248,14 +252,10 @@ def ramp_for(scene, spec, direction: str, values=None) -> RampRun:
 
 def run_ramp_task(task: dict) -> dict:
     """Run (or resume, or read back) one ramp; returns its result dict."""
-    from granflow.scenes import build_scene
 
     spec = load_task_spec(task["spec_ref"])
     point = None
     if task.get("store"):
-        from granflow.runner.resume import dependency_record, same_record
-        from granflow.store import RunStore
-
         check_lock(task)
         point = RunStore.open(task["store"], mode="a").point(
             task["id"], attrs={"index": task["index"], "direction": task["direction"]},
@@ -269,10 +269,8 @@ def run_ramp_task(task: dict) -> dict:
     res["index"] = task["index"]
     res.update(start)
     if point is not None:
-
         check_lock(task)
         point.write_series("series", rr.series())
-        from granflow.runner.output import jsonable
 
         point.mark_done(jsonable(res))
     return res

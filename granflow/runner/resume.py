@@ -27,8 +27,13 @@ import math
 from pathlib import Path
 from typing import Any, Callable
 
+import granflow
 from granflow.scenes import configuration
+from granflow.spec.schema import SECTIONS
+from granflow.spec.toml_writer import format_value
+from granflow.store import RunStore
 from granflow.store.runstore import StoreMismatchError
+
 
 __all__ = ["ResumeRefused", "check_resume", "dependency_record", "engine_source_hash",
            "point_dependencies", "repair_store", "ENGINE_SOURCES"]
@@ -57,8 +62,6 @@ def engine_source_hash() -> str:
     process."""
     global _engine_hash
     if _engine_hash is None:
-        import granflow
-
         root = Path(granflow.__file__).resolve().parent
         h = hashlib.sha256()
         for f in sorted(root.glob(ENGINE_SOURCES)):
@@ -81,7 +84,6 @@ def point_dependencies(spec: dict, task: dict) -> dict[str, Any]:
     """The resolved spec entries the point (or ramp) ``task`` depends on, flat
     ``{"section.key": value}`` (see the module docstring).  ``spec``: ``Spec.to_dict()``, or
     the spec a store holds."""
-    from granflow.spec.schema import SECTIONS
 
     kind = task.get("kind") or "point"
     i = int(task["index"])
@@ -168,7 +170,6 @@ def _fmt(v: Any) -> str:
         return "(not set)"
     if isinstance(v, float) and math.isfinite(v) and v == int(v) and abs(v) < 1e15:
         return f"{v:g}"
-    from granflow.spec.toml_writer import format_value
 
     try:
         return format_value(tuple(v) if isinstance(v, list) else v)
@@ -186,7 +187,6 @@ def check_resume(spec: dict, tasks: list[dict], store_path, *, folder=None) -> i
     """Check that every stored point the ``tasks`` would reuse was computed from the inputs
     ``spec`` (``Spec.to_dict()``) and the installed engine give; raise ResumeRefused (one
     line) otherwise.  Reads only; returns the number of stored points that will be reused."""
-    from granflow.store import RunStore
 
     store_path = Path(store_path)
     folder = folder if folder is not None else store_path.parent
@@ -253,7 +253,6 @@ def repair_store(store_path, tasks: list[dict], say: Callable[[str], None]) -> N
     """Before a resume runs: read back what each stored point of ``tasks`` will keep, and
     where it is damaged, fall back to the previous good checkpoint or delete the point so it
     is computed again; one line through ``say`` for each.  The caller holds the store."""
-    from granflow.store import RunStore
 
     store = RunStore.open(store_path, "a")
     # temporary files of writes a kill interrupted (zarr writes <key>.<uuid>.partial, then

@@ -23,10 +23,21 @@ import math
 
 import numpy as np
 
+from granflow.runner.dem_point import PointRun, plan_steps
+from granflow.runner.fields_job import run_fields
 from granflow.runner.ngf_cell import attach_cell, cell_predictions
+from granflow.runner.output import jsonable
+from granflow.runner.ramp import run_ramp_task
+from granflow.runner.resume import dependency_record, same_record
+from granflow.runner.runlog import append, point_done_line
+from granflow.runner.stopping import plateau_found
 from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded, check_lock,  # noqa: F401
                                   drive_task, flatten_state, load_task_spec, unflatten_state)
-from granflow.scenes import configuration
+from granflow.runner.thresholds import boundary_thresholds, chute_bounds
+from granflow.scenes import build_scene, configuration
+from granflow.store import RunStore
+from granflow.store.contacts import append_contacts, sync_contacts
+
 
 def sweep_values(spec) -> list[float]:
     """The sweep values of a spec (the configuration's sweep key)."""
@@ -80,7 +91,6 @@ def duration_words(sec: float) -> str:
 
 def point_plan(scene, value: float, spec) -> dict:
     """Step counts of a point (:func:`plan_steps`), plus the chute's flowing start."""
-    from granflow.runner.dem_point import plan_steps
 
     pl = plan_steps(scene, value, spec.run)
     prelude = scene.prelude(value)
@@ -113,24 +123,16 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     this point starts from (a bisection target of the chute or the inclined plane continuing
     from the nearest flowing target, :func:`granflow.runner.dem_job.refine_bounds`); if that
     state was not kept, the point starts as a listed one does and its ``warm_start`` says so."""
-    from granflow.runner.dem_point import PointRun
-    from granflow.scenes import build_scene
-    from granflow.store.contacts import append_contacts, sync_contacts
 
     kind = task.get("kind", "point")
     if kind == "chain":
         return run_chain(task)
     if kind == "ramp":
-        from granflow.runner.ramp import run_ramp_task
-
         return run_ramp_task(task)
     spec = load_task_spec(task["spec_ref"])
     store = None
     point = None
     if task.get("store"):
-        from granflow.runner.resume import dependency_record, same_record
-        from granflow.store import RunStore
-
         check_lock(task)
         store = RunStore.open(task["store"], mode="a")
         point = store.point(task["id"], attrs={"index": task["index"], "value": task["value"]},
@@ -198,8 +200,6 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
         res["warm_from"] = warm_from
     res.update(start)
     if task.get("log"):
-        from granflow.runner.runlog import append, point_done_line
-
         try:
             append(task["log"], f"# {task['id']}: {point_done_line(res)}")
         except OSError:       # (the log is a report: a point never fails on it)
@@ -215,7 +215,6 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
         for name, arr in prof.items():
             point.write_field(name, np.asarray(arr), dims=(pos,), coords={pos: coord})
         res["profile_frames"] = frames
-        from granflow.runner.output import jsonable
 
         if keep_final:
             point.write_checkpoint(flatten_state(pr.state()), {"snapshots": counters["snapshots"],
@@ -259,7 +258,6 @@ def final_engine_state(task: dict, result: dict) -> dict | None:
         return result.pop("_final_engine")
     if not task.get("store"):
         return None
-    from granflow.store import RunStore
 
     ck = RunStore.open(task["store"], mode="r").point(task["id"]).read_checkpoint()
     if ck is None or not ck[1].get("final"):
@@ -269,7 +267,6 @@ def final_engine_state(task: dict, result: dict) -> dict | None:
 
 def run_chain(task: dict) -> dict:
     """Run a warm-start chain; returns {"kind": "chain", "results": [...]}, in chain order."""
-    from granflow.runner.stopping import plateau_found
 
     pts = task["chain"]
     results = []
@@ -320,7 +317,6 @@ def flatten_results(results: list) -> tuple[list[dict], list[dict]]:
 # ---------------------------------------------------------------------- reduce
 def reduce_results(spec, results: list[dict]) -> dict:
     """mu(I), flow curves, thresholds and profiles from the points' results."""
-    from granflow.runner.thresholds import boundary_thresholds, chute_bounds
 
     cfg = spec.experiment.config
     conf = configuration(cfg)
@@ -356,7 +352,6 @@ def reduce_results(spec, results: list[dict]) -> dict:
     if conf.thresholds is not None:
         out["profiles"] = steady_profiles(cfg, spec, results)
     attach_cell(out, cell_predictions(spec, results))
-    from granflow.runner.fields_job import run_fields
 
     out["fields"] = run_fields(spec, results)
     return out
