@@ -362,7 +362,7 @@ def main(argv=None) -> int:
             traces.append(("LAMMPS", mu, sv))
             print(f"# mu {mu}: LAMMPS {wl:.0f} s: {cmd}", flush=True)
         ref = gf or lm
-        print(f"mu_wall {mu:.2f}\n{'time':>8} {'KE granflow':>12} {'KE LAMMPS':>12} "
+        print(f"mu_wall {mu:g}\n{'time':>8} {'KE granflow':>12} {'KE LAMMPS':>12} "
               f"{'P_top gf':>9} {'P_top lmp':>9}")
         for k, r in enumerate(ref):
             g = gf[k] if gf else (r[0], math.nan, math.nan, r[3])
@@ -375,7 +375,7 @@ def main(argv=None) -> int:
     print("\nmedian KE per free grain over the last half of the run (P d^2)")
     print(f"{'mu_wall':>7} {'granflow':>12} {'LAMMPS':>12}")
     for mu, g, lv in summary:
-        print(f"{mu:7.2f} {g:12.4e} {lv:12.4e}")
+        print(f"{mu:7g} {g:12.4e} {lv:12.4e}")
     if a.servo_trace:
         print(f"\ntop-wall servo speed over {a.servo_trace} steps after the run (d per time "
               f"unit): mean, rms, fraction of steps where it flips sign; F_y/L mean, rms")
