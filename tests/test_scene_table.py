@@ -87,3 +87,14 @@ def test_a_toy_configuration_runs_a_point_through_the_api(toy, tmp_path):
     assert r["steps"] > 0 and math.isfinite(r["mu_wall"]) and r["P_meas"] > 0
     assert "v_tilde" in r and "walls" in r                 # the channel cell's read-out
     assert point.series.sizes["t"] >= 10 and "z" in point.profiles.coords
+
+
+def test_a_configuration_without_a_drive_is_refused_at_registration():
+    class Undriven(CouetteToy):
+        name = "undriven_toy"
+        drive = None
+
+    with pytest.raises(TypeError, match=r"configuration 'undriven_toy' \(Undriven\) defines no "
+                                        r"drive\(value\)"):
+        register(Undriven)
+    assert "undriven_toy" not in names()

@@ -11,6 +11,9 @@ from granflow.scenes.channel.packing import wall_surface
 from granflow.scenes.channel.scene import channel_grains
 from scene_helpers import channel_scene
 
+#: the frozen layer of the "layer" walls, d
+LAYER = 1.5
+
 
 def test_surface_of_a_row_and_of_a_ring():
     L = 12
@@ -26,7 +29,7 @@ def test_surface_of_a_row_and_of_a_ring():
 @pytest.fixture(scope="module")
 def layer_scene():
     return channel_scene("planar_shear", 12.0, length=12.0, dt_over_tauc=0.05, wall="layer",
-                         wall_layer=1.5)
+                         wall_layer=LAYER)
 
 
 def test_layer_walls_keep_the_flowing_grains_and_sit_inside_the_rows(layer_scene):
@@ -36,10 +39,12 @@ def test_layer_walls_keep_the_flowing_grains_and_sit_inside_the_rows(layer_scene
     assert n_layer > 0
     assert np.sum(pk.kind == 1) == 12 + n_layer and np.sum(pk.kind == 2) == 12 + n_layer
     lo, hi = pk.surfaces
-    # a surface lies inside its 1.5 d layer above the row (row grains' tops at 1 d from the
-    # row's base): deeper than half the layer, not beyond the layer's outermost grains
-    assert 1.0 + 0.75 < lo < 1.0 + 1.5 + 0.5, lo
-    assert 1.0 + 0.75 < pk.y_top - hi < 1.0 + 1.5 + 0.5, pk.y_top - hi
+    # a surface lies inside its layer above the row: beyond half the layer, and not beyond
+    # the layer's outermost grains (a grain radius past the layer)
+    row_top, layer, radius = 1.0, LAYER, 0.5      # row grains' tops at 1 d from its base
+    inside = (row_top + 0.5 * layer, row_top + layer + radius)
+    for depth in (lo, pk.y_top - hi):             # each surface from its wall's base
+        assert inside[0] < depth < inside[1], (depth, inside)
     free = pk.kind == 0
     # every flowing grain is between the surfaces (up to its radius: it sits in the pockets)
     assert np.all(pk.x[free, 1] > lo - 0.6) and np.all(pk.x[free, 1] < hi + 0.6)

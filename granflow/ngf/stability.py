@@ -187,10 +187,10 @@ def numerical_threshold(problem: Problem, *, mu_s: float = 0.272, A: float = 0.9
             lo = mu_s + d
             break
         hi = mu_s + d
-    # Fix the truncation from the *final* upper bracket (the turning point grows with mu_wall,
-    # so this end is conservative for every mu_wall in [lo, hi]).  Taking it from the first
-    # bracket (mu_wall >= 2 mu_s) put the end far beyond what ``decay`` asks for: the decay
-    # criterion then had no effect, and the domain was up to ~3x longer than needed.
+    # The truncation comes from the *final* upper bracket: the turning point grows with
+    # mu_wall, so this end is conservative for every mu_wall in [lo, hi], and it is no longer
+    # than ``decay`` asks for (an end from a wide first bracket, mu_wall >= 2 mu_s, would make
+    # the domain up to ~3x longer than needed and the decay criterion moot).
     end = far_end(problem, hi, mu_s, A, decay) if problem.semi_infinite else None
     f_lo = lam(lo, end)
     if f_lo >= 0:

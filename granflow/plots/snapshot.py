@@ -20,8 +20,6 @@ they are freed when dropped and work under any backend.
 from __future__ import annotations
 
 import itertools
-import os
-import uuid
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
@@ -30,6 +28,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
+
+from granflow.plots.files import atomic_write
 
 #: face colour of wall grains (kind > 0): near black, as in the paper's figures
 WALL_COLOR = (0.08, 0.08, 0.08, 1.0)
@@ -101,25 +101,6 @@ def periodic_images(x: np.ndarray, radius: np.ndarray, box, periodic=(False, Fal
         xy = np.concatenate([xy, add_lo, add_hi])
         idx = np.concatenate([idx, idx[low], idx[high]])
     return xy, idx
-
-
-def _tmp_name(path: Path) -> Path:
-    """A fresh hidden name next to ``path``, keeping its suffix (writers go by the suffix)."""
-    return path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
-
-
-def _atomic_write(path, write: Callable[[Path], None]) -> Path:
-    """Call ``write(tmp)`` on a temporary name in the target folder, then os.replace it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_name(path)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _auto_figsize(xlim, ylim, colorbar: bool) -> tuple[float, float]:
@@ -263,7 +244,7 @@ def _extend(speed, kind, vmin, vmax) -> str:
 
 def _save_figure(fig: Figure, path, dpi) -> Path:
     fmt = Path(path).suffix.lstrip(".").lower() or "png"
-    return _atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=dpi, format=fmt))
 
 
 # ----------------------------------------------------------------------------- public API
@@ -388,4 +369,4 @@ def render_movie(frames: Iterable[dict], path, *, fps: float = 10, dpi: float = 
                 if progress is not None:
                     progress(i, n_total)
 
-    return _atomic_write(path, write)
+    return atomic_write(path, write)

@@ -158,11 +158,8 @@ class RowObserver:
         self._travel = self._wall_travel()
 
     def _wall_travel(self):
-        f = getattr(self.pr.scene, "wall_travel", None)
-        try:
-            return float(f(self.pr.eng)) if f is not None else None
-        except Exception:    # a scene without a moving wall to follow
-            return None
+        travel = self.pr.scene.wall_travel(self.pr.eng)   # None: no wall drives the cell
+        return None if travel is None else float(travel)
 
     def _append(self, text: str) -> None:
         """Append to the log; a log that cannot be written (a full disk, a removed folder)

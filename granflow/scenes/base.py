@@ -133,11 +133,6 @@ class SceneBase(SceneGrains):
         return []
 
     # ------------------------------------------------------------------ scene
-    def drive(self, value: float) -> Drive:
-        """The wall speeds and body forces at sweep value ``value`` (every configuration
-        defines its own: the base class has no drive)."""
-        raise NotImplementedError(f"{type(self).__name__} defines no drive()")
-
     def servo(self, g_p: float) -> Drive:
         """The servo settings at damping ``g_p`` (a cell without a servo: nothing)."""
         return Drive()
@@ -181,10 +176,11 @@ class SceneBase(SceneGrains):
             return None
         return max(self.prelude_value, value), self.prelude_time
 
-    def wall_travel(self, eng) -> float:
-        """Distance the driving wall has moved since the engine's state was set (each
-        configuration defines its own)."""
-        raise NotImplementedError(f"{type(self).__name__} defines no wall_travel()")
+    def wall_travel(self, eng) -> float | None:
+        """Distance the driving wall has moved since the engine's state was set; None for a
+        cell that no wall drives (the inclined plane).  Wall-driven configurations define
+        their own."""
+        return None
 
     def slip(self, prof: dict, out: dict, layer: float = 1.0) -> dict | None:
         """How the first layer of grains slides along the walls (None: not measured)."""

@@ -25,6 +25,10 @@ def register(configuration: type, *, replace: bool = False) -> type:
     Configuration`, usually a subclass of :class:`~granflow.scenes.base.SceneBase`) to the
     table under its ``name``; returns it (so it can decorate the class)."""
     name = configuration.name
+    # the one method the base class cannot default: what drives the cell at a sweep value
+    if not callable(getattr(configuration, "drive", None)):
+        raise TypeError(f"configuration {name!r} ({configuration.__name__}) defines no "
+                        f"drive(value): the wall speeds and body forces at a sweep value")
     if not replace and name in TABLE and TABLE[name] is not configuration:
         raise ValueError(f"a configuration {name!r} is registered already")
     TABLE[name] = configuration
