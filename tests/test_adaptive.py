@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import granflow.api as gf
-from granflow.runner.dem_point import PointRun
+from granflow.runner.dem_point import PRESSURE_TOLERANCE, PointRun
+from granflow.runner.stopping import MIN_ROWS
 from granflow.runner.sweep import point_plan
 from granflow.scenes import build_scene
 
@@ -40,13 +41,15 @@ def test_fixed_protocol_is_unchanged_by_the_adaptive_code():
 
 
 def test_an_adaptive_point_stops_at_its_error_target():
-    over = {**TINY, "run.adaptive": True, "run.target_error": 0.03}
+    # (v_tilde = 0.1 in a 12 d cell is collisional: its block error of mu_wall reaches
+    # 0.03-0.04 over the 200-row cap, depending on the start-up; 0.04 is reached before it)
+    over = {**TINY, "run.adaptive": True, "run.target_error": 0.04}
     spec, pr = _point(PG, over, 0.1)
     pr.advance()
     r = pr.result()
     assert r["stopped"]["steady"] in ("steady", "cap")
     assert r["stopped"]["average"] == "target"
-    assert r["mu_wall_err"] <= 0.03
+    assert r["mu_wall_err"] <= over["run.target_error"]
     assert r["steps"] < pr.total_steps                    # it stopped before the cap
     assert r["average_rows"] >= pr.plan["rows_average_min"]
     assert r["steady_steps"] >= pr.plan["n_steady_min"]
@@ -85,19 +88,37 @@ def test_an_arrested_chute_stops_early():
 
 
 def test_an_adaptive_flowing_chute_waits_for_its_wall_pressure():
-    """A flowing chute (W = 10 d, L = 40 d, mu_wall = 0.6 after the flowing start): log E_kin
-    looks stationary within tens of time units, while the servo, at the paper's g_p, is
-    still bringing the wall pressure back to P_wall. The steady phase must wait for the
-    pressure too, so the point averages at the pressure it was asked for."""
+    """A flowing chute (W = 10 d, L = 40 d, mu_wall = 0.6 after the flowing start) keeps
+    compacting for hundreds of time units: log E_kin looks stationary within tens, while the
+    servo, following the compaction at g_p w = F_n - P_wall L (section 2.2), holds the
+    pressure 2-10 % low -- and the chute's effective mu_wall (its weight is fixed) that much
+    high.  The light start-up servo must last, and the steady phase wait, until the pressure
+    the spec's servo holds, g_p <w> / (P_wall L) from the gap's change over the last rows, is
+    within half the pressure tolerance; the point then averages at its wall pressure."""
     over = {"geometry.sizes": [10.0], "geometry.length_over_d": 40.0,
-            "sweep.mu_wall": [0.6], "run.adaptive": True, "run.target_error": 0.1,
+            "sweep.mu_wall": [0.6], "run.adaptive": True, "run.target_error": 0.0,
             "run.steady_time": 400.0, "run.average_time": 100.0, "run.snapshots": 100,
             "run.median_filter_width": 11, "sweep.refine_bounds": False}
     spec, pr = _point(CHUTE, over, 0.6)
     pr.advance()
     r = pr.result()
     assert r["ekin"] > spec.run.ekin_flow
-    assert abs(r["P_meas"] / spec.loading.P_wall - 1.0) < 0.05, (r["P_meas"], r["stopped"])
+    assert r["stopped"]["steady"] == "steady"
+    s = pr.series()
+    (servo,) = pr.scene.servo(pr.scene.g_p).servo.values()
+
+    def held(end_row, g_factor):        # over the MIN_ROWS rows up to end_row
+        a, b = end_row - MIN_ROWS, end_row - 1
+        w = (s["gap"][b] - s["gap"][a]) / (s["t"][b] - s["t"][a])
+        return g_factor * servo.g_p * w / (servo.P * servo.L)
+
+    every = pr.plan["every"]
+    start_row = (pr.startup_end - pr.n_prelude) // every
+    steady_row = (pr.steady_end - pr.n_prelude) // every
+    assert start_row > pr.plan["n_startup"] // every         # the start-up servo lasted
+    assert abs(held(start_row, 1.0)) <= 0.5 * PRESSURE_TOLERANCE
+    assert abs(held(steady_row, 1.0)) <= 0.5 * PRESSURE_TOLERANCE
+    assert not r["pressure_off"], (r["P_meas"], r["P_meas_err"])
 
 
 def test_warm_chute_bisection_plans_each_target_from_the_nearest_flowing_one():

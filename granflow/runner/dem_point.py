@@ -106,10 +106,16 @@ class PointRun:
         # unit, so the dilation of a freshly sheared (or freshly lowered) packing keeps the
         # wall pressure far from P_wall for hundreds of time units.  For the first half of
         # the steady phase the servo is STARTUP_GP_FACTOR lighter, then the spec's g_p for
-        # the rest of the steady phase and the whole averaging phase.
+        # the rest of the steady phase and the whole averaging phase.  Adaptive points keep
+        # it from a floor (``n_startup``) until the wall pressure is back within tolerance,
+        # at most that same half of the steady window: a fixed short start-up left a wide
+        # chute's pressure 7-15 % low at the steady cap, the paper's g_p being too slow to
+        # bring it back in the rest of the window.
         every = self.plan["every"]
+        half = every * ((self.plan["n_steady"] // 2) // every)      # whole sampling intervals
+        self.n_startup_cap = self.n_prelude + half
         self.n_startup = self.n_prelude + every * (int(self.plan.get(
-            "n_startup", self.plan["n_steady"] // 2)) // every)   # whole sampling intervals
+            "n_startup", half)) // every)
         self.eng = scene.engine(self.plan.get("prelude_value", self.value)
                                 if self.n_prelude else self.value)
         self.eng.wall_sums(reset=True)
@@ -123,17 +129,49 @@ class PointRun:
         self.adaptive = bool(self.plan.get("adaptive", False))
         # step at which the steady phase ended (fixed protocol: known in advance)
         self.steady_end = None if self.adaptive else self.n_prelude + self.plan["n_steady"]
+        # step at which the light start-up servo ended (adaptive: decided when it happens)
+        self.startup_end = None if self.adaptive else self.n_startup
         self.stopped = {"steady": "fixed", "average": "fixed"}
         self._servo_phase = None
         self._set_servo_phase()
         self.wall_seconds = 0.0
 
     def _set_servo_phase(self) -> None:
-        phase = "startup" if self.done_steps < self.n_startup else "spec"
+        startup = self.startup_end is None or self.done_steps < self.startup_end
+        phase = "startup" if startup else "spec"
         if phase != self._servo_phase:
             g = self.scene.g_p * (STARTUP_GP_FACTOR if phase == "startup" else 1.0)
             self.scene.set_servo_damping(self.eng, g)
             self._servo_phase = phase
+
+    def _servo_deviation(self, g_factor: float) -> float:
+        """The relative deviation of the mean wall pressure from P_wall over the last
+        MIN_ROWS rows that a servo at ``g_factor`` times the spec's g_p holds: the servo law
+        g_p w = F_n - P_wall L (section 2.2), averaged, gives <P_meas> / P_wall - 1 =
+        g_p <w> / (P_wall L), with <w> the gap's change over the window per unit time.  A
+        mean of P_meas rows over the same window is ~10 times noisier (a flowing chute's
+        rows scatter by 25 %); this is as precise as the gap (NaN before MIN_ROWS rows)."""
+        k = MIN_ROWS
+        if len(self.rows) < k:
+            return math.nan
+        t0, t1 = self.rows[-k][SERIES.index("t")], self.rows[-1][SERIES.index("t")]
+        g0, g1 = self.rows[-k][SERIES.index("gap")], self.rows[-1][SERIES.index("gap")]
+        w = (g1 - g0) / (t1 - t0)
+        return max((abs(g_factor * sv.g_p * w) / (sv.P * sv.L)
+                    for sv in self.scene.servo(self.scene.g_p).servo.values()), default=0.0)
+
+    def _end_startup(self) -> None:
+        """Adaptive points: end the light start-up servo at the cap, at once without a servo
+        wall, or once the spec's servo will hold the pressure: the wall's speed over the last
+        MIN_ROWS rows would keep the mean pressure within half the pressure tolerance of
+        P_wall under the spec's g_p (:meth:`_servo_deviation`).  A packing still compacting or
+        dilating moves the wall, and the spec's g_p, 1 / STARTUP_GP_FACTOR times the
+        start-up's, turns the same speed into a ten times larger deficit."""
+        if self.done_steps >= self.n_startup_cap or not self.eng.effects.any_servo:
+            self.startup_end = self.done_steps
+            return
+        if self._servo_deviation(1.0) <= 0.5 * PRESSURE_TOLERANCE:
+            self.startup_end = self.done_steps
 
     # ----------------------------------------------------------------- running
     @property
@@ -183,10 +221,10 @@ class PointRun:
             else:
                 self.eng.run(every)
                 self.done_steps += every
-                self._set_servo_phase()
                 self._sample(averaging=self.averaging)
                 if self.adaptive:
                     self._adapt()
+                self._set_servo_phase()     # (for the next interval; the rows decide it)
             self.wall_seconds += time.perf_counter() - t0
             k += 1
             if max_chunks is not None and k >= max_chunks:
@@ -204,19 +242,29 @@ class PointRun:
         s = self.series()
         gravity = self.scene.gravity_driven
         arrest = pl.get("arrest", 0.0)
+        if self.startup_end is None and self.done_steps >= self.n_startup:
+            self._end_startup()
         if self.steady_end is None:
             done = self.done_steps - self.n_prelude
-            k0 = max(0, (self.n_startup - self.n_prelude) // every)
-            mu, ke, P = s["mu_wall"][k0:], s["ekin"][k0:], s["P_meas"][k0:]
             if done >= pl["n_steady"]:
                 self.steady_end, self.stopped["steady"] = self.done_steps, "cap"
-            elif done >= pl["n_steady_min"]:
-                if gravity and arrest > 0 and ke.size >= MIN_ROWS // 4 and \
-                        np.all(ke[-(MIN_ROWS // 4):] < arrest):
-                    self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
-                elif (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity
-                      else is_steady(mu, ke)) and self._pressure_settled(P):
-                    self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
+                return
+            if done < pl["n_steady_min"]:
+                return
+            k = MIN_ROWS // 4
+            if gravity and arrest > 0 and len(s["ekin"]) >= k and np.all(s["ekin"][-k:] < arrest):
+                # (an arrested packing need not wait for the start-up servo)
+                self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
+                return
+            # the series since the start-up servo, at least the floor's span of them
+            floor = pl["n_steady_min"] - (self.n_startup - self.n_prelude)
+            if self.startup_end is None or self.done_steps - self.startup_end < floor:
+                return
+            k0 = max(0, (self.startup_end - self.n_prelude) // every)
+            mu, ke, P = s["mu_wall"][k0:], s["ekin"][k0:], s["P_meas"][k0:]
+            if (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity
+                    else is_steady(mu, ke)) and self._pressure_settled(P):
+                self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
             return
         rows = self.n_average_rows
         if rows >= pl["snapshots"]:
@@ -250,10 +298,8 @@ class PointRun:
 
         if not self.eng.effects.any_servo:
             return True
-        if not is_steady(P):
-            return False
-        p_wall = float(self.scene.p_wall)
-        return abs(float(np.mean(P[-MIN_ROWS:])) / p_wall - 1.0) <= 0.5 * PRESSURE_TOLERANCE
+        g = STARTUP_GP_FACTOR if self._servo_phase == "startup" else 1.0
+        return is_steady(P) and self._servo_deviation(g) <= 0.5 * PRESSURE_TOLERANCE
 
     def _sample(self, averaging: bool) -> None:
         eng = self.eng
@@ -274,6 +320,7 @@ class PointRun:
               "done_steps": np.int64(self.done_steps), "wall_seconds": self.wall_seconds}
         if self.adaptive:
             st["steady_end"] = np.int64(-1 if self.steady_end is None else self.steady_end)
+            st["startup_end"] = np.int64(-1 if self.startup_end is None else self.startup_end)
             st["average_done"] = np.int64(int(self._average_done))
             st["stopped"] = np.array([STOP_REASONS.index(self.stopped["steady"]),
                                       STOP_REASONS.index(self.stopped["average"])], np.int64)
@@ -288,6 +335,8 @@ class PointRun:
         if self.adaptive:
             k = int(st.get("steady_end", -1))
             self.steady_end = None if k < 0 else k
+            k = int(st.get("startup_end", -1))
+            self.startup_end = None if k < 0 else k
             self._average_done = bool(int(st.get("average_done", 0)))
             a, b = (int(i) for i in np.asarray(st.get("stopped", [0, 0])).ravel()[:2])
             self.stopped = {"steady": STOP_REASONS[a], "average": STOP_REASONS[b]}
@@ -319,6 +368,8 @@ class PointRun:
                "stopped": dict(self.stopped), "average_rows": int(n_avg_rows)}
         if self.adaptive and self.steady_end is not None:
             out["steady_steps"] = int(self.steady_end - self.n_prelude)
+        if self.adaptive and self.startup_end is not None:
+            out["startup_steps"] = int(self.startup_end - self.n_prelude)
         v_tilde = scene.v_tilde(drv.v_wall)
         if v_tilde is not None:
             out["v_tilde"] = float(v_tilde)
