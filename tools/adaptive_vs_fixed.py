@@ -13,6 +13,9 @@ ratio, and writes OUT/comparison.json.
 
     python tools/adaptive_vs_fixed.py experiments/planar_gravity.toml --profile quick \\
         --target 0.01 --out runs/adaptive-pg-quick
+
+``--concurrent`` starts both at once (with a cached packing), for sweeps too long to run one
+after the other; each has its ``--workers`` of the machine's cores.
 """
 
 from __future__ import annotations
@@ -26,17 +29,27 @@ import time
 from pathlib import Path
 
 
-def _run(spec, profile, out, sets, workers):
+def _start(spec, profile, out, sets, workers):
     cmd = [sys.executable, "-m", "granflow.cli", "run", str(spec), "--profile", profile,
            "--out", str(out), "--workers", str(workers), "--quiet"]
     for s in sets:
         cmd += ["--set", s]
-    t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True)
+    err = open(Path(out).with_suffix(".stderr"), "w")
+    return cmd, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err), time.perf_counter()
+
+
+def _wait(started, out):
+    cmd, p, t0 = started
+    p.wait()
     wall = time.perf_counter() - t0
     if p.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)} failed:\n{p.stderr[-3000:]}")
+        tail = Path(out).with_suffix(".stderr").read_text()[-3000:]
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{tail}")
     return wall, json.loads((Path(out) / "results.json").read_text())
+
+
+def _run(spec, profile, out, sets, workers):
+    return _wait(_start(spec, profile, out, sets, workers), out)
 
 
 def _threshold(t):
@@ -56,6 +69,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="applied to both runs")
+    ap.add_argument("--concurrent", action="store_true",
+                    help="run the two at the same time (each with --workers), for sweeps too "
+                         "long to run one after the other; the packings must be cached")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -73,8 +89,15 @@ def main(argv=None) -> int:
         adaptive += ["sweep.adaptive=true", f"sweep.target_error={a.target}"]
     # the fixed run goes first and prepares the packings; the adaptive run reuses them from
     # the cache, so it does not pay for them (run the pair twice to see the fixed run without)
-    wf, rf = _run(a.spec, a.profile, out / "fixed", a.set, a.workers)
-    wa, ra = _run(a.spec, a.profile, out / "adaptive", a.set + adaptive, a.workers)
+    if a.concurrent:
+        # side by side on the machine's cores: each run has one worker's share of it
+        sf = _start(a.spec, a.profile, out / "fixed", a.set, a.workers)
+        sa = _start(a.spec, a.profile, out / "adaptive", a.set + adaptive, a.workers)
+        wa, ra = _wait(sa, out / "adaptive")
+        wf, rf = _wait(sf, out / "fixed")
+    else:
+        wf, rf = _run(a.spec, a.profile, out / "fixed", a.set, a.workers)
+        wa, ra = _run(a.spec, a.profile, out / "adaptive", a.set + adaptive, a.workers)
     rows = []
     for tf, ta in zip(rf.get("thresholds", []), ra.get("thresholds", [])):
         mf, ef, bf = _threshold(tf)
