@@ -277,7 +277,7 @@ def replay_contacts(eng: Engine, prev: dict, cur: dict, gravity=(0.0, 0.0)) -> d
     fvec = -fn[:, None] * n
     out = {"pairs": pairs, "fn": fn, "ft": np.zeros_like(fn), "h_err": 0.0, "capped": 0,
            "unlisted": out_missing}
-    if eng.hist is not None:
+    if eng.effects.friction:
         old = {}
         if prev.get("hist") is not None:
             for (a, b), h in zip(map(tuple, prev["pairs"]), prev["hist"]):

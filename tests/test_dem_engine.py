@@ -304,7 +304,8 @@ def spec():
             if eff.any_servo:
                 eng.set_servo(0, 1.0, 1.0, 1.0)
             eng.run(1)
-            names = {id(v): k for k, v in vars(eng).items() if hasattr(v, "snode")}
+            names = {id(v): k for part in (eng, eng.time_loop) for k, v in vars(part).items()
+                     if hasattr(v, "snode")}
             out[name] = (eng, {names.get(i, "?") for i in seen.get("_advance", ())})
             seen.clear()
     finally:
@@ -317,11 +318,11 @@ def test_kernels_contain_only_the_effects_called_for(spec):
     none allocated), no gravity field without gravity, no box (minimum image / wrap) without
     periodic axes, no wall state without walls, and only the state each wall mode needs."""
     bare, f0 = spec["bare"]
-    assert bare.hist is None and bare.ohist is None
+    assert bare.time_loop.hist is None and bare.time_loop.ohist is None
     assert {"x", "v", "f", "pi", "pj"} <= f0
     assert not f0 & ({"hist", "gravity", "box"} | WALL_STATE), f0
     fr, f1 = spec["friction"]
-    assert fr.hist is not None and fr.hist.shape == (fr.cap,)
+    assert fr.time_loop.hist is not None and fr.time_loop.hist.shape == (fr.time_loop.cap,)
     assert "hist" in f1 and not f1 & ({"gravity", "box"} | WALL_STATE), f1
     _, f2 = spec["gravity_periodic"]
     assert {"gravity", "box"} <= f2 and not f2 & ({"hist"} | WALL_STATE), f2

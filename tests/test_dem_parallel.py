@@ -28,7 +28,8 @@ import dem_helpers
 from dem_helpers import MASS, channel_packing, rough_row
 from granflow.dem import Effects, Engine, EngineError, Material, Wall, WallMode
 from granflow.dem import engine as engine_module
-from granflow.dem.parallel import ParallelEngine
+from granflow.dem.parallel import ParallelLoop
+from granflow.dem.serial import SerialLoop
 
 # the serial engine's physics tests, collected again under the parallel loop
 from test_dem_contacts import (base, coll, test_contact_duration_is_damped_oscillator_half_period,  # noqa: F401
@@ -82,9 +83,9 @@ def parallel_by_default():
 def test_auto_loop_is_the_parallel_one_here():
     """(guards the module: the re-collected tests really run the parallel engine)"""
     eng = Engine(Effects(), Material(), 2, dt=1e-3, bounds=((0, 4), (0, 4)))
-    assert isinstance(eng, ParallelEngine) and eng.loop == "parallel"
-    assert type(Engine(Effects(), Material(), 2, dt=1e-3, bounds=((0, 4), (0, 4)),
-                       loop="serial")) is Engine
+    assert isinstance(eng.time_loop, ParallelLoop) and eng.loop == "parallel"
+    assert isinstance(Engine(Effects(), Material(), 2, dt=1e-3, bounds=((0, 4), (0, 4)),
+                             loop="serial").time_loop, SerialLoop)
     with pytest.raises(ValueError, match="unknown time loop 'fast'; allowed: auto, serial"):
         Engine(Effects(), Material(), 2, dt=1e-3, bounds=((0, 4), (0, 4)), loop="fast")
 
@@ -131,7 +132,7 @@ def test_parallel_loop_follows_the_serial_trajectory(load):
     rebuilds, wall force sums and lid motion."""
     a = sheared_scene("serial", load=load)
     b = sheared_scene("parallel", load=load)
-    assert type(a) is Engine and isinstance(b, ParallelEngine)
+    assert isinstance(a.time_loop, SerialLoop) and isinstance(b.time_loop, ParallelLoop)
     for n in (1, 199, 800, 1000):
         a.run(n)
         b.run(n)
@@ -196,12 +197,13 @@ def test_restart_continues_bitwise_and_needs_no_list():
 def test_frictionless_parallel_engine_allocates_no_history():
     eff = Effects(friction=False, periodic=(True, True))
     eng = Engine(eff, Material(), 2, dt=1e-3, bounds=((0, 6), (0, 6)))
-    assert eng.hist is None and eng.ohist is None
+    assert eng.time_loop.hist is None and eng.time_loop.ohist is None
     fr = Engine(Effects(friction=True, periodic=(True, True)), Material(), 2, dt=1e-3,
                 bounds=((0, 6), (0, 6)))
-    assert fr.hist.shape == (2 * fr.M,) and fr.M == 24     # full rows: 2 x 12 per grain
-    assert not hasattr(eng, "wg_f") and hasattr(Engine(
-        Effects(walls=(Wall("w"),)), Material(), 2, dt=1e-3, bounds=((0, 6), (0, 6))), "wg_f")
+    assert fr.time_loop.hist.shape == (2 * fr.time_loop.M,) and fr.time_loop.M == 24  # 2 x 12
+    assert not hasattr(eng.time_loop, "wg_f") and hasattr(Engine(
+        Effects(walls=(Wall("w"),)), Material(), 2, dt=1e-3, bounds=((0, 6), (0, 6))).time_loop,
+        "wg_f")
 
 
 def test_row_overflow_names_the_grain():
@@ -235,20 +237,20 @@ def gpu_form(monkeypatch):
     """Parallel engines built with the GPU's compile-time choices on this CPU: rows laid out
     entry by entry (``_by_entry``) and the one-pass force loop with its branch (no
     ``_compact``), so the code a GPU runs is tested here too."""
-    alloc = ParallelEngine._alloc_contacts
+    alloc = ParallelLoop._alloc_contacts
 
     def alloc_gpu_form(self):
         alloc(self)
         self._by_entry = True
         self._compact = False
 
-    monkeypatch.setattr(ParallelEngine, "_alloc_contacts", alloc_gpu_form)
+    monkeypatch.setattr(ParallelLoop, "_alloc_contacts", alloc_gpu_form)
 
 
 def test_gpu_form_follows_the_serial_trajectory_and_restarts_bitwise(gpu_form):
     a = sheared_scene("serial")
     b = sheared_scene("parallel")
-    assert b._by_entry and not b._compact
+    assert b.time_loop._by_entry and not b.time_loop._compact
     a.run(800)
     b.run(800)
     np.testing.assert_allclose(b.x.to_numpy(), a.x.to_numpy(), rtol=0, atol=1e-8)

@@ -36,26 +36,29 @@ def main(argv=None) -> int:
 
     import taichi as ti
 
-    from granflow.dem.parallel import ParallelEngine
+    from granflow.dem.contacts import damping_ratio
+    from granflow.dem.parallel import ParallelLoop
     from granflow.bench import shear_engine
     from granflow.scenes import planar_packing
 
     if a.no_compact:
         # (before the engine exists: the choice is compiled into its kernels)
-        alloc = ParallelEngine._alloc_contacts
+        alloc = ParallelLoop._alloc_contacts
 
         def alloc_no_compact(self):
             alloc(self)
             self._compact = False
 
-        ParallelEngine._alloc_contacts = alloc_no_compact
+        ParallelLoop._alloc_contacts = alloc_no_compact
 
     pk = planar_packing(a.grains, 0)
     eng = shear_engine(pk, pk.shear_velocity(0.02), dt_over_tauc=0.05, arch=a.arch,
                        threads=a.threads, loop="parallel",
                        max_pairs_per_grain=a.max_pairs_per_grain)
     eng.run(300)
-    kn, kt, cd, mu = eng._kn, eng._kt, eng._cdamp, eng._mu
+    loop = eng.time_loop            # the parallel loop's kernels, timed one by one
+    kn, kt, cd, mu = eng.material.kn, eng.material.kt, damping_ratio(eng.material.e), \
+        eng.material.mu_surf
 
     def timed(f, n):
         out = []
@@ -70,16 +73,16 @@ def main(argv=None) -> int:
 
     n = a.repeats
     res = {"grains": pk.n_free, "threads": eng.threads, "arch": a.arch,
-           "row_capacity": eng.M, "compact": eng._compact,
-           "row_entries_per_grain": float(eng.cnt.to_numpy().mean()),
-           "longest_row": int(eng.cnt.to_numpy().max()),
+           "row_capacity": loop.M, "compact": loop._compact,
+           "row_entries_per_grain": float(loop.cnt.to_numpy().mean()),
+           "longest_row": int(loop.cnt.to_numpy().max()),
            "contacts_per_grain": eng.n_contacts() / pk.n_free}
-    res["drift_us"] = timed(eng._p_drift, n)
-    eng.pending[None] = 0   # (the drifts above may have asked for a rebuild)
-    res["finish_us"] = timed(lambda: eng._p_finish(eng.step, kn, kt, cd, mu), n)
-    res["forces_us"] = timed(lambda: eng._forces_kernel(kn, kt, cd, mu), n)
-    res["status_us"] = timed(eng._p_status, n)
-    res["build_us"] = timed(lambda: eng._p_build(eng.step, kn, cd), max(1, n // 5))
+    res["drift_us"] = timed(loop._p_drift, n)
+    loop.pending[None] = 0   # (the drifts above may have asked for a rebuild)
+    res["finish_us"] = timed(lambda: loop._p_finish(eng.step, kn, kt, cd, mu), n)
+    res["forces_us"] = timed(lambda: loop._forces_kernel(kn, kt, cd, mu), n)
+    res["status_us"] = timed(loop._p_status, n)
+    res["build_us"] = timed(lambda: loop._p_build(eng.step, kn, cd), max(1, n // 5))
     print(json.dumps(res) if a.json else "\n".join(f"{k:24s} {v:.4g}" if isinstance(v, float)
                                                      else f"{k:24s} {v}" for k, v in res.items()))
     return 0

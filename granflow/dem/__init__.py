@@ -7,7 +7,12 @@
   records
 * :mod:`~granflow.dem.contacts` -- the Hookean spring-dashpot law with Coulomb-capped history
 * :mod:`~granflow.dem.walls`    -- glued-grain walls: fixed, translating, rotating, servo, load
-* :mod:`~granflow.dem.engine`   -- state, neighbour lists and the time loop
+* :mod:`~granflow.dem.engine`   -- the state (fields, host API, checkpoints, read-out), pooled
+  by shape, holding a time loop:
+* :mod:`~granflow.dem.serial`   -- the serial time loop (the CPU design), and
+  :mod:`~granflow.dem.parallel` -- the parallel one (the GPU design), side by side on
+  :mod:`~granflow.dem.loop`, the kinematics they share (the walls' motion among them)
+* :mod:`~granflow.dem.limits`   -- what a scene's numbers allow (dt, servo, precision)
 * :mod:`~granflow.dem.backend`  -- one ``ti.init`` per process (arch, precision, threads)
 
 The records (effects, material, drive, errors) import no Taichi; the engine does, and it is
@@ -26,10 +31,7 @@ __all__ = ["Drive", "Effects", "Engine", "EngineError", "Load", "Material", "Ser
 
 
 def _engine_class():
-    """The Engine class, with every time loop loaded (the serial loop of
-    :mod:`granflow.dem.engine` and the parallel one of :mod:`granflow.dem.parallel`)."""
-    # late: Taichi (see the module docstring)
-    import granflow.dem.parallel  # noqa: F401  (registers the parallel loop)
+    """The Engine class (late: it imports Taichi, see the module docstring)."""
     from granflow.dem.engine import Engine
 
     return Engine

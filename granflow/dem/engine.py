@@ -1,34 +1,26 @@
-"""DEM engine: state, neighbour lists and the time loop (section 2.1).
+"""DEM engine: the state of a system of disks and the time loop that advances it (section 2.1).
 
-Design (the measurements behind it: docs/performance.md):
+An :class:`Engine` holds the state -- its Taichi fields (grains, walls, globals), the host API
+that sets them (a state, a scene's drive record, dt), checkpoints and the read-out
+(``snapshot()``, ``walls()``, ``wall_sums()``...; no code outside granflow/dem/ touches a
+field) -- and a time loop, a strategy chosen by name when it is built (:func:`resolve_loop`,
+:data:`TIME_LOOPS`):
 
-* One kernel launch advances many steps: every step until the Verlet list must be rebuilt
-  (largest displacement since the build > skin/2) or the requested count is reached.  Per-step
-  launches cost 70-100 us each on this CPU backend, more than the work of a small system.
-* Two time loops.  This class is the serial one (below); ``loop="parallel"`` (the default on a
-  GPU) gives :class:`granflow.dem.parallel.ParallelEngine`, the same physics with every loop
-  over grains parallel (full sorted neighbour rows, per-grain gathers, a few launches per
-  step), for a GPU or one large system on many CPU cores.
-* The serial time loop runs on one worker thread: the kernel's top level is a ``while`` over
-  steps and every loop inside is ``ti.loop_config(serialize=True)``.  (Wrapping the loop in
-  ``for _ in range(1):`` instead made every nested loop 10-20x slower in Taichi 1.7.4 on the
-  CPU: 59 ns per grain-step for integration alone; see docs/performance.md.)  Forces are accumulated in a fixed pair
-  order, so a trajectory is bitwise identical whatever the thread count, no floating-point
-  atomics feed back into the dynamics, and a restart from a checkpoint continues exactly.
-  Sweeps use the cores by running one engine per sweep point.
-* Half neighbour list (j > i), built by a counting sort into cells; the tangential history
-  is carried across rebuilds by looking the partner up in the old row.
-* The serial step is written for a CPU core's branch predictor: forces in two passes (a
-  branch-free pass that finds the listed pairs in contact, then their forces in list order),
-  per-pair constants (the dashpot) stored at the build, selects instead of branches where
-  the outcome is close to random (docs/performance.md, "Where the time went").
+* ``serial`` (:mod:`granflow.dem.serial`, the CPU design): one kernel launch for many steps on
+  one thread, a half neighbour list, forces in a fixed pair order;
+* ``parallel`` (:mod:`granflow.dem.parallel`, the GPU design): every loop over grains in
+  parallel, full sorted neighbour rows gathered per grain, a few launches per step.
+
+Both compute the contact law of :mod:`granflow.dem.contacts` and the wall laws of
+:mod:`granflow.dem.walls` with the kinematics they share (:mod:`granflow.dem.loop`), so both
+are bitwise deterministic whatever the thread count, and a restart from a checkpoint continues
+exactly.  The measurements behind the two designs: docs/performance.md.
+
 * Effects (friction, gravity, periodic axes, each wall's motion and servo) are compile-time
-  constants: an absent effect is not in the kernel, and a frictionless scene allocates no
+  constants: an absent effect is not in the kernels, and a frictionless scene allocates no
   history.
-* Integration: velocity Verlet (kick-drift-kick).  The dashpot uses the predicted velocity
-  v(t + dt) = v(t) + dt F(t)/m (more accurate restitution than LAMMPS's half-step velocity);
-  the tangential increment uses the half-step velocities, i.e. the drift's own displacement,
-  as LAMMPS's ``fix nve/sphere`` + ``gran/hooke/history`` do (so g_t = 0 is really zero).
+* Engines are pooled by shape (:meth:`Engine.acquire`): Taichi compiles a data-oriented
+  kernel per instance.
 * Errors (neighbour-list overflow, non-finite values, lost grains, absurd overlaps) are
   raised through a flag checked after every launch, naming the grain and the step.
 
@@ -42,18 +34,19 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem import backend, limits
-from granflow.dem.errors import (ERR_CELLS, ERR_LOST, ERR_NONE, ERR_NONFINITE, ERR_OVERFLOW,
-                                 ERR_OVERLAP, ERR_TEXT, EngineError)
-from granflow.dem.material import Material
-from granflow.dem.contacts import (damping_ratio, hooke_history, pair_damping,
-                                   stored_contact_force)
+from granflow.dem.contacts import damping_ratio, stored_contact_force
 from granflow.dem.drive import Drive, WallState
 from granflow.dem.effects import Effects, WallMode
-from granflow.dem.walls import (MODE_CODE, SERVO_CODE, load_acceleration, radial_unit,
-                                rotating_grain, servo_speed)
+from granflow.dem.errors import ERR_NONE, ERR_TEXT, EngineError
+from granflow.dem.material import Material
+from granflow.dem.parallel import ParallelLoop
+from granflow.dem.serial import SerialLoop
 
 #: compiled engines by shape, for :meth:`Engine.acquire`
 _POOL: dict = {}
+
+#: the time loops by name: the strategy an engine holds
+TIME_LOOPS = {"serial": SerialLoop, "parallel": ParallelLoop}
 
 
 def _inverse(length: float) -> float:
@@ -76,28 +69,11 @@ def resolve_loop(loop: str, arch: str = "cpu") -> str:
     return loop
 
 
-#: the engine class of each time loop by name (:func:`resolve_loop`): this module's serial
-#: Engine, and granflow.dem.parallel's ParallelEngine once that module is imported
-TIME_LOOPS: dict[str, type] = {}
-
-
 @ti.data_oriented
 class Engine:
-    """A DEM system of ``n_grains`` disks (free grains first, then wall grains)."""
-
-    def __new__(cls, *args, loop: str = "auto", arch: str = "cpu", **kw):
-        # ``loop`` picks the time loop: the serial one below, or another registered in
-        # TIME_LOOPS (granflow.dem.parallel's subclass registers itself when imported, and
-        # granflow.dem imports it with this module), so every caller of Engine(...) can ask
-        # for either
-        if cls is Engine:
-            name = resolve_loop(loop, arch)
-            if name not in TIME_LOOPS:
-                raise RuntimeError(f"the {name} time loop is not loaded: build engines through "
-                                   f"granflow.dem (granflow.dem.Engine, new_engine, "
-                                   f"acquire_engine), which loads granflow.dem.parallel")
-            cls = TIME_LOOPS[name]
-        return super().__new__(cls)
+    """A DEM system of ``n_grains`` disks (free grains first, then wall grains), advanced by
+    the time loop ``loop`` (``time_loop``: a :class:`~granflow.dem.serial.SerialLoop` or a
+    :class:`~granflow.dem.parallel.ParallelLoop`)."""
 
     def __init__(self, effects: Effects, material: Material, n_grains: int, *, dt: float,
                  bounds, skin: float = 0.2, max_pairs_per_grain: int = 12,
@@ -118,7 +94,6 @@ class Engine:
         self.W = max(1, effects.n_walls)
         self.dt_value = float(dt)
         self.skin_value = float(skin)
-        self.cap = int(max_pairs_per_grain * self.N)
         (xlo, xhi), (ylo, yhi) = bounds
         self.bounds = ((float(xlo), float(xhi)), (float(ylo), float(yhi)))
         self.max_radius = float(max_radius)
@@ -178,16 +153,11 @@ class Engine:
         self.err_grain = ti.field(ti.i32, ())
         self.err_step = ti.field(ti.i64, ())
         self.n_free = ti.field(ti.i32, ())
-        self.steps_done = ti.field(ti.i32, ())
-        self.maxd2 = ti.field(R, ())
-        self.pending = ti.field(ti.i32, ())   # a step drifted, waiting for a rebuild
-        self._alloc_contacts()
-        # cells
-        self.cell_count = ti.field(ti.i32, self.max_cells)
-        self.grain_cell = ti.field(ti.i32, N)
+        # the time loop, with its neighbour list and cells (before any field is touched: one
+        # tree for all of an engine's fields)
+        self.time_loop = TIME_LOOPS[self.loop](self)
         # host-side bookkeeping
         self.step = 0
-        self.n_rebuilds = 0
         self.sum_steps = 0
         self._have_state = False
         self._kn = material.kn
@@ -204,35 +174,6 @@ class Engine:
             self.w_centre[w] = list(wall.centre)
             self.w_ddir[w] = list(wall.drive_dir)
             self.w_inertia[w] = 1.0
-        self._mode = tuple(MODE_CODE[w.mode] for w in effects.walls)
-        self._servo = tuple(SERVO_CODE[w.servo] for w in effects.walls)
-        self._load = tuple(w.drive == "load" for w in effects.walls)
-        self._walls_move = effects.any_servo or any(m != 0 for m in self._mode)
-
-    def _alloc_contacts(self):
-        """The half neighbour list of the serial loop (the parallel loop has its own rows)."""
-        R, N = self.real, self.N
-        self.np = ti.field(ti.i32, ())
-        # (one slot more than the capacity: the build writes every candidate pair and counts
-        # only those within the cut-off, so a pair past the capacity needs somewhere to go)
-        self.pi = ti.field(ti.i32, self.cap + 1)
-        self.pj = ti.field(ti.i32, self.cap + 1)
-        self.opj = ti.field(ti.i32, self.cap)
-        self.row = ti.field(ti.i32, N + 1)
-        self.orow = ti.field(ti.i32, N + 1)
-        # the listed pairs in contact this step (their index and separation), see _forces
-        self.cl = ti.field(ti.i32, self.cap)
-        self.cd = ti.Vector.field(2, R, self.cap)
-        self.gn = ti.field(ti.f64, self.cap)     # each listed pair's dashpot g_n, set at build
-        # the build's cells as a counting sort (the parallel loop has cells of fixed capacity)
-        self.cell_start = ti.field(ti.i32, self.max_cells + 1)
-        self.cell_grains = ti.field(ti.i32, N)
-        if self.effects.friction:
-            self.hist = ti.field(R, self.cap)
-            self.ohist = ti.field(R, self.cap)
-        else:
-            self.hist = None
-            self.ohist = None
 
     # ------------------------------------------------------------------ reuse
     @classmethod
@@ -295,7 +236,7 @@ class Engine:
         self.lo[None] = [b[0][0], b[1][0]]
         self.hi[None] = [b[0][1], b[1][1]]
         self.step = 0
-        self.n_rebuilds = 0
+        self.time_loop.n_rebuilds = 0
         self.sum_steps = 0
         self._have_state = False
 
@@ -335,8 +276,7 @@ class Engine:
         self._reset_walls()
         self.sum_steps = 0
         self.n_free[None] = n_free
-        self.pending[None] = 0
-        self._clear_contacts()
+        self.time_loop.clear_contacts()
         self._have_state = True
         # A new state starts without gravity (call set_gravity after set_state, which adds it
         # to these forces): a pooled engine used to keep the previous run's gravity in the
@@ -344,12 +284,6 @@ class Engine:
         # (chaotic) trajectory depend on which point its worker process had run before.
         self.gravity[None] = [0.0, 0.0]
         self._rebuild_and_forces()
-
-    def _clear_contacts(self):
-        self.np[None] = 0
-        self.row.fill(0)
-        if self.hist is not None:
-            self.hist.fill(0)
 
     def _wrap(self, x):
         x = np.array(x, dtype=float)
@@ -456,7 +390,7 @@ class Engine:
         left = int(nsteps)
         while left > 0:
             chunk = left if not every else min(left, every - self.step % every)
-            k = self._steps(chunk)
+            k = self.time_loop.steps(chunk, self.step, *self._law())
             self.step += k
             self.sum_steps += k
             left -= k
@@ -465,23 +399,20 @@ class Engine:
             if callback is not None and every and k > 0 and self.step % every == 0:
                 callback(self)
 
-    def _steps(self, n: int) -> int:
-        """Up to n steps in one launch (to the next list rebuild), then the rebuild if one is
-        due; returns the steps done.  Errors are left in the flag for :meth:`_check`."""
-        k = self._advance(n, self.step, self._kn, self._kt, self._cdamp, self._mu)
-        if self.err[None] == 0 and self.maxd2[None] > (0.5 * self.skin_value) ** 2:
-            self._rebuild(self.step + k)
-        return k
+    def _law(self):
+        """The contact law's coefficients, as the kernels take them: kn, kt, cdamp, mu."""
+        return self._kn, self._kt, self._cdamp, self._mu
 
     def _rebuild_and_forces(self):
-        self._rebuild()
+        self.time_loop.rebuild(self.step, self._kn, self._cdamp)
         self._check()
-        self._forces_kernel(self._kn, self._kt, self._cdamp, self._mu)
+        self.time_loop.forces(*self._law())
         self._check()
 
-    def _rebuild(self, step=None):
-        self._build(self.step if step is None else step, self._kn, self._cdamp)
-        self.n_rebuilds += 1
+    @property
+    def n_rebuilds(self) -> int:
+        """Neighbour-list builds since the state was set (or the engine reconfigured)."""
+        return self.time_loop.n_rebuilds
 
     def _check(self):
         code = int(self.err[None])
@@ -490,7 +421,7 @@ class Engine:
         grain = int(self.err_grain[None])
         step = int(self.err_step[None])
         self.err[None] = 0
-        msg = ERR_TEXT[code].format(grain=grain, cap=self.cap)
+        msg = ERR_TEXT[code].format(grain=grain, cap=self.time_loop.cap)
         # step -1 is the force evaluation of set_state (before the next step)
         where = f"step {step}" if step >= 0 else f"step {self.step} (initial state)"
         raise EngineError(f"{where}: {msg}")
@@ -501,21 +432,8 @@ class Engine:
         out = {k: getattr(self, k).to_numpy() for k in
                ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
                 "w_G", "w_force", "w_torque", "w_vel", "w_omega")}
-        out.update(self._pair_state())
+        out.update(self.time_loop.pair_state())
         out["step"] = np.int64(self.step)
-        return out
-
-    def _pair_list(self):
-        """The listed pairs (i < j) as numpy (pairs (n, 2), histories (n,) or None)."""
-        n = int(self.np[None])
-        pairs = np.stack([self.pi.to_numpy()[:n], self.pj.to_numpy()[:n]], axis=1)
-        return pairs, (self.hist.to_numpy()[:n] if self.hist is not None else None)
-
-    def _pair_state(self) -> dict:
-        pairs, hist = self._pair_list()
-        out = {"pairs": pairs, "row": self.row.to_numpy()}
-        if hist is not None:
-            out["hist"] = hist
         return out
 
     def restore(self, st: dict):
@@ -542,27 +460,9 @@ class Engine:
         for k in ("w_vel", "w_omega"):
             if k in st:
                 getattr(self, k).from_numpy(np.asarray(st[k]))
-        self._restore_contacts(st)
+        self.time_loop.restore_contacts(st, self._kn, self._cdamp)
+        self._check()
         self.step = int(st["step"])
-
-    def _restore_contacts(self, st: dict):
-        pairs = np.asarray(st["pairs"], dtype=np.int32)
-        n = pairs.shape[0]
-        if n > self.cap:
-            raise ValueError("checkpoint has more pairs than this engine's capacity")
-        pi = np.zeros(self.cap + 1, np.int32)
-        pj = np.zeros(self.cap + 1, np.int32)
-        pi[:n], pj[:n] = pairs[:, 0], pairs[:, 1]
-        self.pi.from_numpy(pi)
-        self.pj.from_numpy(pj)
-        self.np[None] = n
-        self._set_pair_damping(self._kn, self._cdamp)
-        self.pending[None] = 0
-        self.row.from_numpy(np.asarray(st["row"], dtype=np.int32))
-        if self.hist is not None:
-            h = np.zeros(self.cap)
-            h[:n] = st["hist"]
-            self.hist.from_numpy(h.astype(self.hist.to_numpy().dtype))
 
     def kinetic_energy(self) -> np.ndarray:
         """Translational + rotational kinetic energy of each free grain."""
@@ -593,7 +493,7 @@ class Engine:
         return out
 
     def n_contacts(self) -> int:
-        return int(self._count_contacts())
+        return self.time_loop.count_contacts()
 
     def snapshot(self, what=("x", "v", "omega", "radius", "kind"), *,
                  float64: bool = True) -> dict:
@@ -637,8 +537,6 @@ class Engine:
         """One wall's state (by name, or index)."""
         return self.walls()[self.effects.walls[self.effects.wall_index(name)].name]
 
-    # (the three below keep the engine's precision -- float32 for a float32 engine -- so
-    # that what a scene computes from them is what it computed from the fields)
     def wall_displacement(self, name) -> np.ndarray:
         """The translation (2-vector) of a wall since the state was set."""
         return self.w_disp.to_numpy()[self.effects.wall_index(name)]
@@ -659,7 +557,7 @@ class Engine:
 
     def contacts(self) -> dict:
         """Current pair list (i, j) with overlap > 0 and their tangential histories."""
-        pairs, hist = self._pair_list()
+        pairs, hist = self.time_loop.pair_list()
         out = {"pairs": pairs}
         if hist is not None:
             out["hist"] = hist
@@ -674,9 +572,9 @@ class Engine:
         state the last step used (positions, the predicted velocities of the dashpot, the
         capped tangential history), so it equals the
         force of :func:`~granflow.dem.contacts.hooke_history` to round-off
-        (tests/test_measure_scene.py compares the sums per grain with the engine's forces).
+        (tests/test_scenes_channel.py compares the sums per grain with the engine's forces).
         """
-        pairs, hist = self._pair_list()
+        pairs, hist = self.time_loop.pair_list()
         pi, pj = pairs[:, 0], pairs[:, 1]
         x = self.x.to_numpy().astype(float)
         vp = self.vp.to_numpy().astype(float)
@@ -695,270 +593,10 @@ class Engine:
         meff = 1.0 / (inv_m[pi] + inv_m[pj])
         vn = np.sum((vp[pi] - vp[pj]) * nrm, axis=1)
         f = stored_contact_force(nrm, vn, rsum - r, meff, self._kn, self._cdamp, self._kt,
-                                 hist[touch] if self.hist is not None else None)
+                                 hist[touch] if hist is not None else None)
         return {"pairs": np.stack([pi, pj], axis=1), "force": f}
 
-    # ------------------------------------------------------------------ kernels
-    @ti.func
-    def _min_image(self, d):
-        # (times 1/L, not / L: a division costs as much as the rest of a pair's distance;
-        # the rounded quotient differs only where d is within round-off of L/2)
-        if ti.static(self.effects.periodic[0]):
-            L = self.box[None][0]
-            d[0] -= L * ti.round(d[0] * self.ibox[None][0])
-        if ti.static(self.effects.periodic[1]):
-            L = self.box[None][1]
-            d[1] -= L * ti.round(d[1] * self.ibox[None][1])
-        return d
-
-    @ti.func
-    def _wrap_pos(self, p):
-        # (the division only for a grain outside the box, i.e. one that just crossed a
-        # periodic side: it costs more than the rest of a grain's drift)
-        for a in ti.static(range(2)):
-            if ti.static(self.effects.periodic[a]):
-                L = self.box[None][a]
-                lo = self.lo[None][a]
-                q = p[a] - lo
-                k = 0.0 * q
-                if q < 0.0 or q >= L:
-                    k = ti.floor(q / L)
-                p[a] = lo + q - L * k
-        return p
-
-    @ti.func
-    def _kick_drift(self, dt):
-        m2 = 0.0 * dt
-        tot = 0.0 * dt
-        ti.loop_config(serialize=True)
-        for i in range(self.n_free[None]):
-            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
-            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
-            self.vp[i] = self.v[i] + 0.5 * dt * self.inv_m[i] * self.f[i]
-            step = self.v[i] * dt
-            self.x[i] = self._wrap_pos(self.x[i] + step)
-            self.dsp[i] += step
-            m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
-            tot += self.dsp[i].dot(self.dsp[i])
-        # ti.max drops NaN, so the maximum alone would never trigger the rebuild whose checks
-        # report a non-finite grain.  The plain sum propagates NaN / inf; force the rebuild
-        # then (it names the grain).
-        if ti.math.isnan(tot) or ti.math.isinf(tot):
-            m2 = ti.cast(1e30, self.real)
-        return m2
-
-    @ti.func
-    def _kick(self, dt):
-        ti.loop_config(serialize=True)
-        for i in range(self.n_free[None]):
-            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
-            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
-
-    @ti.func
-    def _move_walls(self, dt):
-        m2 = 0.0 * dt
-        if ti.static(self.effects.n_walls > 0):
-            self._wall_bodies(dt)
-            if ti.static(self._walls_move):
-                ti.loop_config(serialize=True)
-                for i in range(self.n_free[None], self.N):
-                    m2 = ti.max(m2, self._place_wall_grain(i))
-        return m2
-
-    @ti.func
-    def _place_wall_grain(self, i):
-        """Put wall grain i where its wall is now; returns its squared displacement since
-        the last list build."""
-        old = self.x[i]
-        p, vel, spin = self._wall_grain(i, self.kind[i] - 1)
-        self.x[i] = self._wrap_pos(p)
-        self.v[i] = vel
-        self.om[i] = spin
-        self.vp[i] = vel
-        self.dsp[i] += self._min_image(self.x[i] - old)
-        return self.dsp[i].dot(self.dsp[i])
-
-    @ti.func
-    def _wall_bodies(self, dt):
-        """Each wall's servo, rigid-body (load) and kinematic state, advanced by dt."""
-        if ti.static(self.effects.n_walls > 0):
-            for w in ti.static(range(self.effects.n_walls)):
-                # the wall laws of granflow.dem.walls: the pressure servo (translating wall
-                # or radial ring), then stress control (translating or rotating)
-                if ti.static(self._servo[w] == 1):
-                    self.w_sv[w] = servo_speed(self.w_fn[w], self.w_P[w], self.w_L[w],
-                                               self.w_G[w], self.w_gp[w], self.w_sv[w])
-                    self.w_disp[w] += self.w_sv[w] * dt * self.w_dir[w]
-                if ti.static(self._servo[w] == 2):
-                    self.w_sv[w] = servo_speed(self.w_fn[w], self.w_P[w], self.w_L[w],
-                                               self.w_G[w], self.w_gp[w], self.w_sv[w])
-                    self.w_dR[w] += self.w_sv[w] * dt
-                if ti.static(self._load[w] and self._mode[w] == 1):
-                    a = load_acceleration(self.w_load[w], self.w_force[w].dot(self.w_ddir[w]),
-                                          self.w_inertia[w])
-                    self.w_vel[w] += a * dt * self.w_ddir[w]
-                if ti.static(self._load[w] and self._mode[w] == 2):
-                    self.w_omega[w] += load_acceleration(self.w_load[w], self.w_torque[w],
-                                                         self.w_inertia[w]) * dt
-                if ti.static(self._mode[w] == 1):
-                    self.w_disp[w] += self.w_vel[w] * dt
-                if ti.static(self._mode[w] == 2):
-                    self.w_phi[w] += self.w_omega[w] * dt
-
-    @ti.func
-    def _wall_grain(self, i, w):
-        p = self.x0[i]
-        vel = ti.Vector([0.0, 0.0], dt=self.real)
-        spin = ti.cast(0.0, self.real)
-        for k in ti.static(range(self.effects.n_walls)):
-            if w == k:
-                if ti.static(self._mode[k] == 2):
-                    rel, vr = rotating_grain(self.x0[i], self.w_centre[k], self.w_phi[k],
-                                             self.w_omega[k])
-                    p = self.w_centre[k] + rel
-                    vel += vr
-                    spin = self.w_omega[k]
-                if ti.static(self._mode[k] == 1):
-                    vel += self.w_vel[k]
-                if ti.static(self._servo[k] == 1):
-                    vel += self.w_sv[k] * self.w_dir[k]
-                if ti.static(self._servo[k] == 2):
-                    er = radial_unit(self.x0[i], self.w_centre[k])
-                    p += self.w_dR[k] * er
-                    vel += self.w_sv[k] * er
-                p += self.w_disp[k]
-        return p, vel, spin
-
-    @ti.func
-    def _forces(self, kn, kt, cdamp, mu, hdt, step):
-        ti.loop_config(serialize=True)
-        for i in range(self.N):
-            self.f[i] = ti.Vector([0.0, 0.0], dt=self.real)
-            if ti.static(self.effects.gravity):  # (the field is not even read without gravity)
-                if self.kind[i] == 0:
-                    self.f[i] = self.gravity[None] / self.inv_m[i]
-            self.tq[i] = 0.0
-        if ti.static(self.effects.n_walls > 0):  # (not compiled in without walls)
-            ti.loop_config(serialize=True)
-            for w in range(self.W):
-                self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
-                self.w_torque[w] = 0.0
-                self.w_fn[w] = 0.0
-                self.w_G[w] = 0.0
-        # Two passes over the pairs: the first, without branches, finds the pairs in contact
-        # (a listed pair is in contact or not about as often as not, and the mispredicted
-        # branch on it cost more than its force), the second computes their forces in list
-        # order, so the sums are bitwise those of a single loop.
-        nc = 0
-        ti.loop_config(serialize=True)
-        for p in range(self.np[None]):
-            i = self.pi[p]
-            j = self.pj[p]
-            d = self._min_image(self.x[j] - self.x[i])
-            rsum = self.rad[i] + self.rad[j]
-            touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
-            self.cl[nc] = p
-            self.cd[nc] = d
-            if ti.static(self.effects.friction):
-                # a pair that separated forgets its history
-                self.hist[p] = ti.select(touch != 0, self.hist[p], 0.0)
-            nc += touch
-        ti.loop_config(serialize=True)
-        for k in range(nc):
-            p = self.cl[k]
-            i = self.pi[p]
-            j = self.pj[p]
-            d = self.cd[k]
-            rsum = self.rad[i] + self.rad[j]
-            r2 = d.dot(d)
-            r = ti.sqrt(r2)
-            n = d / r
-            overlap = rsum - r
-            if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
-                self._fail(ERR_OVERLAP, i, step)
-            gn = self.gn[p]
-            vrel = self.vp[i] - self.vp[j]
-            # half-step velocities for the tangential increment (see contacts.py)
-            vrel_t = self.v[i] - self.v[j]
-            wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
-            h = ti.cast(0.0, self.real)
-            if ti.static(self.effects.friction):
-                h = self.hist[p]
-            fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu, h,
-                                         hdt, self.effects.friction)
-            if ti.static(self.effects.friction):
-                self.hist[p] = hnew
-            self.f[i] += fi
-            self.f[j] -= fi
-            self.tq[i] += self.rad[i] * ft
-            self.tq[j] += self.rad[j] * ft
-            if ti.static(self.effects.n_walls > 0):
-                # (j > i and wall grains come last: of a listed pair only j can be a wall's)
-                if self.kind[j] > 0:
-                    self._on_wall(j, -fi, self.rad[j] * ft, n, gn)
-        if ti.static(self.effects.n_walls > 0):
-            # (step -1 is set_state's force evaluation, not a step: the sums hold exactly the
-            # terms wall_sums()["steps"] counts)
-            if step >= 0:
-                ti.loop_config(serialize=True)
-                for w in range(self.effects.n_walls):
-                    self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
-                    self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
-                    self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
-
-    @ti.func
-    def _on_wall(self, i, force, torque, n, gd):
-        """Force on wall grain i; n the contact normal, gd its dashpot coefficient."""
-        w = self.kind[i] - 1
-        self.w_force[w] += force
-        rel = self._min_image(self.x[i] - self.w_centre[w])
-        self.w_torque[w] += rel[0] * force[1] - rel[1] * force[0] + torque
-        for k in ti.static(range(self.effects.n_walls)):
-            if w == k:
-                if ti.static(self._servo[k] == 1):
-                    self.w_fn[k] += force.dot(self.w_dir[k])
-                    c = n.dot(self.w_dir[k])
-                    self.w_G[k] += gd * c * c
-                if ti.static(self._servo[k] == 2):
-                    er = radial_unit(self.x0[i], self.w_centre[k])
-                    self.w_fn[k] += force.dot(er)
-                    c = n.dot(er)
-                    self.w_G[k] += gd * c * c
-
-    @ti.func
-    def _fail(self, code, grain, step):
-        if self.err[None] == 0:
-            self.err[None] = code
-            self.err_grain[None] = grain
-            self.err_step[None] = step
-
-    @ti.kernel
-    def _advance(self, nmax: ti.i32, step0: ti.i64, kn: ti.f64, kt: ti.f64, cdamp: ti.f64,
-                 mu: ti.f64) -> ti.i32:
-        dt = self.dt[None]
-        lim = (0.5 * self.skin_value) ** 2
-        s = 0
-        while s < nmax:
-            # The list is rebuilt *before* the forces of a step whose drift took a grain past
-            # skin/2 (after them, a pair that closed the skin in that step would miss its
-            # contact force for one step).  Such a step stops after its drift with ``pending`` set; the host
-            # rebuilds and the next launch finishes it (forces, kick).
-            if self.pending[None] == 0:
-                m1 = self._kick_drift(dt)
-                m2 = self._move_walls(dt)
-                self.maxd2[None] = ti.max(m1, m2)
-                if self.maxd2[None] > lim:
-                    self.pending[None] = 1
-                    break
-            self.pending[None] = 0
-            self._forces(kn, kt, cdamp, mu, dt, step0 + s)
-            self._kick(dt)
-            s += 1
-            if self.err[None] != 0:
-                break
-        self.steps_done[None] = s
-        return self.steps_done[None]
-
+    # ------------------------------------------------------------------ kernel
     @ti.kernel
     def _reset_walls(self):
         for _ in range(1):
@@ -975,175 +613,3 @@ class Engine:
                 self.w_fsum[w] = ti.Vector([0.0, 0.0], dt=ti.f64)
                 self.w_tsum[w] = 0.0
                 self.w_fnsum[w] = 0.0
-
-    @ti.kernel
-    def _forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
-        for _ in range(1):
-            self._forces(kn, kt, cdamp, mu, 0.0, -1)
-
-    @ti.func
-    def _list_pair(self, p, kn, cdamp):
-        """Pair p of the new list: its dashpot, and its history from the old list."""
-        i = self.pi[p]
-        j = self.pj[p]
-        self.gn[p] = pair_damping(1.0 / (self.inv_m[i] + self.inv_m[j]), kn, cdamp)
-        if ti.static(self.effects.friction):
-            h = ti.cast(0.0, self.real)
-            for q in range(self.orow[i], self.orow[i + 1]):
-                if self.opj[q] == j:
-                    h = self.ohist[q]
-            self.hist[p] = h
-
-    @ti.kernel
-    def _set_pair_damping(self, kn: ti.f64, cdamp: ti.f64):
-        for p in range(self.np[None]):
-            self.gn[p] = pair_damping(1.0 / (self.inv_m[self.pi[p]] + self.inv_m[self.pj[p]]),
-                                      kn, cdamp)
-
-    @ti.kernel
-    def _count_contacts(self) -> ti.i32:
-        c = 0
-        for p in range(self.np[None]):
-            i = self.pi[p]
-            j = self.pj[p]
-            d = self._min_image(self.x[j] - self.x[i])
-            rs = self.rad[i] + self.rad[j]
-            if d.dot(d) < rs * rs:
-                c += 1
-        return c
-
-    @ti.func
-    def _cell_grid(self):
-        """The cell grid over the bounds (periodic axes: exactly the box): the number of
-        cells along each axis and their sizes."""
-        cs = ti.cast(self.cell_size, self.real)
-        lo = self.lo[None]
-        hi = self.hi[None]
-        nc = ti.Vector([0, 0])
-        for a in ti.static(range(2)):
-            if ti.static(self.effects.periodic[a]):
-                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32)
-            else:
-                nc[a] = ti.cast(ti.floor((hi[a] - lo[a]) / cs), ti.i32) + 1
-        csz = (hi - lo) / ti.cast(nc, self.real)
-        for a in ti.static(range(2)):
-            if ti.static(not self.effects.periodic[a]):
-                csz[a] = cs
-        return nc, csz
-
-    @ti.kernel
-    def _build(self, step: ti.i64, kn: ti.f64, cdamp: ti.f64):
-        for _ in range(1):
-            n_old = self.np[None]
-            for p in range(n_old):
-                self.opj[p] = self.pj[p]
-                if ti.static(self.effects.friction):
-                    self.ohist[p] = self.hist[p]
-            for i in range(self.N + 1):
-                self.orow[i] = self.row[i]
-            lo = self.lo[None]
-            hi = self.hi[None]
-            nc, csz = self._cell_grid()
-            ncells = nc[0] * nc[1]
-            ok = 1
-            if ncells > self.max_cells:
-                self._fail(ERR_CELLS, 0, step)
-                ok = 0
-            for c in range(ncells + 1):
-                if c < ncells:
-                    self.cell_count[c] = 0
-            for i in range(self.N):
-                p = self.x[i]
-                if not (ti.math.isinf(p[0]) or ti.math.isnan(p[0]) or ti.math.isinf(p[1])
-                        or ti.math.isnan(p[1])):
-                    if p[0] < lo[0] or p[0] > hi[0] or p[1] < lo[1] or p[1] > hi[1]:
-                        self._fail(ERR_LOST, i, step)
-                        ok = 0
-                else:
-                    self._fail(ERR_NONFINITE, i, step)
-                    ok = 0
-                vv = self.v[i]
-                w = self.om[i]   # (fix: the spin was not checked)
-                if ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) or ti.math.isinf(vv[0]) \
-                        or ti.math.isinf(vv[1]) or ti.math.isnan(w) or ti.math.isinf(w):
-                    self._fail(ERR_NONFINITE, i, step)
-                    ok = 0
-            if ok == 1:
-                for i in range(self.N):
-                    q = (self.x[i] - lo) / csz
-                    cx = ti.min(ti.max(ti.cast(ti.floor(q[0]), ti.i32), 0), nc[0] - 1)
-                    cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), nc[1] - 1)
-                    c = cy * nc[0] + cx
-                    self.grain_cell[i] = c
-                    self.cell_count[c] += 1
-                acc = 0
-                for c in range(ncells):
-                    self.cell_start[c] = acc
-                    acc += self.cell_count[c]
-                    self.cell_count[c] = 0
-                self.cell_start[ncells] = acc
-                for i in range(self.N):
-                    c = self.grain_cell[i]
-                    self.cell_grains[self.cell_start[c] + self.cell_count[c]] = i
-                    self.cell_count[c] += 1
-                skin = ti.cast(self.skin_value, self.real)
-                npairs = 0
-                ovf = self.N   # first grain whose row did not fit
-                for i in range(self.N):
-                    self.row[i] = npairs
-                    c = self.grain_cell[i]
-                    cx = c % nc[0]
-                    cy = c // nc[0]
-                    # Wall grains come last and wall-wall pairs are not listed, so a wall
-                    # grain's row (partners j > i) is empty.  The three cells of a cell row
-                    # are contiguous in cell_grains (cells are numbered row by row), so they
-                    # are scanned as one range -- the same grains in the same order as cell
-                    # by cell -- except across a periodic x edge, where they are not.
-                    if i < self.n_free[None]:
-                        for dy in range(-1, 2):
-                            uy = cy + dy
-                            valid = 1
-                            if ti.static(self.effects.periodic[1]):
-                                uy = (uy + nc[1]) % nc[1]
-                            else:
-                                if uy < 0 or uy >= nc[1]:
-                                    valid = 0
-                            nseg = 1
-                            if ti.static(self.effects.periodic[0]):
-                                if cx == 0 or cx == nc[0] - 1:
-                                    nseg = 3
-                            if valid == 1:
-                                for sg in range(nseg):
-                                    ua = ti.max(cx - 1, 0)
-                                    ub = ti.min(cx + 1, nc[0] - 1)
-                                    if nseg == 3:
-                                        ua = (cx + sg - 1 + nc[0]) % nc[0]
-                                        ub = ua
-                                    k0 = self.cell_start[uy * nc[0] + ua]
-                                    k1 = self.cell_start[uy * nc[0] + ub + 1]
-                                    # (no branch per candidate: about half have j < i,
-                                    # and which half is close to random)
-                                    for k in range(k0, k1):
-                                        j = self.cell_grains[k]
-                                        d = self._min_image(self.x[j] - self.x[i])
-                                        rc = self.rad[i] + self.rad[j] + skin
-                                        near = ti.cast(j > i and d.dot(d) < rc * rc, ti.i32)
-                                        slot = ti.min(npairs, self.cap)
-                                        self.pi[slot] = i
-                                        self.pj[slot] = j
-                                        npairs += near
-                    if npairs > self.cap:
-                        ovf = ti.min(ovf, i)  # fix: name the grain
-                self.row[self.N] = ti.min(npairs, self.cap)
-                if npairs > self.cap:
-                    self._fail(ERR_OVERFLOW, ovf, step)
-                    npairs = self.cap
-                self.np[None] = npairs
-                for p in range(npairs):
-                    self._list_pair(p, kn, cdamp)
-                for i in range(self.N):
-                    self.dsp[i] = ti.Vector([0.0, 0.0], dt=self.real)
-            self.maxd2[None] = 0.0
-
-
-TIME_LOOPS["serial"] = Engine

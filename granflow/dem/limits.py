@@ -8,7 +8,7 @@ engine; tests/test_hard_cases.py repeats the measurements (units d = rho_s = P =
 
 Time step (:func:`stable_dt_bound`, :func:`check_dt`)
     The engine integrates with velocity Verlet, and its normal dashpot uses the *predicted*
-    velocity v(t) + dt F(t)/m (granflow/dem/engine.py).  For one contact of stiffness k,
+    velocity v(t) + dt F(t)/m (granflow/dem/serial.py, parallel.py).  For one contact of stiffness k,
     dashpot g and reduced mass m_eff, that scheme is stable when
 
         k dt^2 / m_eff + 4 g dt / m_eff < 4                  (normal spring + dashpot)

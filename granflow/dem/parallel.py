@@ -1,11 +1,11 @@
 """The parallel time loop of the DEM engine: every loop over grains runs in parallel (GPU design).
 
-:class:`granflow.dem.engine.Engine`'s serial loop is the CPU design: one kernel launch for
-many steps on one thread, which beats per-step launches on a CPU core (docs/performance.md)
-but would run on a single GPU thread.  This subclass is the same physics (section 2.1: the
-contact law of :func:`granflow.dem.contacts.hooke_history`, velocity Verlet, the glued-grain
-walls and their servo / load laws of :meth:`Engine._wall_bodies`) with the loops laid out for
-many threads:
+The serial loop (:mod:`granflow.dem.serial`) is the CPU design: one kernel launch for many
+steps on one thread, which beats per-step launches on a CPU core (docs/performance.md) but
+would run on a single GPU thread.  This loop is the same physics (section 2.1: the contact law
+of :func:`granflow.dem.contacts.hooke_history`, velocity Verlet, the glued-grain walls and
+their servo / load laws, applied by :meth:`granflow.dem.loop.TimeLoop._wall_bodies`) with the
+loops laid out for many threads:
 
 * Full neighbour rows of fixed capacity (``2 max_pairs_per_grain`` per grain: a row holds
   both directions of its pairs), sorted by partner index.  Each grain computes the force of
@@ -38,9 +38,9 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem.contacts import hooke_history, pair_damping
-from granflow.dem.engine import TIME_LOOPS, Engine
 from granflow.dem.errors import (ERR_CELL_FULL, ERR_CELLS, ERR_LOST, ERR_NONFINITE,
-                                 ERR_OVERFLOW, ERR_OVERLAP, EngineError)
+                                 ERR_OVERFLOW, ERR_OVERLAP)
+from granflow.dem.loop import TimeLoop
 from granflow.dem.walls import radial_unit
 
 #: most steps launched before the host reads the status
@@ -53,8 +53,14 @@ CELL_CAPACITY = 32
 
 
 @ti.data_oriented
-class ParallelEngine(Engine):
-    """The DEM engine with the parallel time loop (see the module docstring)."""
+class ParallelLoop(TimeLoop):
+    """The parallel time loop (see the module docstring)."""
+
+    name = "parallel"
+
+    def __init__(self, engine):
+        super().__init__(engine)
+        self._alloc_contacts()
 
     def _alloc_contacts(self):
         R, N = self.real, self.N
@@ -114,13 +120,14 @@ class ParallelEngine(Engine):
         s = np.arange(self.M)[None, :]
         return s * self.N + k if self._by_entry else k * self.M + s
 
-    def _clear_contacts(self):
+    def clear_contacts(self):
+        self.pending[None] = 0
         self.kick_due[None] = 0
         self.cnt.fill(0)
         if self.hist is not None:
             self.hist.fill(0)
 
-    def _pair_list(self):
+    def pair_list(self):
         cnt = self.cnt.to_numpy()
         slots = self._slots()
         nb = self.nb.to_numpy()[slots]
@@ -131,15 +138,15 @@ class ParallelEngine(Engine):
         hist = self.hist.to_numpy()[slots][half] if self.hist is not None else None
         return pairs, hist
 
-    def _pair_state(self) -> dict:
-        pairs, hist = self._pair_list()
+    def pair_state(self) -> dict:
+        pairs, hist = self.pair_list()
         row = np.searchsorted(pairs[:, 0], np.arange(self.N + 1)).astype(np.int32)
         out = {"pairs": pairs, "row": row}
         if hist is not None:
             out["hist"] = hist
         return out
 
-    def _restore_contacts(self, st: dict):
+    def restore_contacts(self, st: dict, kn, cdamp):
         # The checkpoint's half list becomes the current rows (both directions), then a
         # rebuild makes new rows from the positions, carrying the histories over.
         pairs = np.asarray(st["pairs"], dtype=np.int64).reshape(-1, 2)
@@ -167,31 +174,36 @@ class ParallelEngine(Engine):
             self.hist.from_numpy(hist.astype(self.hist.to_numpy().dtype))
         self.pending[None] = 0
         self.kick_due[None] = 0
-        self._rebuild(int(st["step"]))
-        self._check()
+        self.rebuild(int(st["step"]), kn, cdamp)
 
-    def _rebuild(self, step=None):
-        self._p_build(self.step if step is None else step, self._kn, self._cdamp)
+    def rebuild(self, step, kn, cdamp):
+        self._p_build(step, kn, cdamp)
         self.n_rebuilds += 1
         if self._since:
             self._interval = self._since
         self._since = 0
 
-    def _steps(self, n: int) -> int:
-        """Run n steps in batches (the host loop is :meth:`Engine.run`); returns n, or fewer
-        when an error stopped them.  Ends with the last step's second half-kick, deferred
-        until then (see ``_p_finish``)."""
-        done = self._batches(n)
+    def forces(self, kn, kt, cdamp, mu):
+        self._forces_kernel(kn, kt, cdamp, mu)
+
+    def steps(self, n, step, kn, kt, cdamp, mu) -> int:
+        """Run n steps from ``step`` in batches (the host loop is
+        :meth:`granflow.dem.engine.Engine.run`); returns n, or fewer when an error stopped
+        them.  Ends with the last step's second half-kick, deferred until then (see
+        ``_p_finish``)."""
+        done = self._batches(n, step, kn, kt, cdamp, mu)
         self._p_kick()
         return done
 
-    def _batches(self, n: int) -> int:
+    def count_contacts(self) -> int:
+        return int(self._count_contacts())
+
+    def _batches(self, n, step, kn, kt, cd, mu) -> int:
         done = 0
-        kn, kt, cd, mu = self._kn, self._kt, self._cdamp, self._mu
         while done < n:
             # (a batch stops at the expected rebuild: launches after it would do nothing)
             b = max(1, min(MAX_BATCH, n - done, self._interval - self._since))
-            step0 = self.step + done
+            step0 = step + done
             for _ in range(b):
                 self._p_drift()
                 self._p_finish(step0, kn, kt, cd, mu)
@@ -202,11 +214,11 @@ class ParallelEngine(Engine):
             if err:
                 return done
             if pending:
-                self._rebuild(self.step + done)
+                self.rebuild(step + done, kn, cd)
                 if self.err[None] != 0:
                     return done        # (run() counts the steps done, then raises)
                 self.pending[None] = 0
-                self._p_finish(self.step + done, kn, kt, cd, mu)
+                self._p_finish(step + done, kn, kt, cd, mu)
                 status = int(self._p_status())
                 done += status >> 2
                 self._since += status >> 2
@@ -432,7 +444,7 @@ class ParallelEngine(Engine):
     @ti.func
     def _wall_chunk(self, c):
         """Sum chunk c of the wall grains into each wall's force, torque about its centre and
-        servo normal force and dashpot (what :meth:`Engine._on_wall` adds per contact)."""
+        servo normal force and dashpot (what the serial loop's ``_on_wall`` adds per contact)."""
         W = ti.static(self.effects.n_walls)
         f = ti.Matrix.zero(self.real, W, 2)
         t = ti.Vector.zero(self.real, W)
@@ -615,7 +627,3 @@ class ParallelEngine(Engine):
                 self.hist[self._slot(k, a)] = h
         self.dsp[k] = ti.Vector([0.0, 0.0], dt=self.real)
 
-
-TIME_LOOPS["parallel"] = ParallelEngine
-
-__all__ = ["ParallelEngine", "EngineError"]
