@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from granflow.runner.stopping import error_reached, is_steady, plateau_found
+from granflow.runner.stopping import below_level, error_reached, is_steady, plateau_found
 
 
 def _ar1(rng, n, tau=5.0, sigma=0.01, mean=0.35):
@@ -72,3 +72,27 @@ def test_plateau_found_only_once_resolved():
     assert not done                                 # still on the rate-dependent branch
     done, p = plateau_found(v, mu, err, 0.01)
     assert done and abs(p.mu_c - 0.344) < 3 * p.err
+
+
+def _bursts(rng, n, base, burst, rate):
+    """A creeping target's E_kin: a small base level with rare bursts of rearrangement (a
+    burst every 1 / rate samples on average, lasting a few samples)."""
+    x = base * rng.lognormal(0.0, 1.0, n)
+    for k in np.flatnonzero(rng.random(n) < rate):
+        x[k:k + 3] += burst * rng.lognormal(0.0, 0.5)
+    return x
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_a_creeping_target_is_found_below_the_flow_level(seed):
+    """E_kin ~1e-5 with bursts to ~1e-3 (its relative error stays large: a relative target
+    would average it to the cap) is below ekin_flow = 1e-2 by far more than its error bar; a
+    flowing one at 2e-2 with 30 % scatter is not, nor one whose mean sits at the level, nor
+    a series shorter than the floor."""
+    rng = np.random.default_rng(seed)
+    creep = _bursts(rng, 64, 1e-5, 1e-3, 0.05)
+    assert not error_reached(creep, 0.1, relative=True)
+    assert below_level(creep, 1e-2)
+    assert not below_level(2e-2 * rng.lognormal(0.0, 0.3, 64), 1e-2)
+    assert not below_level(1e-2 * rng.lognormal(-0.045, 0.3, 64), 1e-2)   # mean ~ 1e-2
+    assert not below_level(creep[:20], 1e-2)

@@ -27,7 +27,7 @@ import numpy as np
 
 from granflow.measure import ProfileSampler, block_error, steady_start
 from granflow.runner.fields_job import point_fields
-from granflow.runner.stopping import MIN_ROWS, error_reached, is_steady, trend
+from granflow.runner.stopping import MIN_ROWS, below_level, error_reached, is_steady, trend
 from granflow.runner.thresholds import ekin_measures
 
 
@@ -36,8 +36,9 @@ STARTUP_GP_FACTOR = 0.1
 
 #: why a phase of a point ended: "fixed" (the spec's window), "steady" (stationary),
 #: "arrested" (the chute's packing at rest), "target" (the error target), "cap" (the spec's
-#: window reached before the adaptive criterion)
-STOP_REASONS = ("fixed", "steady", "cap", "arrested", "target")
+#: window reached before the adaptive criterion), "below_flow" (a gravity-driven target's
+#: <E_kin> below ekin_flow beyond 2 block errors: not flowing)
+STOP_REASONS = ("fixed", "steady", "cap", "arrested", "target", "below_flow")
 
 SERIES = ("t", "step", "mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap")
 
@@ -83,7 +84,8 @@ def plan_steps(scene, value: float, run) -> dict:
         out.update(adaptive=True, target_error=float(getattr(run, "target_error", 0.0) or 0.0),
                    n_steady_min=every * max(2, int(round(fs * n_steady / every))),
                    rows_average_min=max(MIN_ROWS, int(round(fs * n_snap))),
-                   arrest=float(getattr(run, "ekin_arrest", 0.0) or 0.0))
+                   arrest=float(getattr(run, "ekin_arrest", 0.0) or 0.0),
+                   flow=float(getattr(run, "ekin_flow", 0.0) or 0.0))
         out["n_startup"] = every * (out["n_steady_min"] // every // 2)
     return out
 
@@ -281,6 +283,14 @@ class PointRun:
             elif target > 0 and error_reached(ke, target, relative=True,
                                               min_rows=pl["rows_average_min"]):
                 self._average_done, self.stopped["average"] = True, "target"
+            elif pl.get("flow", 0.0) > 0 and below_level(ke, pl["flow"],
+                                                         min_rows=pl["rows_average_min"]):
+                # A creeping target (E_kin 1e-8 .. 1e-3, bursts) never reaches a relative
+                # error target; what the bounds need of it is that it does not flow, and its
+                # <E_kin> only enters the upper bound's log interpolation between the targets
+                # around ekin_flow, where a factor of 10 moves the crossing by ~10 % of their
+                # spacing.
+                self._average_done, self.stopped["average"] = True, "below_flow"
         elif target > 0:
             tau, P = s["tau_wall"][win], s["P_meas"][win]
             mu = np.mean(tau) / np.mean(P)

@@ -81,6 +81,17 @@ def error_reached(x, target: float, *, relative: bool = False, min_rows: int = M
     return bool(err <= target)
 
 
+def below_level(x, level: float, *, sigmas: float = 2.0, min_rows: int = MIN_ROWS) -> bool:
+    """True when the mean of ``x`` lies below ``level`` by more than ``sigmas`` block errors
+    (at least ``min_rows`` rows): a gravity-driven target whose <E_kin> is that far below
+    ekin_flow is not flowing, whatever more averaging would give its mean."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size < min_rows:
+        return False
+    return bool(float(np.mean(x)) + sigmas * block_error(x) < level)
+
+
 def plateau_found(v_tilde, mu_wall, mu_err, target_error: float, *, min_points: int = 3):
     """(done, Plateau): an adaptive sweep may stop once ``min_points`` points are in and the
     plateau of the slow points is reached (:func:`granflow.runner.thresholds.plateau`: the two
