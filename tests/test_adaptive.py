@@ -41,9 +41,7 @@ def test_fixed_protocol_is_unchanged_by_the_adaptive_code():
 
 
 def test_an_adaptive_point_stops_at_its_error_target():
-    # (v_tilde = 0.1 in a 12 d cell is collisional: its block error of mu_wall reaches
-    # 0.03-0.04 over the 200-row cap, depending on the start-up; 0.04 is reached before it)
-    over = {**TINY, "run.adaptive": True, "run.target_error": 0.04}
+    over = {**TINY, "run.adaptive": True, "run.target_error": 0.03}
     spec, pr = _point(PG, over, 0.1)
     pr.advance()
     r = pr.result()
@@ -92,9 +90,10 @@ def test_an_adaptive_flowing_chute_waits_for_its_wall_pressure():
     compacting for hundreds of time units: log E_kin looks stationary within tens, while the
     servo, following the compaction at g_p w = F_n - P_wall L (section 2.2), holds the
     pressure 2-10 % low -- and the chute's effective mu_wall (its weight is fixed) that much
-    high.  The light start-up servo must last, and the steady phase wait, until the pressure
-    the spec's servo holds, g_p <w> / (P_wall L) from the gap's change over the last rows, is
-    within half the pressure tolerance; the point then averages at its wall pressure."""
+    high.  The light start-up servo must last until the pressure the spec's servo would hold,
+    g_p <w> / (P_wall L) from the gap's change over the last rows, is within half the pressure
+    tolerance, and the steady phase wait for the pressure too; the point then averages at its
+    wall pressure within the error of its window."""
     over = {"geometry.sizes": [10.0], "geometry.length_over_d": 40.0,
             "sweep.mu_wall": [0.6], "run.adaptive": True, "run.target_error": 0.0,
             "run.steady_time": 400.0, "run.average_time": 100.0, "run.snapshots": 100,
@@ -117,8 +116,11 @@ def test_an_adaptive_flowing_chute_waits_for_its_wall_pressure():
     steady_row = (pr.steady_end - pr.n_prelude) // every
     assert start_row > pr.plan["n_startup"] // every         # the start-up servo lasted
     assert abs(held(start_row, 1.0)) <= 0.5 * PRESSURE_TOLERANCE
-    assert abs(held(steady_row, 1.0)) <= 0.5 * PRESSURE_TOLERANCE
-    assert not r["pressure_off"], (r["P_meas"], r["P_meas_err"])
+    P = s["P_meas"][steady_row - MIN_ROWS:steady_row]     # what the steady phase waited for
+    assert abs(P.mean() / servo.P - 1.0) <= 0.5 * PRESSURE_TOLERANCE
+    # (the averaging window's own mean: 32 rows of a flowing chute scatter by ~5 %)
+    assert abs(r["P_meas"] / servo.P - 1.0) <= 2.0 * r["P_meas_err"], (r["P_meas"],
+                                                                       r["P_meas_err"])
 
 
 def test_warm_chute_bisection_plans_each_target_from_the_nearest_flowing_one():

@@ -108,11 +108,9 @@ class PointRun:
         # unit, so the dilation of a freshly sheared (or freshly lowered) packing keeps the
         # wall pressure far from P_wall for hundreds of time units.  For the first half of
         # the steady phase the servo is STARTUP_GP_FACTOR lighter, then the spec's g_p for
-        # the rest of the steady phase and the whole averaging phase.  Adaptive points keep
-        # it from a floor (``n_startup``) until the wall pressure is back within tolerance,
-        # at most that same half of the steady window: a fixed short start-up left a wide
-        # chute's pressure 7-15 % low at the steady cap, the paper's g_p being too slow to
-        # bring it back in the rest of the window.
+        # the rest of the steady phase and the whole averaging phase.  Adaptive points end it
+        # after a floor (``n_startup``), gravity-driven ones once the spec's servo can hold
+        # the pressure (:meth:`_end_startup`).
         every = self.plan["every"]
         half = every * ((self.plan["n_steady"] // 2) // every)      # whole sampling intervals
         self.n_startup_cap = self.n_prelude + half
@@ -147,12 +145,15 @@ class PointRun:
             self._servo_phase = phase
 
     def _servo_deviation(self, g_factor: float) -> float:
-        """The relative deviation of the mean wall pressure from P_wall over the last
-        MIN_ROWS rows that a servo at ``g_factor`` times the spec's g_p holds: the servo law
-        g_p w = F_n - P_wall L (section 2.2), averaged, gives <P_meas> / P_wall - 1 =
-        g_p <w> / (P_wall L), with <w> the gap's change over the window per unit time.  A
-        mean of P_meas rows over the same window is ~10 times noisier (a flowing chute's
-        rows scatter by 25 %); this is as precise as the gap (NaN before MIN_ROWS rows)."""
+        """The relative deviation of the mean wall pressure from P_wall, over the last
+        MIN_ROWS rows, that a servo at ``g_factor`` times the spec's g_p would hold with the
+        wall moving as it did: averaged, the servo law g_p w = F_n - P_wall L (section 2.2)
+        gives <P_meas> / P_wall - 1 = g_p <w> / (P_wall L), <w> the gap's change over the
+        window per unit time (NaN before MIN_ROWS rows).  For the servo that moved the wall
+        this is the window's mean pressure; for another g_p it extrapolates the wall's speed,
+        which is the packing's compaction or dilation only where that dominates the wall's
+        response to force noise (a flowing chute: measured; not a small planar cell, whose
+        light-servo wall follows its pressure's 20 % scatter)."""
         k = MIN_ROWS
         if len(self.rows) < k:
             return math.nan
@@ -163,13 +164,20 @@ class PointRun:
                     for sv in self.scene.servo(self.scene.g_p).servo.values()), default=0.0)
 
     def _end_startup(self) -> None:
-        """Adaptive points: end the light start-up servo at the cap, at once without a servo
-        wall, or once the spec's servo will hold the pressure: the wall's speed over the last
-        MIN_ROWS rows would keep the mean pressure within half the pressure tolerance of
-        P_wall under the spec's g_p (:meth:`_servo_deviation`).  A packing still compacting or
-        dilating moves the wall, and the spec's g_p, 1 / STARTUP_GP_FACTOR times the
-        start-up's, turns the same speed into a ten times larger deficit."""
-        if self.done_steps >= self.n_startup_cap or not self.eng.effects.any_servo:
+        """Adaptive points: end the light start-up servo.  Boundary-driven cells: at its floor
+        (their mu_wall is a ratio, and the steady phase then waits for the pressure under the
+        spec's servo, :meth:`_pressure_settled`).  Gravity-driven cells (chute, inclined
+        plane), whose walls carry a weight fixed by G, so that a pressure deficit raises the
+        effective mu_wall one for one: from the floor until the spec's servo will hold the
+        pressure -- the wall's speed over the last MIN_ROWS rows would keep it within half
+        the pressure tolerance of P_wall under the spec's g_p (:meth:`_servo_deviation`) --
+        or at the cap (half the steady window, as in the fixed protocol).  A flowing chute
+        still compacts at 1e-4 .. 2e-3 d per time unit hundreds of time units after its
+        start, and the spec's g_p, 1 / STARTUP_GP_FACTOR times the start-up's, turns that
+        speed into a ten times larger deficit: ended at the floor, W = 20 d chutes reached
+        their steady cap 7-15 % low."""
+        if (self.done_steps >= self.n_startup_cap or not self.eng.effects.any_servo
+                or not self.scene.gravity_driven):
             self.startup_end = self.done_steps
             return
         if self._servo_deviation(1.0) <= 0.5 * PRESSURE_TOLERANCE:
@@ -308,8 +316,10 @@ class PointRun:
 
         if not self.eng.effects.any_servo:
             return True
-        g = STARTUP_GP_FACTOR if self._servo_phase == "startup" else 1.0
-        return is_steady(P) and self._servo_deviation(g) <= 0.5 * PRESSURE_TOLERANCE
+        if not is_steady(P):
+            return False
+        p_wall = float(self.scene.p_wall)
+        return abs(float(np.mean(P[-MIN_ROWS:])) / p_wall - 1.0) <= 0.5 * PRESSURE_TOLERANCE
 
     def _sample(self, averaging: bool) -> None:
         eng = self.eng
