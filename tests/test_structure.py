@@ -110,6 +110,28 @@ def test_no_import_cycle_between_files():
     assert _cycles(graph) == []
 
 
+def _package_graph(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """The import graph of the packages (granflow.<package>; the top-level modules alone)."""
+    def pkg(m):
+        return ".".join(m.split(".")[:2])
+    out: dict[str, set[str]] = {}
+    for m, targets in graph.items():
+        out.setdefault(pkg(m), set()).update(pkg(t) for t in targets if pkg(t) != pkg(m))
+    return {k: {t for t in v if t in out} for k, v in out.items()}
+
+
+def test_no_import_cycle_between_packages():
+    """The layering of docs/architecture.md: no package imports one that imports it back."""
+    assert _cycles(_package_graph(_import_graph())) == []
+
+
+def test_the_package_check_finds_a_cycle():
+    g = {"granflow.interop.export": {"granflow.runner.sweep"},
+         "granflow.runner.runlog": {"granflow.interop.live"},
+         "granflow.runner.sweep": set(), "granflow.interop.live": set()}
+    assert _cycles(_package_graph(g)) == [["granflow.interop", "granflow.runner"]]
+
+
 def test_the_cycle_check_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 

@@ -231,12 +231,12 @@ def export_point(run_dir, point_id: str, fmt: str, *, frame: int | None = None,
 
             if pair not in PAIR_STYLES:
                 raise ExportError(f"--pair must be one of {', '.join(PAIR_STYLES)}, got {pair!r}")
-            scene, value, plan = point_scene(spec, point)
+            scene, value, (_, n_average, every) = point_scene(spec, point)
             params = params_from_scene(scene, value, label=f"point {point_id} of {folder} "
                                        f"({scene.config}, value {value:g}), frame {ks[0]}")
             write_lammps_inputs(files, out, f"{point_id}-frame{ks[0]}",
                                 stored_state(point, ks[0], dt), params, pair=pair,
-                                nsteps=plan["n_average"], every=plan["every"])
+                                nsteps=n_average, every=every)
         else:
             name = point_id if all_frames else f"{point_id}-frame{ks[0]}"
             write_snapshots(files, out / (name + SUFFIX[fmt]),
@@ -245,9 +245,10 @@ def export_point(run_dir, point_id: str, fmt: str, *, frame: int | None = None,
 
 
 def point_scene(spec, point):
-    """(scene, sweep value, step plan) of a stored point, rebuilt from the spec."""
-    from granflow.runner.sweep import point_plan
+    """(scene, sweep value, (steady, averaging, interval) steps) of a stored point, rebuilt
+    from the spec (:func:`granflow.scenes.base.sampling`)."""
     from granflow.scenes import build_scene
+    from granflow.scenes.base import sampling
 
     attrs = point.attrs
     if "index" not in attrs or "value" not in attrs:
@@ -255,7 +256,7 @@ def point_scene(spec, point):
                           f"attributes (got {sorted(attrs)})")
     scene = build_scene(spec, int(attrs["index"]))
     value = float(attrs["value"])
-    return scene, value, point_plan(scene, value, spec)
+    return scene, value, sampling(scene, spec.run, value)
 
 
 def export_engine(eng, fmt: str, out, stem: str, *, scene=None, value: float | None = None,

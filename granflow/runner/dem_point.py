@@ -29,6 +29,7 @@ from granflow.measure import ProfileSampler, block_error, steady_start
 from granflow.runner.fields_job import point_fields
 from granflow.runner.stopping import MIN_ROWS, below_level, error_reached, is_steady, trend
 from granflow.runner.thresholds import ekin_measures
+from granflow.scenes.base import sampling
 
 
 #: servo damping during the start-up (first half of the steady phase), times the spec's g_p
@@ -68,12 +69,8 @@ SECONDS_PER_GRAIN_STEP = 33e-9
 
 def plan_steps(scene, value: float, run) -> dict:
     """Step counts of a point from the spec's [run] table (displacements or times)."""
-    dt = scene.dt
     n_snap = max(2, int(run.snapshots))
-    t_steady, t_avg = scene.windows(run, value)
-    every = max(1, int(round(t_avg / dt / n_snap)))
-    n_avg = every * n_snap
-    n_steady = every * max(1, int(math.ceil(t_steady / dt / every)))
+    n_steady, n_avg, every = sampling(scene, run, value)
     n_total = int(scene.packing.n_total)
     cost = (n_steady + n_avg) * n_total
     out = {"n_steady": n_steady, "n_average": n_avg, "every": every, "snapshots": n_snap,

@@ -44,6 +44,18 @@ def wall_surfaces(result: dict) -> tuple[float, float]:
     return 0.5, float(result["gap"]) - 0.5
 
 
+def sampling(scene, run, value: float) -> tuple[int, int, int]:
+    """(steady steps, averaging steps, steps per sampling interval) of a point of ``scene`` at
+    ``value`` under the spec's [run]: the windows of :meth:`SceneBase.windows` in whole
+    sampling intervals, ``run.snapshots`` of them averaged (at least 2).  The runner plans a
+    point with it, a LAMMPS deck takes its averaging run from it."""
+    dt = scene.dt
+    n_snap = max(2, int(run.snapshots))
+    t_steady, t_avg = scene.windows(run, value)
+    every = max(1, int(round(t_avg / dt / n_snap)))
+    return every * max(1, int(math.ceil(t_steady / dt / every))), every * n_snap, every
+
+
 def spec_dt(spec) -> float:
     """The time step of a spec's runs (``run.dt_over_tau_c`` tau_c of its material)."""
     return float(spec.run.dt_over_tau_c) * material_from_spec(spec).tau_c()
