@@ -34,8 +34,9 @@ def _start(spec, profile, out, sets, workers):
            "--out", str(out), "--workers", str(workers), "--quiet"]
     for s in sets:
         cmd += ["--set", s]
-    err = open(Path(out).with_suffix(".stderr"), "w")
-    return cmd, subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err), time.perf_counter()
+    with open(Path(out).with_suffix(".stderr"), "w") as err:    # (the child keeps its copy)
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+    return cmd, p, time.perf_counter()
 
 
 def _wait(started, out):

@@ -48,9 +48,6 @@ SHARED = ("N", "W", "real", "effects", "skin_value", "max_cells", "cell_size", "
 class TimeLoop:
     """What the serial and the parallel time loop share (see the module docstring)."""
 
-    #: the loop's name (:data:`granflow.dem.engine.LOOPS`)
-    name = ""
-
     def __init__(self, engine):
         for k in SHARED:
             setattr(self, k, getattr(engine, k))

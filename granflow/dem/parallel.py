@@ -56,8 +56,6 @@ CELL_CAPACITY = 32
 class ParallelLoop(TimeLoop):
     """The parallel time loop (see the module docstring)."""
 
-    name = "parallel"
-
     def __init__(self, engine):
         super().__init__(engine)
         self._alloc_contacts()

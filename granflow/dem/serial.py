@@ -35,8 +35,6 @@ from granflow.dem.walls import radial_unit
 class SerialLoop(TimeLoop):
     """The serial time loop (see the module docstring)."""
 
-    name = "serial"
-
     def __init__(self, engine):
         super().__init__(engine)
         #: pairs the half list holds (what an overflow names)

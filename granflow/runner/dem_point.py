@@ -69,8 +69,8 @@ SECONDS_PER_GRAIN_STEP = 33e-9
 
 def plan_steps(scene, value: float, run) -> dict:
     """Step counts of a point from the spec's [run] table (displacements or times)."""
-    n_snap = max(2, int(run.snapshots))
     n_steady, n_avg, every = sampling(scene, run, value)
+    n_snap = n_avg // every
     n_total = int(scene.packing.n_total)
     cost = (n_steady + n_avg) * n_total
     out = {"n_steady": n_steady, "n_average": n_avg, "every": every, "snapshots": n_snap,
@@ -141,13 +141,12 @@ class PointRun:
             self.scene.set_servo_damping(self.eng, g)
             self._servo_phase = phase
 
-    def _servo_deviation(self, g_factor: float) -> float:
+    def _servo_deviation(self) -> float:
         """The relative deviation of the mean wall pressure from P_wall, over the last
-        MIN_ROWS rows, that a servo at ``g_factor`` times the spec's g_p would hold with the
-        wall moving as it did: averaged, the servo law g_p w = F_n - P_wall L (section 2.2)
-        gives <P_meas> / P_wall - 1 = g_p <w> / (P_wall L), <w> the gap's change over the
-        window per unit time (NaN before MIN_ROWS rows).  For the servo that moved the wall
-        this is the window's mean pressure; for another g_p it extrapolates the wall's speed,
+        MIN_ROWS rows, that the spec's servo would hold with the wall moving as it did:
+        averaged, the servo law g_p w = F_n - P_wall L (section 2.2) gives <P_meas> / P_wall
+        - 1 = g_p <w> / (P_wall L), <w> the gap's change over the window per unit time (NaN
+        before MIN_ROWS rows).  Under the start-up servo it extrapolates the wall's speed,
         which is the packing's compaction or dilation only where that dominates the wall's
         response to force noise (a flowing chute: measured; not a small planar cell, whose
         light-servo wall follows its pressure's 20 % scatter)."""
@@ -157,7 +156,7 @@ class PointRun:
         t0, t1 = self.rows[-k][SERIES.index("t")], self.rows[-1][SERIES.index("t")]
         g0, g1 = self.rows[-k][SERIES.index("gap")], self.rows[-1][SERIES.index("gap")]
         w = (g1 - g0) / (t1 - t0)
-        return max((abs(g_factor * sv.g_p * w) / (sv.P * sv.L)
+        return max((abs(sv.g_p * w) / (sv.P * sv.L)
                     for sv in self.scene.servo(self.scene.g_p).servo.values()), default=0.0)
 
     def _end_startup(self) -> None:
@@ -177,7 +176,7 @@ class PointRun:
                 or not self.scene.gravity_driven):
             self.startup_end = self.done_steps
             return
-        if self._servo_deviation(1.0) <= 0.5 * PRESSURE_TOLERANCE:
+        if self._servo_deviation() <= 0.5 * PRESSURE_TOLERANCE:
             self.startup_end = self.done_steps
 
     # ----------------------------------------------------------------- running
