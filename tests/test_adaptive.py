@@ -156,6 +156,102 @@ def test_warm_chute_bisection_plans_each_target_from_the_nearest_flowing_one():
             assert "warm_from" not in first and "warm_from" not in second
 
 
+def test_a_warm_chain_confirms_an_arrest_from_the_flowing_start(monkeypatch):
+    """A warm-started chute target that arrests is run again from the flowing start (no warm
+    state): where that run flows, the chain goes on from it; where it arrests too, the chain
+    stops.  The first target (itself from the flowing start) is not run twice.  Only the
+    confirmations enter the bounds; both runs stay in the results (their cost)."""
+    from granflow.runner import sweep
+    from granflow.runner.dem_job import point_flags
+    from granflow.runner.thresholds import chute_bounds
+
+    arrest, flow = 1e-7, 1e-2
+    # E_kin of each run: 0.46 arrests warm but flows from the flowing start; 0.40 arrests both
+    ekin = {"s0-0.52": 0.05, "s0-0.46": 1e-12, "s0-0.46-flowing-start": 0.02,
+            "s0-0.4": 1e-12, "s0-0.4-flowing-start": 1e-11, "s0-0.34": 1e-12}
+    calls = []
+
+    def fake(task, warm=None, keep_final=False):
+        calls.append((task["id"], None if warm is None else warm["from"]))
+        assert keep_final
+        return {"id": task["id"], "index": 0, "value": task["value"], "size": 10.0,
+                "ekin": ekin[task["id"]], "ekin_filtered": ekin[task["id"]],
+                "mu_wall": task["value"], "grain_steps": 1.0,
+                "warm_start": warm is not None, "_final_engine": {"from": task["id"]}}
+
+    monkeypatch.setattr(sweep, "run_task", fake)
+    pts = [{"id": sweep.point_id(0, v), "index": 0, "value": v, "grains": 1, "steps": 1,
+            "cost": 1.0} for v in (0.34, 0.40, 0.46, 0.52)]
+    (chain,) = sweep.chain_tasks(pts, arrest=arrest)
+    res = sweep.run_chain(chain)["results"]
+    assert calls == [("s0-0.52", None), ("s0-0.46", "s0-0.52"), ("s0-0.46-flowing-start", None),
+                     ("s0-0.4", "s0-0.46-flowing-start"), ("s0-0.4-flowing-start", None)]
+    by = {r["id"]: r for r in res}
+    assert by["s0-0.46"]["superseded_by"] == "s0-0.46-flowing-start"
+    assert by["s0-0.46-flowing-start"]["confirms"] == "s0-0.46"
+    assert "0.34 were not run" in by["s0-0.4-flowing-start"]["chain_stopped"]
+    assert not any("_final_engine" in r for r in res)
+    used = sweep.measured(res)
+    assert sorted(r["id"] for r in used) == ["s0-0.4-flowing-start", "s0-0.46-flowing-start",
+                                             "s0-0.52"]
+
+    class Run:           # what chute_bounds reads of a spec
+        ekin_flow, ekin_arrest = flow, arrest
+
+    class Spec:
+        run = Run
+
+        class geometry:
+            sizes = [10.0]
+
+    (b,) = chute_bounds(Spec, used)
+    assert b["mu_wall_lower"] == 0.40 and 0.40 < b["mu_wall_upper"] <= 0.46 and b["consistent"]
+    (b_all,) = chute_bounds(Spec, res)       # the superseded warm arrest would raise it
+    assert b_all["mu_wall_lower"] == 0.46
+    assert any("run again from the flowing start" in line and "0.46" in line
+               for line in point_flags({"points": res}))
+
+
+def test_warm_bisection_targets_that_arrest_are_run_again_from_the_flowing_start():
+    """A bisection target warm-started from a flowing neighbour that arrests is run again
+    without the warm start; the bounds then use that run, and the next round continues from it
+    where it flowed."""
+    from granflow.runner import dem_job
+    from granflow.runner.thresholds import refine_targets
+
+    def result(pid, v, ek, warm_from=None):
+        r = {"id": pid, "index": 0, "value": v, "ekin": ek, "ekin_filtered": ek, "mu_wall": v}
+        if warm_from:
+            r["warm_from"] = warm_from
+        return r
+
+    listed = [result("s0-0.3", 0.30, 1e-25), result("s0-0.45", 0.45, 0.02),
+              result("s0-0.6", 0.60, 0.3)]
+    base = [{"id": r["id"], "index": 0, "value": r["value"]} for r in listed]
+    spec = gf.load(CHUTE, profile="quick", overrides={
+        "geometry.sizes": [10.0], "sweep.mu_wall": [0.30, 0.45, 0.60], "run.warm_start": True})
+    batches = []
+
+    def run_tasks(fn, tasks, **kw):
+        batches.append(tasks)
+        # warm-started: arrested; from the flowing start: flowing
+        return [result(t["id"], t["value"], 1e-12 if t.get("warm_from") else 0.02,
+                       t.get("warm_from")) for t in tasks]
+
+    out = dem_job._refine_chute(spec, {}, "store", base, list(listed), run_tasks, None, 1,
+                                lambda m: None, refine_targets, None, rounds=2)
+    assert [t["id"] for t in batches[0]] == ["s0-0.375"]
+    assert batches[0][0]["warm_from"] == "s0-0.45"
+    (again,) = batches[1]
+    assert again["id"] == "s0-0.375-flowing-start" and "warm_from" not in again
+    assert again["keep_final"]
+    # the second round bisects below the confirmed flowing 0.375, warm from its run
+    assert batches[2][0]["value"] == 0.3375
+    assert batches[2][0]["warm_from"] == "s0-0.375-flowing-start"
+    warm = next(r for r in out if r["id"] == "s0-0.375")
+    assert warm["superseded_by"] == "s0-0.375-flowing-start"
+
+
 def test_warm_chute_chain_stops_at_arrest_and_a_target_continues_from_a_kept_state(tmp_path):
     """A W = 10 d chute in a 20 d cell jams even at mu_wall = 0.6 (docs/walls.md): with
     run.warm_start its chain stops there, the lower listed target is not run.  A task that

@@ -184,6 +184,8 @@ def plot_chute_energy(points: list, path, ekin_flow: float, ekin_arrest: float,
     """Chute (inclined plane): <E_kin> and the median-filtered <E_kin> per grain against the
     target mu_wall (tan(theta)), per width (layer thickness)."""
     fig, ax = plt.subplots(figsize=(5, 4))
+    # (a warm target's run replaced by its run from the flowing start is not drawn)
+    points = [p for p in points if not p.get("superseded_by")]
     widths = sorted({p["size"] for p in points})
     for k, W in enumerate(widths):
         pts = sorted((p for p in points if p["size"] == W), key=lambda p: p["value"])

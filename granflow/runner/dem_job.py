@@ -34,8 +34,9 @@ from granflow.runner.ramp import plan_ramps, stress_summary
 from granflow.runner.resume import check_resume, repair_store, stored_tasks
 from granflow.runner.runlog import LOG_NAME, write_header
 from granflow.runner.summary import point_table, report_table, size_name
-from granflow.runner.sweep import (chain_tasks, cost_summary, duration_words, flatten_results,
-                                   plan, point_id, reduce_results, run_task)
+from granflow.runner.sweep import (arrested, chain_tasks, confirm_task, cost_summary,
+                                   duration_words, flatten_results, measured, plan, point_id,
+                                   reduce_results, run_task, supersede)
 from granflow.runner.thresholds import chute_bounds, refine_targets
 from granflow.scenes import configuration
 from granflow.spec import format_spec, load_spec
@@ -310,12 +311,14 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
     """Bisect the bounds of the gravity-driven configurations (``sweep.refine_bounds``).
     With ``run.warm_start`` each new target continues from the final state of the nearest
     flowing target above it (no flowing start, run.warm_steady_fraction of the steady phase)
-    instead of starting over from the prepared packing."""
+    instead of starting over from the prepared packing; one that arrests is run again from
+    the flowing start (:func:`granflow.runner.sweep.confirm_task`), and that run is the one
+    the bounds and the next round use."""
 
     # (targets at or above the flowing start's value would not start below it)
     start = configuration(spec.experiment.config).prelude_value
     for _ in range(rounds):
-        bounds = chute_bounds(spec, results)
+        bounds = chute_bounds(spec, measured(results))
         new = []
         for i, b in enumerate(bounds):
             for mu in refine_targets(b, spec.run.ekin_flow, spec.run.ekin_arrest):
@@ -325,7 +328,8 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
                 base = next(t for t in tasks if t["index"] == i)
                 t = dict(base, id=pid, value=mu)
                 if spec.run.warm_start:
-                    src = _nearest_flowing(results, i, mu, float(spec.run.ekin_flow))
+                    src = _nearest_flowing(measured(results), i, mu,
+                                           float(spec.run.ekin_flow))
                     if src is not None:
                         t.update(warm_from=src, keep_final=True)
                 if checkpoint_seconds is not None:
@@ -335,8 +339,23 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
             break
         say(f"{spec.experiment.config}: refining the bounds with {len(new)} more points")
         tasks = tasks + new
-        results = results + run_tasks(run_task, new, scheduler=scheduler, workers=workers,
-                                      progress=Progress(new))
+        got = run_tasks(run_task, new, scheduler=scheduler, workers=workers,
+                        progress=Progress(new))
+        # a warm target that arrested is run again from the flowing start (confirm_task)
+        arrest = float(spec.run.ekin_arrest)
+        redo = [(t, r) for t, r in zip(new, got)
+                if r.get("warm_from") and arrested(r, arrest)]
+        if redo:
+            again = [confirm_task(t) for t, _ in redo]
+            say(f"{spec.experiment.config}: {len(again)} warm-started target(s) arrested; "
+                "running them again from the flowing start")
+            tasks = tasks + again
+            confirmed = run_tasks(run_task, again, scheduler=scheduler, workers=workers,
+                                  progress=Progress(again))
+            for (_, r), c in zip(redo, confirmed):
+                supersede(r, c)
+            got = got + confirmed
+        results = results + got
     return results
 
 
@@ -478,6 +497,14 @@ def point_flags(results: dict) -> list[str]:
         lines.append(f"{len(off)} point(s) with P_meas more than {PRESSURE_TOLERANCE:.0%} off "
                      "P_wall: " + ", ".join(f"{p.get('id')} ({100 * p['P_meas_rel_dev']:+.0f} %)"
                                             for p in off))
+    redone = [p for p in pts if p.get("superseded_by")]
+    if redone:
+        by_id = {p.get("id"): p for p in pts}
+        lines.append(f"{len(redone)} warm-started target(s) arrested and were run again from "
+                     "the flowing start (only that run enters the bounds): "
+                     + ", ".join(f"{p['value']:g} (<E_kin> then "
+                                 f"{by_id.get(p['superseded_by'], {}).get('ekin', float('nan')):.2g})"
+                                 for p in redone))
     if unsteady:
         def which(p):
             bad = [k for k, ok in (p.get("steady_checks") or {}).items() if not ok]

@@ -237,7 +237,8 @@ def chain_tasks(tasks: list[dict], adaptive: float | None = None,
     points resolve the plateau (:func:`granflow.runner.stopping.plateau_found`); its cost is
     then at most the listed one.  ``arrest`` (the gravity-driven configurations:
     ``run.ekin_arrest``): the chain stops at its first arrested point -- a static packing
-    under less gravity stays static, so the lower targets would only repeat the answer."""
+    under less gravity stays static, so the lower targets would only repeat the answer; a
+    warm-started arrest is first confirmed from the flowing start (:func:`run_chain`)."""
     chains = []
     for i in sorted({t["index"] for t in tasks}):
         pts = sorted((t for t in tasks if t["index"] == i), key=lambda t: -t["value"])
@@ -265,8 +266,47 @@ def final_engine_state(task: dict, result: dict) -> dict | None:
     return unflatten_state(ck[0])["engine"]
 
 
+#: the id suffix of a target run again from the flowing start (:func:`confirm_task`)
+CONFIRM_SUFFIX = "-flowing-start"
+
+
+def arrested(res: dict, arrest: float) -> bool:
+    """Whether a chute (inclined-plane) target arrested: its filtered <E_kin> below
+    ``arrest`` (``run.ekin_arrest``, the lower bound's criterion of section 4.3)."""
+    return res.get("ekin_filtered", res.get("ekin", math.inf)) < arrest
+
+
+def confirm_task(task: dict) -> dict:
+    """The same target as ``task`` (a warm-started one that arrested), from the paper's
+    flowing start instead (section 4.3: a faster drive, then lowered to the target).
+
+    Why: a warm target starts from its neighbour's final state, a slower flow than the
+    flowing start's, and arrest near the threshold is a waiting-time process -- a flow that
+    starts slower stops sooner.  An arrest decides a bound (and ends a chain), so it is
+    measured as the paper measures it; its final state is kept (a chain goes on from it)."""
+    out = {k: v for k, v in task.items() if k != "warm_from"}
+    out.update(id=task["id"] + CONFIRM_SUFFIX, keep_final=True)
+    return out
+
+
+def supersede(warm: dict, confirmed: dict) -> None:
+    """Mark a warm target's result as replaced by its flowing-start run (both stay in the
+    results, for their cost; only the confirmation enters the bounds)."""
+    warm["superseded_by"] = confirmed["id"]
+    confirmed["confirms"] = warm["id"]
+
+
+def measured(results: list[dict]) -> list[dict]:
+    """The results that enter thresholds, profiles and fits (the superseded ones left out)."""
+    return [r for r in results if not r.get("superseded_by")]
+
+
 def run_chain(task: dict) -> dict:
-    """Run a warm-start chain; returns {"kind": "chain", "results": [...]}, in chain order."""
+    """Run a warm-start chain; returns {"kind": "chain", "results": [...]}, in chain order.
+
+    With ``arrest``, a warm-started target that arrests is run again from the flowing start
+    (:func:`confirm_task`); the chain stops only if that run arrests too, and otherwise
+    goes on from its final state."""
 
     pts = task["chain"]
     results = []
@@ -278,10 +318,16 @@ def run_chain(task: dict) -> dict:
             if key in task:
                 sub[key] = task[key]
         res = run_task(sub, warm=warm, keep_final=True)
-        warm = final_engine_state(sub, res)
         results.append(res)
-        if "arrest" in task and res.get("ekin_filtered", res.get("ekin", math.inf)) \
-                < task["arrest"]:
+        if "arrest" in task and warm is not None and arrested(res, task["arrest"]):
+            conf = confirm_task(sub)
+            first, res = res, run_task(conf, keep_final=True)
+            first.pop("_final_engine", None)        # (no store: the chain goes on from res)
+            supersede(first, res)
+            results.append(res)
+            sub = conf
+        warm = final_engine_state(sub, res)
+        if "arrest" in task and arrested(res, task["arrest"]):
             if k + 1 < len(pts):
                 res["chain_stopped"] = ("arrested: the lower targets "
                                         + ", ".join(f"{p['value']:g}" for p in pts[k + 1:])
@@ -329,6 +375,7 @@ def reduce_results(spec, results: list[dict]) -> dict:
                                             for r in results)),
                    "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
                    "points": len(results)}
+    results = measured(results)        # (a superseded run counts in the cost only)
     if conf.mu_I:
         out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
                         "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],

@@ -420,7 +420,10 @@ SECTIONS: tuple[Section, ...] = (
                   "serially, sizes in parallel (docs/stress.md). For the chute and the inclined plane "
                   "the chain stops at its first arrested target (a static packing stays static under "
                   "less gravity) and each bisection target of sweep.refine_bounds continues from the "
-                  "final state of the nearest flowing target above it instead of a new flowing start."),
+                  "final state of the nearest flowing target above it instead of a new flowing start; "
+                  "a warm-started target that arrests is run again from the flowing start, and only "
+                  "that run enters the bounds (a flow that starts slower stops sooner near the "
+                  "threshold)."),
             Field("warm_steady_fraction", "float", 0.5, doc="Warm-started points run this fraction of the "
                   "steady phase (steady_displacement_over_d or steady_time) before averaging; the first "
                   "point of a chain runs all of it.", min=0.0, max=1.0, min_inclusive=False),

@@ -190,7 +190,8 @@ class Inclined(SceneBase):
         lines += ["", "| H/d | tan(theta) | E_kin | E_kin filtered | base tau/P | bulk "
                   "s_xy/-s_yy | max dev. of P from the weight above |",
                   "|---|---|---|---|---|---|---|"]
-        for p in sorted(dem["points"], key=lambda p: (p["size"], p["value"])):
+        for p in sorted((p for p in dem["points"] if not p.get("superseded_by")),
+                        key=lambda p: (p["size"], p["value"])):
             lines.append(f"| {p['size']:g} | {p['value']:.4g} | {p['ekin']:.3g} | "
                          f"{p['ekin_filtered']:.3g} | {p['mu_wall']:.4f} | {p['mu_bulk']:.4f} | "
                          f"{p['P_weight_max_rel_dev']:.3f} |")
