@@ -174,6 +174,32 @@ def test_snapshot_roundtrip_and_shape_checks(tmp_path):
         pt.append_snapshot({**frames[0], "x": np.zeros((31, 2))})
 
 
+def test_frames_appended_in_batches_read_back_as_one_at_a_time(tmp_path):
+    """append_snapshots (how a run writes its buffered frames) stores what frame-by-frame
+    appends store, across chunk boundaries and with categorical (RLE) arrays; a batch with
+    one bad frame writes nothing."""
+    store = _new(tmp_path)
+    one, many = store.point("one"), store.point("many")
+    rng = np.random.default_rng(3)
+    frames = [{"t": 0.5 * k, "x": rng.random((30, 2)),
+               "flags": (rng.random(30) < 0.2).astype(np.uint8)} for k in range(37)]
+    for f in frames:
+        one.append_snapshot(f)
+    assert many.append_snapshots(frames[:5]) == 5
+    assert many.append_snapshots(frames[5:21]) == 21       # crosses the 16-frame chunk
+    assert many.append_snapshots(frames[21:]) == 37
+    for k in range(37):
+        a, b = one.read_snapshot(k), many.read_snapshot(k)
+        assert a.keys() == b.keys()
+        for key in a:
+            assert np.array_equal(a[key], b[key]) and np.array_equal(b[key], frames[k][key])
+    with pytest.raises(ValueError):
+        many.append_snapshots([frames[0], {**frames[1], "x": np.zeros((31, 2))}])
+    with pytest.raises(ValueError):
+        many.append_snapshots([frames[0], {"t": 1.0, "x": frames[1]["x"]}])   # a key missing
+    assert many.n_snapshots == 37 and np.array_equal(many.read_snapshot(-1)["x"], frames[-1]["x"])
+
+
 # ------------------------------------------------------------------------ checkpoints
 def _state():
     rng = np.random.default_rng(7)

@@ -36,6 +36,7 @@ from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded, check_lock,  #
 from granflow.runner.thresholds import boundary_thresholds, chute_bounds
 from granflow.scenes import build_scene, configuration
 from granflow.store import RunStore
+from granflow.store.runstore import SNAPSHOT_CHUNK
 from granflow.store.contacts import append_contacts, sync_contacts
 
 
@@ -149,6 +150,18 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     if warm is not None:
         pl = warm_plan(pl, float(spec.run.warm_steady_fraction))
     counters = {"snapshots": 0}
+    # frames wait here and go to the store a chunk at a time (RunStore.append_snapshots),
+    # and before every checkpoint, so a checkpoint's count is what the store holds
+    buffer: list[dict] = []
+
+    def flush():
+        if buffer:
+            point.append_snapshots(buffer)
+            buffer.clear()
+
+    def extra():
+        flush()
+        return {"snapshots": counters["snapshots"]}
 
     def on_snapshot(pr, snap):
         if point is not None:
@@ -162,7 +175,9 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
                 frame["stress"] = st
             if spec.output.snapshot_contacts:
                 frame["contacts_end"] = np.int64(append_contacts(point, snap["contacts"]))
-            point.append_snapshot(frame)
+            buffer.append(frame)
+            if len(buffer) >= SNAPSHOT_CHUNK:
+                flush()
         counters["snapshots"] += 1
 
     pr = PointRun(scene, task["value"], pl, on_snapshot=on_snapshot)
@@ -190,8 +205,7 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
             point.truncate(n_snapshots=0)
         setup()
 
-    start = drive_task(pr, task, point, extra=lambda: {"snapshots": counters["snapshots"]},
-                       on_restore=on_restore, on_fresh=fresh)
+    start = drive_task(pr, task, point, extra=extra, on_restore=on_restore, on_fresh=fresh)
     res = pr.result()
     res["id"] = task["id"]
     res["index"] = task["index"]
@@ -206,6 +220,7 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
             pass
     if point is not None:
         check_lock(task)
+        flush()
         series = pr.series()
         point.write_series("series", series)
         prof = pr.sampler.averages()
