@@ -85,6 +85,46 @@ def test_an_arrested_chute_stops_early():
     assert r["steps"] < 0.5 * pr.total_steps
 
 
+def test_a_chute_target_near_its_threshold_averages_for_the_fixed_window():
+    """A warm-started chute target (shorter steady phase) whose <E_kin> sits near ekin_flow
+    averages on past its own cap until it has been at the target as long as the fixed
+    protocol's steady + averaging windows ("window"); a fast flow stops at its error target.
+    (The rows are synthetic: what is tested is the protocol's decision on them.)"""
+    from granflow.runner.sweep import warm_plan
+
+    over = {"geometry.sizes": [10.0], "geometry.length_over_d": 20.0, "sweep.mu_wall": [0.5],
+            "run.adaptive": True, "run.target_error": 0.1, "run.steady_time": 100.0,
+            "run.average_time": 100.0, "run.snapshots": 50, "run.median_filter_width": 11,
+            "sweep.refine_bounds": False}
+    spec = gf.load(CHUTE, profile="quick", overrides=over)
+    scene = build_scene(spec, 0)
+    base = point_plan(scene, 0.5, spec)
+    rng = np.random.default_rng(1)
+    for level, near in ((1.5e-2, True), (0.3, False)):
+        pl = warm_plan(base, 0.5)
+        pr = PointRun(scene, 0.5, pl)
+        every = pl["every"]
+        pr.steady_end = every * 10
+        pr.startup_end = 0
+        fixed_end = base["n_steady"] + base["n_average"]
+        assert pr.n_exposure_end == fixed_end > pl["n_steady"] + pl["n_average"]
+        k = 10
+        while not pr.finished:
+            k += 1
+            pr.done_steps = every * k
+            ke = level * rng.lognormal(-0.045, 0.3)
+            pr.rows.append([pr.done_steps * scene.dt, pr.done_steps, 0.5, 0.5, 1.0, 1.0, ke, 10.0])
+            pr._adapt()
+            assert k < 1000
+        if near:
+            assert pr.stopped["average"] == "window"
+            assert pr.done_steps == fixed_end
+            assert pr.n_average_rows > pl["snapshots"]
+        else:
+            assert pr.stopped["average"] == "target"
+            assert pr.n_average_rows < pl["snapshots"]
+
+
 def test_an_adaptive_flowing_chute_waits_for_its_wall_pressure():
     """A flowing chute (W = 10 d, L = 40 d, mu_wall = 0.6 after the flowing start) keeps
     compacting for hundreds of time units: log E_kin looks stationary within tens, while the

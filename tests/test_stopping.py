@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from granflow.runner.stopping import below_level, error_reached, is_steady, plateau_found
+from granflow.runner.stopping import (below_level, error_reached, is_steady, near_level,
+                                      plateau_found)
 
 
 def _ar1(rng, n, tau=5.0, sigma=0.01, mean=0.35):
@@ -96,3 +97,21 @@ def test_a_creeping_target_is_found_below_the_flow_level(seed):
     assert not below_level(2e-2 * rng.lognormal(0.0, 0.3, 64), 1e-2)
     assert not below_level(1e-2 * rng.lognormal(-0.045, 0.3, 64), 1e-2)   # mean ~ 1e-2
     assert not below_level(creep[:20], 1e-2)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_a_target_near_the_flow_level_is_held_for_the_full_window(seed):
+    """near_level: an intermittent flow at the paper's upper-bound level (<E_kin> ~1.5e-2
+    with bursts, the W = 10 d chute's) is near ekin_flow = 1e-2, so is one that flows and then
+    stops in the window, and one at 5e-3; a fast flow (0.2) and a creeping packing (~1e-5,
+    bursts to 1e-3) are not; a series shorter than the floor is near (nothing known yet)."""
+    rng = np.random.default_rng(seed)
+    flow = 1e-2
+    intermittent = 1.5e-2 * rng.lognormal(-0.18, 0.6, 64)
+    stops = np.r_[intermittent[:40], np.full(24, 1e-25)]
+    assert near_level(intermittent, flow)
+    assert near_level(stops, flow)
+    assert near_level(5e-3 * rng.lognormal(-0.045, 0.3, 64), flow)
+    assert not near_level(0.2 * rng.lognormal(-0.045, 0.3, 64), flow)
+    assert not near_level(_bursts(rng, 64, 1e-5, 1e-3, 0.05), flow)
+    assert near_level(0.2 * rng.lognormal(-0.045, 0.3, 20), flow)

@@ -27,7 +27,8 @@ import numpy as np
 
 from granflow.measure import ProfileSampler, block_error, steady_start
 from granflow.runner.fields_job import point_fields
-from granflow.runner.stopping import MIN_ROWS, below_level, error_reached, is_steady, trend
+from granflow.runner.stopping import (MIN_ROWS, below_level, error_reached, is_steady,
+                                      near_level, trend)
 from granflow.runner.thresholds import ekin_measures
 from granflow.scenes.base import sampling
 
@@ -38,8 +39,9 @@ STARTUP_GP_FACTOR = 0.1
 #: why a phase of a point ended: "fixed" (the spec's window), "steady" (stationary),
 #: "arrested" (the chute's packing at rest), "target" (the error target), "cap" (the spec's
 #: window reached before the adaptive criterion), "below_flow" (a gravity-driven target's
-#: <E_kin> below ekin_flow beyond 2 block errors: not flowing)
-STOP_REASONS = ("fixed", "steady", "cap", "arrested", "target", "below_flow")
+#: <E_kin> below ekin_flow beyond 2 block errors: not flowing), "window" (a gravity-driven
+#: target near its threshold, run for the fixed protocol's time at the target)
+STOP_REASONS = ("fixed", "steady", "cap", "arrested", "target", "below_flow", "window")
 
 SERIES = ("t", "step", "mu_wall", "tau_wall", "P_meas", "P_bottom", "ekin", "gap")
 
@@ -82,7 +84,10 @@ def plan_steps(scene, value: float, run) -> dict:
                    n_steady_min=every * max(2, int(round(fs * n_steady / every))),
                    rows_average_min=max(MIN_ROWS, int(round(fs * n_snap))),
                    arrest=float(getattr(run, "ekin_arrest", 0.0) or 0.0),
-                   flow=float(getattr(run, "ekin_flow", 0.0) or 0.0))
+                   flow=float(getattr(run, "ekin_flow", 0.0) or 0.0),
+                   # the fixed protocol's time at the target (a warm start shortens
+                   # n_steady, not this): what a target near its threshold runs
+                   n_exposure=n_steady + n_avg)
         out["n_startup"] = every * (out["n_steady_min"] // every // 2)
     return out
 
@@ -129,6 +134,11 @@ class PointRun:
         # step at which the light start-up servo ended (adaptive: decided when it happens)
         self.startup_end = None if self.adaptive else self.n_startup
         self.stopped = {"steady": "fixed", "average": "fixed"}
+        # a gravity-driven target near its threshold averages on to the fixed protocol's
+        # time at the target (:meth:`_adapt`)
+        self.n_exposure_end = self.n_prelude + int(self.plan.get(
+            "n_exposure", self.plan["n_steady"] + self.plan["n_average"]))
+        self._holding = False
         self._servo_phase = None
         self._set_servo_phase()
         self.wall_seconds = 0.0
@@ -182,8 +192,12 @@ class PointRun:
     # ----------------------------------------------------------------- running
     @property
     def total_steps(self) -> int:
-        """Steps of the fixed protocol: the adaptive one's cap."""
-        return self.n_prelude + self.plan["n_steady"] + self.plan["n_average"]
+        """Steps of the fixed protocol: the adaptive one's cap (a warm-started
+        gravity-driven target's: its own windows, or the fixed time at the target)."""
+        own = self.n_prelude + self.plan["n_steady"] + self.plan["n_average"]
+        if self.adaptive and self.scene.gravity_driven:
+            return max(own, self.n_exposure_end)
+        return own
 
     @property
     def averaging(self) -> bool:
@@ -200,7 +214,7 @@ class PointRun:
     def finished(self) -> bool:
         if not self.adaptive:
             return self.done_steps >= self.total_steps
-        return (self.steady_end is not None
+        return (self.steady_end is not None and not self._holding
                 and self.n_average_rows >= self.plan["snapshots"]) or self._average_done
 
     _average_done = False
@@ -273,17 +287,28 @@ class PointRun:
                 self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
             return
         rows = self.n_average_rows
-        if rows >= pl["snapshots"]:
+        if rows >= pl["snapshots"] and not gravity:
             self.stopped["average"] = "cap"
             return
-        if rows < pl["rows_average_min"]:
+        if rows < min(pl["rows_average_min"], pl["snapshots"]):
             return
         win = slice(len(s["t"]) - rows, None)
         target = pl.get("target_error", 0.0)
         if gravity:
             ke = s["ekin"][win]
+            flow = pl.get("flow", 0.0)
+            self._holding = False
             if arrest > 0 and np.all(ke < arrest):
                 self._average_done, self.stopped["average"] = True, "arrested"
+            elif flow > 0 and near_level(ke, flow, min_rows=pl["rows_average_min"]):
+                # near its threshold the flow is intermittent and arrests after a waiting
+                # time: whether it flows is judged after as long at the target as the fixed
+                # protocol runs it (stopping.NEAR_FLOW_FACTOR), not at an error target
+                self._holding = self.done_steps < self.n_exposure_end
+                if not self._holding:
+                    self._average_done, self.stopped["average"] = True, "window"
+            elif rows >= pl["snapshots"]:
+                self.stopped["average"] = "cap"
             elif target > 0 and error_reached(ke, target, relative=True,
                                               min_rows=pl["rows_average_min"]):
                 self._average_done, self.stopped["average"] = True, "target"
@@ -338,6 +363,7 @@ class PointRun:
             st["steady_end"] = np.int64(-1 if self.steady_end is None else self.steady_end)
             st["startup_end"] = np.int64(-1 if self.startup_end is None else self.startup_end)
             st["average_done"] = np.int64(int(self._average_done))
+            st["holding"] = np.int64(int(self._holding))
             st["stopped"] = np.array([STOP_REASONS.index(self.stopped["steady"]),
                                       STOP_REASONS.index(self.stopped["average"])], np.int64)
         st.update({"sampler_" + k: v for k, v in self.sampler.state().items()})
@@ -354,6 +380,7 @@ class PointRun:
             k = int(st.get("startup_end", -1))
             self.startup_end = None if k < 0 else k
             self._average_done = bool(int(st.get("average_done", 0)))
+            self._holding = bool(int(st.get("holding", 0)))
             a, b = (int(i) for i in np.asarray(st.get("stopped", [0, 0])).ravel()[:2])
             self.stopped = {"steady": STOP_REASONS[a], "average": STOP_REASONS[b]}
         self._servo_phase = None

@@ -11,6 +11,8 @@ The paper runs every point for fixed windows (5500 d + 5500 d of wall travel in 
   (:func:`error_reached`: mu_wall for the boundary-driven flows, the relative error of
   <E_kin> for the gravity-driven ones), with enough blocks for the error to mean something,
   and a cap; a point that hits a cap says so (``stopped``: "steady", "target" or "cap").
+  A gravity-driven target near its threshold (:func:`near_level`) runs the fixed
+  protocol's time at the target instead ("window").
 
 And an adaptive sweep (:func:`plateau_found`) walks down in v_tilde from the fastest speed and
 stops once the slowest points are on a resolved plateau.  Pure functions of series: tested
@@ -90,6 +92,28 @@ def below_level(x, level: float, *, sigmas: float = 2.0, min_rows: int = MIN_ROW
     if x.size < min_rows:
         return False
     return bool(float(np.mean(x)) + sigmas * block_error(x) < level)
+
+
+#: a gravity-driven target whose <E_kin> lies within this factor of ``run.ekin_flow`` (either
+#: side, beyond 2 block errors) is near its threshold: there the flow is intermittent and
+#: arrests after a waiting time of hundreds to thousands of time units (the W = 10 d chute at
+#: the paper's size: <E_kin> 0.013-0.017 P d^2, bursts to 0.04, in granflow and LAMMPS), so
+#: whether it "flows" depends on how long it ran, and the adaptive protocol runs it as long as
+#: the fixed one does (:func:`near_level`)
+NEAR_FLOW_FACTOR = 3.0
+
+
+def near_level(x, level: float, factor: float = NEAR_FLOW_FACTOR, *, sigmas: float = 2.0,
+               min_rows: int = MIN_ROWS) -> bool:
+    """True unless the mean of ``x`` lies above ``factor * level`` or below ``level /
+    factor`` by more than ``sigmas`` block errors (with fewer than ``min_rows`` rows: True,
+    nothing is known yet)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size < min_rows:
+        return True
+    m, err = float(np.mean(x)), block_error(x)
+    return not (m - sigmas * err > factor * level or m + sigmas * err < level / factor)
 
 
 def plateau_found(v_tilde, mu_wall, mu_err, target_error: float, *, min_points: int = 3):

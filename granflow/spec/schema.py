@@ -432,9 +432,11 @@ SECTIONS: tuple[Section, ...] = (
                   "ends when mu_wall(t) and E_kin(t) are stationary (the chute's: log E_kin, or the packing "
                   "at rest), the averaging when run.target_error is met (the chute's, inclined plane's: "
                   "also when <E_kin> is below run.ekin_flow by more than 2 block errors, a target that does "
-                  "not flow); the spec's windows are the caps, run.adaptive_min_fraction of them the floors "
-                  "(granflow/runner/stopping.py). Each point records why it stopped (steady, target, "
-                  "arrested, below_flow, cap)."),
+                  "not flow; a target whose <E_kin> is within a factor 3 of run.ekin_flow, where the flow "
+                  "is intermittent and arrests after a waiting time, runs as long at the target as the "
+                  "fixed protocol does); the spec's windows are the caps, run.adaptive_min_fraction of "
+                  "them the floors (granflow/runner/stopping.py). Each point records why it stopped "
+                  "(steady, target, arrested, below_flow, window, cap)."),
             Field("target_error", "float", 0.0, doc="With run.adaptive: average until the block error of "
                   "mu_wall (boundary-driven flows) or the relative block error of <E_kin> (chute, inclined "
                   "plane) is at most this; 0 = average the whole window.", min=0.0, max=1.0),
