@@ -223,6 +223,7 @@ def test_a_warm_chain_confirms_an_arrest_from_the_flowing_start(monkeypatch):
     pts = [{"id": sweep.point_id(0, v), "index": 0, "value": v, "grains": 1, "steps": 1,
             "cost": 1.0} for v in (0.34, 0.40, 0.46, 0.52)]
     (chain,) = sweep.chain_tasks(pts, arrest=arrest)
+    assert chain["cost"] == 7.0         # the most it can cost: 4 targets, 3 of them twice
     res = sweep.run_chain(chain)["results"]
     assert calls == [("s0-0.52", None), ("s0-0.46", "s0-0.52"), ("s0-0.46-flowing-start", None),
                      ("s0-0.4", "s0-0.46-flowing-start"), ("s0-0.4-flowing-start", None)]

@@ -264,6 +264,10 @@ def chain_tasks(tasks: list[dict], adaptive: float | None = None,
             ch["adaptive"] = float(adaptive)
         if arrest is not None:
             ch["arrest"] = float(arrest)
+            # (each warm target may run again from the flowing start: the estimate is the
+            # most it can cost)
+            ch["steps"] += sum(t["steps"] for t in pts[1:])
+            ch["cost"] += sum(t["cost"] for t in pts[1:])
         chains.append(ch)
     return chains
 
