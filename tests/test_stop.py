@@ -144,7 +144,7 @@ def test_a_signal_to_the_driver_alone_stops_every_worker(tmp_path, sig):
         workers = [int(f.read_text()) for f in tmp_path.glob("*.pid")]
         assert set(workers) <= set(session(p.pid)) and p.pid not in workers
         os.kill(p.pid, getattr(signal, sig))               # the driver only, not its group
-        out, _ = p.communicate(timeout=40)
+        out, _ = p.communicate(timeout=90)     # (40 s was once too short on a loaded machine)
     finally:
         kill_session(p)
     signum = int(getattr(signal, sig))

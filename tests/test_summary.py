@@ -54,3 +54,15 @@ def test_point_table_compares_with_ngf_at_the_same_speed():
          "ngf_cell_v_first_over_v_wall": 0.887, "walls": {"v_first_top_over_v_wall": 0.796}}]}
     (line,) = [ln for ln in point_table(res) if ln.startswith("| s0")]
     assert line == "| s0-0.001 | 0.001 | 0.3426 +- 0.0025 | 0.3507 | 0.80 (0.89) | True |"
+
+
+def test_point_table_marks_a_superseded_warm_run():
+    """A warm chute target replaced by its run from the flowing start stays listed, marked."""
+    pt = {"size": 10.0, "value": 0.46, "mu_wall": 0.46, "mu_wall_err": 0.0, "ekin": 2e-11,
+          "steady": True, "walls": {"v_first_over_v_centre": [0.1, 0.2]}}
+    res = {"config": "chute", "points": [
+        dict(pt, id="s0-0.46", superseded_by="s0-0.46-flowing-start"),
+        dict(pt, id="s0-0.46-flowing-start", ekin=0.015, confirms="s0-0.46")]}
+    rows = [ln for ln in point_table(res) if ln.startswith("| s0")]
+    assert [r.split(" | ")[0] for r in rows] == ["| s0-0.46 (warm; superseded)",
+                                                 "| s0-0.46-flowing-start"]

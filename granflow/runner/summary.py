@@ -169,7 +169,9 @@ def point_table(results: dict) -> list[str]:
         mu = f"{_f(p.get('mu_wall'), '.4f')} +- {_f(p.get('mu_wall_err'), '.4f')}"
         if chute:
             v = w.get("v_first_over_v_centre") or [None, None]
-            out.append(f"| {p.get('id')} | {p['value']:g} | {mu} | {_f(p.get('ekin'), '.3g')} | "
+            # (a warm run replaced by its run from the flowing start: listed, not used)
+            pid = p.get("id") + (" (warm; superseded)" if p.get("superseded_by") else "")
+            out.append(f"| {pid} | {p['value']:g} | {mu} | {_f(p.get('ekin'), '.3g')} | "
                        f"{_f(v[0], '.2f')}, {_f(v[1], '.2f')} | {p.get('steady')} |")
         else:
             first = w.get("v_first_top_over_v_wall", w.get("v_first_over_v_wall"))
