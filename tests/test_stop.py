@@ -78,7 +78,10 @@ def kill_session(p: subprocess.Popen) -> None:
 
 # ----------------------------------------------------------------------------- toy sweeps
 _DRIVER = """
-import sys
+import signal, sys
+# (a suite started as a background job inherits SIGINT ignored, as the shell sets it for
+# jobs run with &; this driver is sent SIGINT on purpose, so it takes Python's default)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, sys.argv[1])
 import _executor_tasks as T
 from granflow.runner.executors import run_tasks, stop_on_signals
@@ -144,7 +147,7 @@ def test_a_signal_to_the_driver_alone_stops_every_worker(tmp_path, sig):
         workers = [int(f.read_text()) for f in tmp_path.glob("*.pid")]
         assert set(workers) <= set(session(p.pid)) and p.pid not in workers
         os.kill(p.pid, getattr(signal, sig))               # the driver only, not its group
-        out, _ = p.communicate(timeout=90)     # (40 s was once too short on a loaded machine)
+        out, _ = p.communicate(timeout=40)
     finally:
         kill_session(p)
     signum = int(getattr(signal, sig))
