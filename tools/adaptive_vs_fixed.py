@@ -5,8 +5,9 @@ OUT/fixed and OUT/adaptive: once as the profile says (fixed windows, every liste
 once with ``run.adaptive`` (steady phase until stationary, averaging to ``--target`` on
 mu_wall, or on E_kin's relative error for the chute) and, boundary-driven, ``sweep.adaptive``
 (walk down the speeds, stop at a resolved plateau) or, gravity-driven, ``run.warm_start``
-(targets from the most fluid down, stop at the first arrest, bisect from the nearest flowing
-target).  Prints per size both thresholds with
+(targets from the most fluid down, each warm arrest run again from the flowing start, stop
+at the first confirmed arrest, bisect from the nearest flowing target; a target near its
+threshold runs the fixed protocol's time at the target).  Prints per size both thresholds with
 their errors and whether they agree within the combined error bars, the wall time of each
 run (the whole ``granflow run``: packings cached first, so neither pays for them) and their
 ratio, and writes OUT/comparison.json.
