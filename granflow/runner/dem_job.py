@@ -317,6 +317,7 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
 
     # (targets at or above the flowing start's value would not start below it)
     start = configuration(spec.experiment.config).prelude_value
+    arrest = float(spec.run.ekin_arrest)
     for _ in range(rounds):
         bounds = chute_bounds(spec, measured(results))
         new = []
@@ -342,7 +343,6 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
         got = run_tasks(run_task, new, scheduler=scheduler, workers=workers,
                         progress=Progress(new))
         # a warm target that arrested is run again from the flowing start (confirm_task)
-        arrest = float(spec.run.ekin_arrest)
         redo = [(t, r) for t, r in zip(new, got)
                 if r.get("warm_from") and arrested(r, arrest)]
         if redo:

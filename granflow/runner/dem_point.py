@@ -312,8 +312,7 @@ class PointRun:
             elif target > 0 and error_reached(ke, target, relative=True,
                                               min_rows=pl["rows_average_min"]):
                 self._average_done, self.stopped["average"] = True, "target"
-            elif pl.get("flow", 0.0) > 0 and below_level(ke, pl["flow"],
-                                                         min_rows=pl["rows_average_min"]):
+            elif flow > 0 and below_level(ke, flow, min_rows=pl["rows_average_min"]):
                 # A creeping target (E_kin 1e-8 .. 1e-3, bursts) never reaches a relative
                 # error target; what the bounds need of it is that it does not flow, and its
                 # <E_kin> only enters the upper bound's log interpolation between the targets

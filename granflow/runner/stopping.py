@@ -69,16 +69,24 @@ def is_steady(*series, min_rows: int = MIN_ROWS, sigmas: float = 2.0) -> bool:
     return True
 
 
-def error_reached(x, target: float, *, relative: bool = False, min_rows: int = MIN_ROWS) -> bool:
-    """True when the block error of the mean of ``x`` is at most ``target`` (relative to
-    |mean| if ``relative``) and there are at least ``min_rows`` rows."""
+def _mean_and_error(x, min_rows: int) -> tuple[float, float] | None:
+    """(mean, block error of the mean) of the finite values of ``x``, or None with fewer
+    than ``min_rows`` of them (what the decisions below share)."""
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     if x.size < min_rows:
+        return None
+    return float(np.mean(x)), block_error(x)
+
+
+def error_reached(x, target: float, *, relative: bool = False, min_rows: int = MIN_ROWS) -> bool:
+    """True when the block error of the mean of ``x`` is at most ``target`` (relative to
+    |mean| if ``relative``) and there are at least ``min_rows`` rows."""
+    me = _mean_and_error(x, min_rows)
+    if me is None:
         return False
-    err = block_error(x)
+    m, err = abs(me[0]), me[1]
     if relative:
-        m = abs(float(np.mean(x)))
         return bool(m > 0 and err <= target * m)
     return bool(err <= target)
 
@@ -87,11 +95,8 @@ def below_level(x, level: float, *, sigmas: float = 2.0, min_rows: int = MIN_ROW
     """True when the mean of ``x`` lies below ``level`` by more than ``sigmas`` block errors
     (at least ``min_rows`` rows): a gravity-driven target whose <E_kin> is that far below
     ekin_flow is not flowing, whatever more averaging would give its mean."""
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if x.size < min_rows:
-        return False
-    return bool(float(np.mean(x)) + sigmas * block_error(x) < level)
+    me = _mean_and_error(x, min_rows)
+    return me is not None and bool(me[0] + sigmas * me[1] < level)
 
 
 #: a gravity-driven target whose <E_kin> lies within this factor of ``run.ekin_flow`` (either
@@ -108,11 +113,10 @@ def near_level(x, level: float, factor: float = NEAR_FLOW_FACTOR, *, sigmas: flo
     """True unless the mean of ``x`` lies above ``factor * level`` or below ``level /
     factor`` by more than ``sigmas`` block errors (with fewer than ``min_rows`` rows: True,
     nothing is known yet)."""
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    if x.size < min_rows:
+    me = _mean_and_error(x, min_rows)
+    if me is None:
         return True
-    m, err = float(np.mean(x)), block_error(x)
+    m, err = me
     return not (m - sigmas * err > factor * level or m + sigmas * err < level / factor)
 
 

@@ -872,12 +872,11 @@ class PointStore:
                    for k, v in f.items()} for f in frames]
         if not frames:
             return self.n_snapshots
-        for f in frames:
-            grains = {v.shape[0] for v in f.values() if v.ndim}
+        per_grain = [{v.shape[0] for v in f.values() if v.ndim} for f in frames]
+        for grains in per_grain:
             if len(grains) > 1:
                 raise ValueError(f"per-grain snapshot arrays disagree on the number of grains: {sorted(grains)}")
-        vals = frames[0]
-        grains = {v.shape[0] for v in vals.values() if v.ndim}
+        vals, grains = frames[0], per_grain[0]
         g = self.snapshots_group(create=True)
         n = int(g.attrs["n"])
         per_frame = [k for k, f in self._snapshot_arrays(g).items() if f]
