@@ -334,3 +334,55 @@ def test_an_adaptive_sweep_stops_once_its_plateau_is_resolved(tmp_path):
     assert all(p["sweep_stopped"] == "plateau" for p in res["points"])
     assert res["cost"]["points"] == 3
     assert res["cost"]["grain_steps"] == pytest.approx(sum(p["grain_steps"] for p in res["points"]))
+
+
+def _synthetic_shear(reuse: bool, seed: int = 3):
+    """A boundary-driven adaptive point fed synthetic rows: mu_wall relaxes from 0.5 to 0.4
+    over ~12 rows (a change of speed; beyond the start-up servo's 10 rows) in white noise of
+    0.03; E_kin and the wall pressure stationary.  Returns the point and the row where the
+    transient's offset falls below the noise."""
+    over = {**TINY, "run.adaptive": True, "run.target_error": 0.004,
+            "run.steady_displacement_over_d": 40.0}
+    spec = gf.load(PG, profile="quick", overrides=over)
+    scene = build_scene(spec, 0)
+    pl = point_plan(scene, 0.1, spec)
+    pr = PointRun(scene, 0.1, pl)
+    pr._reuse = reuse
+    every, p = pl["every"], float(scene.p_wall)
+    rng = np.random.default_rng(seed)
+    k = 0
+    while not pr.finished:
+        k += 1
+        pr.done_steps = every * k
+        mu = 0.4 + 0.1 * np.exp(-k / 12.0) + 0.03 * rng.standard_normal()
+        P = p * (1.0 + 0.01 * rng.standard_normal())
+        ke = 1e-3 * (1.0 + 0.1 * rng.standard_normal())
+        pr.rows.append([pr.done_steps * scene.dt, pr.done_steps, mu, mu * P, P, P, ke, 12.0])
+        if pr.averaging or (reuse and pr.steady_end is None and pr.startup_end is not None):
+            pr.sampler.frames.append(np.zeros((pr.sampler.n, len(pr.sampler.components))))
+            pr.sampler.times.append(pr.done_steps * scene.dt)
+        pr._adapt()
+        assert k < 10000
+    return pr, int(np.ceil(12.0 * np.log(0.1 / 0.03)))
+
+
+def test_an_adaptive_point_averages_from_the_mser_cut_of_its_steady_phase():
+    """Once its series are stationary, a boundary-driven point's steady rows after their MSER
+    cut count in its averaging window (profile frames with them): the window leaves out the
+    transient, its mean agrees with the stationary value, and the point reaches its error
+    target sooner than when the steady phase is discarded."""
+    with_reuse, transient = _synthetic_shear(True)
+    without, _ = _synthetic_shear(False)
+    for pr in (with_reuse, without):
+        assert pr.stopped == {"steady": "steady", "average": "target"}
+    r = with_reuse
+    assert r.reused_rows > 0
+    n = r.n_average_rows + r.reused_rows
+    first = len(r.rows) - n                 # index of the window's first row (row k = index+1)
+    assert first + 1 >= transient
+    assert len(r.sampler.frames) == n
+    mu = np.asarray(r.rows)[first:, 2]
+    err = np.std(mu) / np.sqrt(mu.size)
+    assert abs(mu.mean() - 0.4) < 4 * err
+    assert without.reused_rows == 0
+    assert r.done_steps < without.done_steps

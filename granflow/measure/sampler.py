@@ -111,6 +111,12 @@ class ProfileSampler:
         self.times.append(float(t))
         return snap
 
+    def keep_last(self, n: int) -> None:
+        """Keep only the last ``n`` frames (an adaptive point's steady phase: those after
+        its series' MSER cut, granflow.runner.dem_point.PointRun._adapt)."""
+        k = max(0, len(self.frames) - max(0, int(n)))
+        self.frames, self.times = self.frames[k:], self.times[k:]
+
     # ----------------------------------------------------------------- results
     def arrays(self) -> np.ndarray:
         return np.asarray(self.frames) if self.frames else np.zeros((0, self.n,

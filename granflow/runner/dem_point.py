@@ -139,6 +139,11 @@ class PointRun:
         self.n_exposure_end = self.n_prelude + int(self.plan.get(
             "n_exposure", self.plan["n_steady"] + self.plan["n_average"]))
         self._holding = False
+        # an adaptive boundary-driven point averages from where its steady phase became
+        # stationary (the MSER cut of its series), so its steady phase samples profiles too,
+        # and the rows after the cut count in the averaging window (:meth:`_adapt`)
+        self._reuse = self.adaptive and not scene.gravity_driven
+        self.reused_rows = 0
         self._servo_phase = None
         self._set_servo_phase()
         self.wall_seconds = 0.0
@@ -241,7 +246,8 @@ class PointRun:
             else:
                 self.eng.run(every)
                 self.done_steps += every
-                self._sample(averaging=self.averaging)
+                self._sample(averaging=self.averaging, profile=self.averaging or (
+                    self._reuse and self.steady_end is None and self.startup_end is not None))
                 if self.adaptive:
                     self._adapt()
                 self._set_servo_phase()     # (for the next interval; the rows decide it)
@@ -268,6 +274,7 @@ class PointRun:
             done = self.done_steps - self.n_prelude
             if done >= pl["n_steady"]:
                 self.steady_end, self.stopped["steady"] = self.done_steps, "cap"
+                self.sampler.keep_last(0)       # (not known to be stationary: none reused)
                 return
             if done < pl["n_steady_min"]:
                 return
@@ -285,14 +292,23 @@ class PointRun:
             if (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity
                     else is_steady(mu, ke)) and self._pressure_settled(P):
                 self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
+                if self._reuse:
+                    # MSER's cut is where each series' transient ends; the rows after the
+                    # latest cut are stationary (what is_steady just tested) and as good as
+                    # the averaging phase's: discarding them would cost their wall travel
+                    # again (a warm-started quick-annulus point: 30 of its 40 steady rows)
+                    cut = max(steady_start(np.nan_to_num(x, nan=0.0)) for x in (mu, ke, P))
+                    self.reused_rows = int(min(len(mu) - cut, len(self.sampler.frames)))
+                    self.sampler.keep_last(self.reused_rows)
             return
         rows = self.n_average_rows
         if rows >= pl["snapshots"] and not gravity:
             self.stopped["average"] = "cap"
             return
-        if rows < min(pl["rows_average_min"], pl["snapshots"]):
+        n = rows + self.reused_rows         # the averaging window (0 reused if gravity-driven)
+        if n < min(pl["rows_average_min"], pl["snapshots"]):
             return
-        win = slice(len(s["t"]) - rows, None)
+        win = slice(len(s["t"]) - n, None)
         target = pl.get("target_error", 0.0)
         if gravity:
             ke = s["ekin"][win]
@@ -341,7 +357,9 @@ class PointRun:
         p_wall = float(self.scene.p_wall)
         return abs(float(np.mean(P[-MIN_ROWS:])) / p_wall - 1.0) <= 0.5 * PRESSURE_TOLERANCE
 
-    def _sample(self, averaging: bool) -> None:
+    def _sample(self, averaging: bool, profile: bool | None = None) -> None:
+        """Append a row of the series; with ``profile`` (default: ``averaging``) a profile
+        frame too, and while ``averaging`` a snapshot to the store."""
         eng = self.eng
         obs = self.scene.wall_observables(eng.wall_sums(reset=True))
         ke = eng.kinetic_energy()
@@ -349,9 +367,9 @@ class PointRun:
         row = [t, float(eng.step), obs["mu_wall"], obs["tau_wall"], obs["P_meas"],
                obs["P_bottom"], float(ke.mean()) if ke.size else 0.0, self.scene.gap(eng)]
         self.rows.append(row)
-        if averaging:
+        if averaging if profile is None else profile:
             snap = self.sampler.sample(eng, t)
-            if self.on_snapshot is not None:
+            if averaging and self.on_snapshot is not None:
                 self.on_snapshot(self, snap)
 
     # ----------------------------------------------------------------- checkpoints
@@ -363,6 +381,7 @@ class PointRun:
             st["startup_end"] = np.int64(-1 if self.startup_end is None else self.startup_end)
             st["average_done"] = np.int64(int(self._average_done))
             st["holding"] = np.int64(int(self._holding))
+            st["reused_rows"] = np.int64(self.reused_rows)
             st["stopped"] = np.array([STOP_REASONS.index(self.stopped["steady"]),
                                       STOP_REASONS.index(self.stopped["average"])], np.int64)
         st.update({"sampler_" + k: v for k, v in self.sampler.state().items()})
@@ -380,6 +399,7 @@ class PointRun:
             self.startup_end = None if k < 0 else k
             self._average_done = bool(int(st.get("average_done", 0)))
             self._holding = bool(int(st.get("holding", 0)))
+            self.reused_rows = int(st.get("reused_rows", 0))
             a, b = (int(i) for i in np.asarray(st.get("stopped", [0, 0])).ravel()[:2])
             self.stopped = {"steady": STOP_REASONS[a], "average": STOP_REASONS[b]}
         self._servo_phase = None
@@ -397,7 +417,8 @@ class PointRun:
     def result(self) -> dict:
         """Time averages with error bars, the steady-state check and config-specific numbers."""
         s = self.series()
-        n_avg_rows = self.n_average_rows if self.adaptive else self.plan["snapshots"]
+        n_avg_rows = (self.n_average_rows + self.reused_rows if self.adaptive
+                      else self.plan["snapshots"])
         avg = slice(len(s["t"]) - n_avg_rows, None)
         scene = self.scene
         drv = scene.drive(self.value)
@@ -410,6 +431,8 @@ class PointRun:
                "stopped": dict(self.stopped), "average_rows": int(n_avg_rows)}
         if self.adaptive and self.steady_end is not None:
             out["steady_steps"] = int(self.steady_end - self.n_prelude)
+            # of average_rows, those from the steady phase after its MSER cut
+            out["average_rows_steady"] = int(self.reused_rows)
         if self.adaptive and self.startup_end is not None:
             out["startup_steps"] = int(self.startup_end - self.n_prelude)
         v_tilde = scene.v_tilde(drv.v_wall)

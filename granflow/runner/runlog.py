@@ -229,8 +229,11 @@ class RowObserver:
         if self.log:
             lines = self._held_lines()      # (the hold that ended with the previous row)
             if not self.is_ramp and averaging and not self._said_average:
+                reused = getattr(pr, "reused_rows", 0)
                 lines.append(f"# {self.id}: averaging from step {pr.steady_end} "
-                             f"({pr.plan['snapshots']} snapshots)")
+                             f"({pr.plan['snapshots']} snapshots"
+                             + (f"; with the steady phase's last {reused} rows, stationary "
+                                "since their MSER cut" if reused else "") + ")")
                 self._said_average = True
             if self.is_ramp and self._holding != r["mu_applied"]:
                 lines.append(f"# {self.id}: holding mu_applied = {r['mu_applied']:g}")

@@ -11,6 +11,8 @@ The paper runs every point for fixed windows (5500 d + 5500 d of wall travel in 
   (:func:`error_reached`: mu_wall for the boundary-driven flows, the relative error of
   <E_kin> for the gravity-driven ones), with enough blocks for the error to mean something,
   and a cap; a point that hits a cap says so (``stopped``: "steady", "target" or "cap").
+  A boundary-driven point counts the rows of its steady phase after their MSER cut in its
+  averaging window (they are what :func:`is_steady` found stationary).
   A gravity-driven target near its threshold (:func:`near_level`) runs the fixed
   protocol's time at the target instead ("window").
 

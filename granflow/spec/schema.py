@@ -435,7 +435,9 @@ SECTIONS: tuple[Section, ...] = (
                   "not flow; a target whose <E_kin> is within a factor 3 of run.ekin_flow, where the flow "
                   "is intermittent and arrests after a waiting time, runs as long at the target as the "
                   "fixed protocol does); the spec's windows are the caps, run.adaptive_min_fraction of "
-                  "them the floors (granflow/runner/stopping.py). Each point records why it stopped "
+                  "them the floors (granflow/runner/stopping.py). A boundary-driven point that became "
+                  "stationary also averages the rows of its steady phase after their MSER cut (results: "
+                  "average_rows_steady of average_rows). Each point records why it stopped "
                   "(steady, target, arrested, below_flow, window, cap)."),
             Field("target_error", "float", 0.0, doc="With run.adaptive: average until the block error of "
                   "mu_wall (boundary-driven flows) or the relative block error of <E_kin> (chute, inclined "
