@@ -16,7 +16,9 @@ ratio, and writes OUT/comparison.json.
         --target 0.01 --out runs/adaptive-pg-quick
 
 ``--concurrent`` starts both at once (with a cached packing), for sweeps too long to run one
-after the other; each has its ``--workers`` of the machine's cores.
+after the other; each has its ``--workers`` of the machine's cores.  ``--cold`` (chute,
+inclined plane) leaves the warm starts out: every target starts from the paper's flowing
+start as in the fixed run, and only the point's own stopping rules differ.
 """
 
 from __future__ import annotations
@@ -74,6 +76,9 @@ def main(argv=None) -> int:
     ap.add_argument("--concurrent", action="store_true",
                     help="run the two at the same time (each with --workers), for sweeps too "
                          "long to run one after the other; the packings must be cached")
+    ap.add_argument("--cold", action="store_true",
+                    help="chute, inclined plane: no run.warm_start in the adaptive run (each "
+                         "target from the flowing start; the listed targets all run)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -86,7 +91,8 @@ def main(argv=None) -> int:
     if configuration(cfg).thresholds == "bounds":
         # chute, inclined plane: targets from the most fluid down, each from its neighbour's
         # state, stopping at the first arrest; bisection from the nearest flowing target
-        adaptive += ["run.warm_start=true"]
+        if not a.cold:
+            adaptive += ["run.warm_start=true"]
     else:
         adaptive += ["sweep.adaptive=true", f"sweep.target_error={a.target}"]
     # the fixed run goes first and prepares the packings; the adaptive run reuses them from
