@@ -423,7 +423,8 @@ SECTIONS: tuple[Section, ...] = (
                   "final state of the nearest flowing target above it instead of a new flowing start; "
                   "a warm-started target that arrests is run again from the flowing start, and only "
                   "that run enters the bounds (a flow that starts slower stops sooner near the "
-                  "threshold)."),
+                  "threshold). Measured on the quick chute with run.adaptive, those confirmations cost "
+                  "more than the warm starts save (docs/dem.md)."),
             Field("warm_steady_fraction", "float", 0.5, doc="Warm-started points run this fraction of the "
                   "steady phase (steady_displacement_over_d or steady_time) before averaging; the first "
                   "point of a chain runs all of it.", min=0.0, max=1.0, min_inclusive=False),
