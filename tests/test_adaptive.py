@@ -336,11 +336,12 @@ def test_an_adaptive_sweep_stops_once_its_plateau_is_resolved(tmp_path):
     assert res["cost"]["grain_steps"] == pytest.approx(sum(p["grain_steps"] for p in res["points"]))
 
 
-def _synthetic_shear(reuse: bool, seed: int = 3):
+def _synthetic_shear(reuse: bool, seed: int = 3, checkpoints=()):
     """A boundary-driven adaptive point fed synthetic rows: mu_wall relaxes from 0.5 to 0.4
     over ~12 rows (a change of speed; beyond the start-up servo's 10 rows) in white noise of
-    0.03; E_kin and the wall pressure stationary.  Returns the point and the row where the
-    transient's offset falls below the noise."""
+    0.03; E_kin and the wall pressure stationary.  At each row of ``checkpoints`` the point
+    is checkpointed and the rest fed to a new point restored from it.  Returns the point and
+    the row where the transient's offset falls below the noise."""
     over = {**TINY, "run.adaptive": True, "run.target_error": 0.004,
             "run.steady_displacement_over_d": 40.0}
     spec = gf.load(PG, profile="quick", overrides=over)
@@ -353,6 +354,11 @@ def _synthetic_shear(reuse: bool, seed: int = 3):
     k = 0
     while not pr.finished:
         k += 1
+        if k in checkpoints:
+            st = pr.state()
+            pr = PointRun(scene, 0.1, pl)
+            pr._reuse = reuse
+            pr.restore(st)
         pr.done_steps = every * k
         mu = 0.4 + 0.1 * np.exp(-k / 12.0) + 0.03 * rng.standard_normal()
         P = p * (1.0 + 0.01 * rng.standard_normal())
@@ -386,3 +392,10 @@ def test_an_adaptive_point_averages_from_the_mser_cut_of_its_steady_phase():
     assert abs(mu.mean() - 0.4) < 4 * err
     assert without.reused_rows == 0
     assert r.done_steps < without.done_steps
+    # checkpointed in the steady phase (profile frames kept so far) and in the averaging
+    # phase (the reused rows decided): the resumed point ends where the uninterrupted one did
+    end = r.steady_end // r.plan["every"]
+    resumed, _ = _synthetic_shear(True, checkpoints=(end - 5, end + 1))
+    assert resumed.reused_rows == r.reused_rows and resumed.done_steps == r.done_steps
+    assert len(resumed.sampler.frames) == n
+    assert resumed.result()["average_rows_steady"] == r.reused_rows
