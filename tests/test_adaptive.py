@@ -10,7 +10,7 @@ import pytest
 import granflow.api as gf
 from granflow.runner.dem_point import PRESSURE_TOLERANCE, PointRun
 from granflow.runner.stopping import MIN_ROWS
-from granflow.runner.sweep import point_plan
+from granflow.runner.sweep import point_plan, warm_plan
 from granflow.scenes import build_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +41,8 @@ def test_fixed_protocol_is_unchanged_by_the_adaptive_code():
 
 
 def test_an_adaptive_point_stops_at_its_error_target():
-    over = {**TINY, "run.adaptive": True, "run.target_error": 0.03}
+    over = {**TINY, "run.adaptive": True, "run.target_error": 0.03,
+            "run.adaptive_fresh_min_fraction": 0.1}
     spec, pr = _point(PG, over, 0.1)
     pr.advance()
     r = pr.result()
@@ -90,7 +91,6 @@ def test_a_chute_target_near_its_threshold_averages_for_the_fixed_window():
     averages on past its own cap until it has been at the target as long as the fixed
     protocol's steady + averaging windows ("window"); a fast flow stops at its error target.
     (The rows are synthetic: what is tested is the protocol's decision on them.)"""
-    from granflow.runner.sweep import warm_plan
 
     over = {"geometry.sizes": [10.0], "geometry.length_over_d": 20.0, "sweep.mu_wall": [0.5],
             "run.adaptive": True, "run.target_error": 0.1, "run.steady_time": 100.0,
@@ -346,7 +346,7 @@ def _synthetic_shear(reuse: bool, seed: int = 3, checkpoints=()):
             "run.steady_displacement_over_d": 40.0}
     spec = gf.load(PG, profile="quick", overrides=over)
     scene = build_scene(spec, 0)
-    pl = point_plan(scene, 0.1, spec)
+    pl = warm_plan(point_plan(scene, 0.1, spec), 1.0)      # (the warm floors, the whole cap)
     pr = PointRun(scene, 0.1, pl)
     pr._reuse = reuse
     every, p = pl["every"], float(scene.p_wall)
@@ -399,3 +399,20 @@ def test_an_adaptive_point_averages_from_the_mser_cut_of_its_steady_phase():
     assert resumed.reused_rows == r.reused_rows and resumed.done_steps == r.done_steps
     assert len(resumed.sampler.frames) == n
     assert resumed.result()["average_rows_steady"] == r.reused_rows
+
+
+def test_a_fresh_boundary_driven_point_runs_its_whole_steady_window():
+    """From the prepared packing a boundary-driven adaptive point runs the fixed protocol's
+    steady phase (run.adaptive_fresh_min_fraction = 1: the preparation relaxes more slowly
+    than a stationarity test over part of the window sees) and says so; its averaging still
+    stops at the error target.  A warm-started point's floor is run.adaptive_min_fraction."""
+    over = {**TINY, "run.adaptive": True, "run.target_error": 0.05}
+    spec, pr = _point(PG, over, 0.1)
+    assert pr.plan["n_steady_min"] == pr.plan["n_steady"]
+    assert warm_plan(pr.plan, 1.0)["n_steady_min"] == pr.plan["n_steady_min_warm"] \
+        < pr.plan["n_steady"]
+    pr.advance()
+    r = pr.result()
+    assert r["stopped"] == {"steady": "fixed", "average": "target"}
+    assert r["steady_steps"] == pr.plan["n_steady"] and r["average_rows_steady"] == 0
+    assert r["steps"] < pr.total_steps

@@ -80,14 +80,34 @@ def plan_steps(scene, value: float, run) -> dict:
     if getattr(run, "adaptive", False):
         # the spec's windows are the caps; the floors are fractions of them (whole intervals)
         fs = float(getattr(run, "adaptive_min_fraction", 0.1))
+
+        def floor(f):
+            return every * max(2, int(round(f * n_steady / every)))
+
+        # a boundary-driven point from the prepared packing: the start-up relaxation can be
+        # slower than the stationarity test sees (run.adaptive_fresh_min_fraction); a
+        # warm-started one (granflow.runner.sweep.warm_plan) takes the warm floor
+        ff = fs if scene.gravity_driven else max(fs, float(getattr(
+            run, "adaptive_fresh_min_fraction", 1.0)))
         out.update(adaptive=True, target_error=float(getattr(run, "target_error", 0.0) or 0.0),
-                   n_steady_min=every * max(2, int(round(fs * n_steady / every))),
+                   n_steady_min=floor(ff), n_steady_min_warm=floor(fs),
                    rows_average_min=max(MIN_ROWS, int(round(fs * n_snap))),
                    arrest=float(getattr(run, "ekin_arrest", 0.0) or 0.0),
                    flow=float(getattr(run, "ekin_flow", 0.0) or 0.0),
                    # the fixed protocol's time at the target (a warm start shortens
                    # n_steady, not this): what a target near its threshold runs
                    n_exposure=n_steady + n_avg)
+        out["n_startup"] = every * (out["n_steady_min"] // every // 2)
+    return out
+
+
+def warm_floor(pl: dict) -> dict:
+    """An adaptive plan's floors for a warm-started point: the steady floor
+    run.adaptive_min_fraction of the window, the start-up servo half of it."""
+    out = dict(pl)
+    if out.get("adaptive") and "n_steady_min_warm" in out:
+        every = out["every"]
+        out["n_steady_min"] = out["n_steady_min_warm"]
         out["n_startup"] = every * (out["n_steady_min"] // every // 2)
     return out
 
@@ -273,7 +293,9 @@ class PointRun:
         if self.steady_end is None:
             done = self.done_steps - self.n_prelude
             if done >= pl["n_steady"]:
-                self.steady_end, self.stopped["steady"] = self.done_steps, "cap"
+                # (a floor as long as the window is the fixed protocol's steady phase)
+                self.steady_end = self.done_steps
+                self.stopped["steady"] = "fixed" if pl["n_steady_min"] >= pl["n_steady"] else "cap"
                 self.sampler.keep_last(0)       # (not known to be stationary: none reused)
                 return
             if done < pl["n_steady_min"]:
@@ -367,7 +389,9 @@ class PointRun:
         row = [t, float(eng.step), obs["mu_wall"], obs["tau_wall"], obs["P_meas"],
                obs["P_bottom"], float(ke.mean()) if ke.size else 0.0, self.scene.gap(eng)]
         self.rows.append(row)
-        if averaging if profile is None else profile:
+        if profile is None:
+            profile = averaging
+        if profile:
             snap = self.sampler.sample(eng, t)
             if averaging and self.on_snapshot is not None:
                 self.on_snapshot(self, snap)

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from granflow.runner.dem_point import PointRun, plan_steps
+from granflow.runner.dem_point import PointRun, plan_steps, warm_floor
 from granflow.runner.fields_job import run_fields
 from granflow.runner.ngf_cell import attach_cell, cell_predictions
 from granflow.runner.output import jsonable
@@ -105,8 +105,9 @@ def point_plan(scene, value: float, spec) -> dict:
 
 def warm_plan(pl: dict, fraction: float) -> dict:
     """The plan of a warm-started point: ``fraction`` of the steady phase (whole sampling
-    intervals, at least one), no chute prelude (its neighbour's state is the flowing start)."""
-    out = dict(pl)
+    intervals, at least one), the adaptive protocol's warm floors (:func:`warm_floor`), no
+    chute prelude (its neighbour's state is the flowing start)."""
+    out = warm_floor(pl)
     every = out["every"]
     out["n_steady"] = every * max(1, int(round(fraction * out["n_steady"] / every)))
     out.pop("n_prelude", None)

@@ -446,6 +446,14 @@ SECTIONS: tuple[Section, ...] = (
             Field("adaptive_min_fraction", "float", 0.1, doc="With run.adaptive: the floors of the steady "
                   "and averaging phases, as fractions of the spec's windows (the averaging floor is also "
                   "at least 32 sampling intervals).", min=0.01, max=1.0),
+            Field("adaptive_fresh_min_fraction", "float", 1.0, doc="With run.adaptive: the floor of the "
+                  "steady phase of a boundary-driven point that starts from the prepared packing (not "
+                  "warm-started), as a fraction of its steady window; 1 = the whole window, as in the fixed "
+                  "protocol. A prepared packing relaxes over more wall travel than a stationarity test over "
+                  "part of the window can see (the paper-size annulus: mu_wall rises for 100-150 d; ended "
+                  "stationary after 15 d, its first point read 0.36 where the fixed protocol's reads 0.43). "
+                  "Warm-started points, which start from a neighbouring steady flow, use "
+                  "run.adaptive_min_fraction.", min=0.01, max=1.0),
             Field("threads", "int", 0, doc="CPU threads for the engine; 0 = automatic.", min=0, max=4096),
             Field("neighbour_skin", "float", 0.2, "d", "Verlet-list skin: the lists are rebuilt when a grain "
                   "has moved skin/2; changes the cost, not the physics (docs/accuracy.md).", min=0.02, max=2.0),
@@ -844,6 +852,7 @@ class Run:
     adaptive: bool
     target_error: float
     adaptive_min_fraction: float
+    adaptive_fresh_min_fraction: float
     threads: int
     neighbour_skin: float
     backend: str
