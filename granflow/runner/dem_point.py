@@ -161,8 +161,10 @@ class PointRun:
         self._holding = False
         # an adaptive boundary-driven point averages from where its steady phase became
         # stationary (the MSER cut of its series), so its steady phase samples profiles too,
-        # and the rows after the cut count in the averaging window (:meth:`_adapt`)
-        self._reuse = self.adaptive and not scene.gravity_driven
+        # and the rows after the cut count in the averaging window (:meth:`_adapt`) -- not
+        # when its floor is the whole window (a fresh point's default), which never ends so
+        self._reuse = (self.adaptive and not scene.gravity_driven
+                       and self.plan["n_steady_min"] < self.plan["n_steady"])
         self.reused_rows = 0
         self._servo_phase = None
         self._set_servo_phase()
@@ -234,6 +236,11 @@ class PointRun:
         if self.steady_end is None:
             return 0
         return max(0, (self.done_steps - self.steady_end) // self.plan["every"])
+
+    @property
+    def n_window_rows(self) -> int:
+        """Rows of the averaging window: the averaging phase's and the reused steady ones."""
+        return self.n_average_rows + self.reused_rows
 
     @property
     def finished(self) -> bool:
@@ -327,7 +334,7 @@ class PointRun:
         if rows >= pl["snapshots"] and not gravity:
             self.stopped["average"] = "cap"
             return
-        n = rows + self.reused_rows         # the averaging window (0 reused if gravity-driven)
+        n = self.n_window_rows              # (0 reused if gravity-driven)
         if n < min(pl["rows_average_min"], pl["snapshots"]):
             return
         win = slice(len(s["t"]) - n, None)
@@ -441,8 +448,7 @@ class PointRun:
     def result(self) -> dict:
         """Time averages with error bars, the steady-state check and config-specific numbers."""
         s = self.series()
-        n_avg_rows = (self.n_average_rows + self.reused_rows if self.adaptive
-                      else self.plan["snapshots"])
+        n_avg_rows = self.n_window_rows if self.adaptive else self.plan["snapshots"]
         avg = slice(len(s["t"]) - n_avg_rows, None)
         scene = self.scene
         drv = scene.drive(self.value)
