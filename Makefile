@@ -12,8 +12,10 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# the demo replaces its own earlier run (runs/annular-quick); any other run folder is refused
+# without --resume or --overwrite
 demo: $(STAMP)
-	$(BIN)/granflow run experiments/annular.toml --profile quick
+	$(BIN)/granflow run experiments/annular.toml --profile quick --overwrite
 
 # two pytest-xdist workers (CI has two cores); a file's tests stay on one worker, so that a
 # module's expensive fixture (a reduced-size run) is computed once

@@ -11,7 +11,7 @@ a cluster; every figure of the paper comes out of `granflow run`:
 Commands:
 
     granflow check SPEC [--profile NAME] [--set KEY=VALUE ...]
-    granflow run SPEC [--profile NAME] [--set KEY=VALUE ...] [--out DIR] [--resume]
+    granflow run SPEC [--profile NAME] [--set KEY=VALUE ...] [--out DIR] [--resume | --overwrite]
                  [--workers N] [--scheduler ADDR] [--quiet | --verbose] [--yes]
     granflow fit RUN_DIR [RUN_DIR ...] [--out DIR]
     granflow accuracy STUDY.toml [--out DIR]
@@ -184,10 +184,13 @@ def _cmd_run(args) -> int:
     from granflow.runner import default_run_dir
 
     spec = _load(args)
-    out = Path(args.out) if args.out else default_run_dir(spec)
+    out = Path(args.out) if args.out else default_run_dir(spec, parse_sets(args.set))
     if args.workers < 0:
         raise UsageError(f"--workers must be >= 0 (0 = one per core), got {args.workers}")
     _check_out(out, "--out" if args.out else "the run folder (output.dir)")
+    from granflow.runner.output import check_run_folder_free
+
+    check_run_folder_free(out, resume=args.resume, overwrite=args.overwrite)
     ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile,
            "overrides": parse_sets(args.set)}
     global _VERBOSITY
@@ -211,7 +214,7 @@ def _cmd_run(args) -> int:
 
         run_spec(spec, ref, out, resume=args.resume, workers=args.workers,
                  scheduler=args.scheduler, ngf_only=args.ngf_only, say=_progress,
-                 print_end=True)
+                 print_end=True, overwrite=args.overwrite)
         return 0
     finally:
         for k, v in saved.items():
@@ -559,9 +562,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print only warnings, errors and the final table")
     v.add_argument("--verbose", action="store_true",
                    help="also print the packing preparation and each point's result line")
-    r.add_argument("--out", default=None, help="run folder (default: runs/<name>[-<profile>])")
-    r.add_argument("--resume", action="store_true",
-                   help="continue an interrupted run from its store's checkpoints")
+    r.add_argument("--out", default=None,
+                   help="run folder (default: runs/<name>[-<profile>][-<hash of the --set "
+                        "overrides>])")
+    ro = r.add_mutually_exclusive_group()
+    ro.add_argument("--resume", action="store_true",
+                    help="continue an interrupted run from its store's checkpoints")
+    ro.add_argument("--overwrite", action="store_true",
+                    help="replace the run the folder holds (without it, a folder holding a "
+                         "run is refused); says what it removes")
     r.add_argument("--workers", type=int, default=0,
                    help="local worker processes running points in parallel (default 0: one "
                         "per CPU core, at most one per point; 1: in this process)")

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import heapq
 import os
-import shutil
 import tomllib
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from granflow.plots.stress import plot_stress_ramps
 from granflow.provenance import provenance
 from granflow.runner.dem_point import PRESSURE_TOLERANCE, SECONDS_PER_GRAIN_STEP
 from granflow.runner.executors import run_tasks
+from granflow.runner.output import RunFolderTaken
 from granflow.runner.fields_job import figures as fields_figures
 from granflow.runner.progress import Progress
 from granflow.runner.ramp import plan_ramps, stress_summary
@@ -108,10 +108,11 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
 
     out_dir = Path(out_dir)
     store_path = store_path_of(out_dir)
-    if store_path.exists() and not resume:
-        shutil.rmtree(store_path)
-    if (out_dir / "dumps").is_dir() and not resume:
-        shutil.rmtree(out_dir / "dumps")     # (the live dumps of the run it replaces)
+    if not resume and (store_path.exists() or (out_dir / "dumps").exists()):
+        # (run_spec refuses such a folder, or empties it for --overwrite, before this)
+        raise RunFolderTaken(f"the run folder {out_dir} holds a run store; nothing was "
+                             f"changed: continue it with --resume, or replace it with "
+                             f"--overwrite (or give another --out)")
     out_dir.mkdir(parents=True, exist_ok=True)
 
     tasks = plan_tasks(spec, spec_ref, store_path)

@@ -10,6 +10,7 @@ store ``store.zarr`` -- are left alone.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import shutil
@@ -17,12 +18,85 @@ import tempfile
 from pathlib import Path
 
 
-def default_run_dir(spec) -> Path:
-    """``output.dir`` if set, else ``runs/<experiment name>[-<profile>]``."""
+def overrides_tag(overrides) -> str | None:
+    """A short name for a set of ``--set`` overrides (the first 8 hex digits of the SHA-256 of
+    their canonical JSON), or None without any: runs of one spec and profile with different
+    overrides get folders of their own, so that one never lands in another's."""
+    if not overrides:
+        return None
+    text = json.dumps(jsonable(dict(overrides)), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
+
+
+def default_run_dir(spec, overrides=None) -> Path:
+    """``output.dir`` if set, else ``runs/<experiment name>[-<profile>][-<overrides tag>]``
+    (:func:`overrides_tag`)."""
     if spec.output.dir:
         return Path(spec.output.dir)
     name = spec.experiment.name + (f"-{spec.profile}" if spec.profile else "")
-    return Path("runs") / name
+    tag = overrides_tag(overrides)
+    return Path("runs") / (name + (f"-{tag}" if tag else ""))
+
+
+#: what a run writes into its folder besides the files results.json lists ("files")
+RUN_ENTRIES = ("store.zarr", "dumps", "results.json", "report.md", "run.log",
+               "spec.resolved.toml")
+
+
+class RunFolderTaken(ValueError):
+    """A run without ``--resume`` into a folder that holds a run (one line, exit status 2)."""
+
+
+def run_entries(out_dir) -> list[Path]:
+    """The entries of ``out_dir`` that a run wrote: :data:`RUN_ENTRIES` and the tables and
+    figures its results.json lists (a results.json that cannot be read lists none)."""
+    out_dir = Path(out_dir)
+    names = set(RUN_ENTRIES)
+    try:
+        listed = json.loads((out_dir / "results.json").read_text()).get("files") or []
+        names |= {str(n) for n in listed if isinstance(n, str) and "/" not in n
+                  and n not in ("", ".", "..")}
+    except (OSError, ValueError, AttributeError):
+        pass
+    return sorted(p for p in (out_dir / n for n in names) if p.exists() or p.is_symlink())
+
+
+def check_run_folder_free(out_dir, *, resume: bool, overwrite: bool) -> None:
+    """Refuse (RunFolderTaken, naming the folder and the two ways on) to start a run without
+    ``--resume`` or ``--overwrite`` in a folder that holds one, finished or not; a folder
+    whose store another live run holds is refused first (StoreLocked, naming it).  Reads
+    only."""
+    from granflow.store.lock import check_free
+
+    out_dir = Path(out_dir)
+    if resume or overwrite:
+        return
+    held = run_entries(out_dir)
+    if not held:
+        return
+    check_free(out_dir.resolve() / "store.zarr")    # another run holds it: say who, first
+    finished = (out_dir / "results.json").exists()
+    what = "a finished run" if finished and (out_dir / "store.zarr").exists() else \
+        "results of a run" if finished else "an unfinished run"
+    raise RunFolderTaken(
+        f"the run folder {out_dir} holds {what} ({', '.join(p.name for p in held[:4])}"
+        f"{', ...' if len(held) > 4 else ''}); nothing was changed. Continue it with --resume, "
+        f"or replace it with --overwrite (or give another --out)")
+
+
+def remove_run(out_dir, say=None) -> list[str]:
+    """``--overwrite``: remove what a run wrote in ``out_dir`` (:func:`run_entries`, nothing
+    else there), saying what; returns the names removed."""
+    held = run_entries(out_dir)
+    for p in held:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+    names = [p.name for p in held]
+    if names and say is not None:
+        say(f"--overwrite: removed the previous run in {out_dir}: {', '.join(names)}")
+    return names
 
 
 def jsonable(obj):

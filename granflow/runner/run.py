@@ -23,7 +23,7 @@ from granflow.runner.dem_job import (attach_ngf, check_run_folder, figures, poin
 from granflow.runner.dem_point import PointRun
 from granflow.runner.executors import stop_on_signals
 from granflow.runner.ngf_job import run_ngf
-from granflow.runner.output import write_run
+from granflow.runner.output import check_run_folder_free, overrides_tag, remove_run, write_run
 from granflow.runner.runlog import append
 from granflow.runner.summary import end_of_run
 from granflow.runner.sweep import point_plan, sweep_values
@@ -49,12 +49,18 @@ def run_point(spec, size: int = 0, value: float | None = None, *, progress=None)
 
 
 def run_spec(spec, ref: dict, out: Path, *, resume: bool = False, workers: int = 1,
-             scheduler=None, ngf_only: bool = False, say=None, print_end: bool = False) -> Path:
+             scheduler=None, ngf_only: bool = False, say=None, print_end: bool = False,
+             overwrite: bool = False) -> Path:
     """A whole run of ``spec`` into the run folder ``out``: ``granflow run`` and
     :func:`granflow.api.run`.  ``ref``: the spec's file, profile and overrides (what the
     workers reload); ``say``: progress lines; ``print_end``: print the end-of-run summary on
-    stdout (the CLI)."""
+    stdout (the CLI).  A folder that holds a run is refused unless ``resume`` (continue it)
+    or ``overwrite`` (remove it first, saying what, once the folder's lock is held)."""
     say = say or (lambda msg: None)
+    if resume and overwrite:
+        raise ValueError("--resume continues the run in the folder and --overwrite replaces "
+                         "it: give one of them")
+    check_run_folder_free(out, resume=resume, overwrite=overwrite)
     if not ngf_only and spec.run.backend != "cpu":
         check_backend(spec)
     # before any work, reading only: the store is not in use, a resume reuses only points
@@ -62,6 +68,8 @@ def run_spec(spec, ref: dict, out: Path, *, resume: bool = False, workers: int =
     check_run_folder(spec, ref, out, resume=resume and not ngf_only)
     lock = take_lock(out, say)
     try:
+        if overwrite:
+            remove_run(out, say)
         # SIGTERM / SIGHUP stop the run as Ctrl-C does: points checkpoint, workers end
         with stop_on_signals():
             return _run_locked(spec, ref, out, resume=resume, workers=workers,
@@ -83,6 +91,7 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
     ngf, tables = run_ngf(spec, progress=say)
     results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
                "profile": spec.profile, "overrides": dict(ref.get("overrides") or {}),
+               "overrides_tag": overrides_tag(ref.get("overrides")),
                "spec": spec.to_dict(), "ngf": ngf, "software": provenance()}
     figs = ngf_figures(ngf) if spec.output.figures else []
     if not ngf_only:
