@@ -140,12 +140,16 @@ def _pile(seed=3, L=10, nrows=5):
             np.concatenate([np.zeros(len(xf), int), np.ones(L, int)]))
 
 
-def precision_worker(kn=1e5, T=5.0):
+def precision_worker(kn=1e5, T=5.0, seeds=(3,)):
     """(subprocess) The pile settled under gravity in float64 (floor pressure P = 1, i.e.
     bottom overlaps ~ P d / k_n = 1e-5 d), then continued for T time units in float64 and
     float32, at the origin (|x| < 11) and shifted by 55 d (|x| ~ 60, the paper's box)."""
     no_checks(pytest.MonkeyPatch())
-    L, X, R, K = _pile()
+    print(json.dumps([_precision_pile(seed, kn, T) for seed in seeds]))
+
+
+def _precision_pile(seed, kn, T):
+    L, X, R, K = _pile(seed)
     nf = int((K == 0).sum())
     M = np.pi * R[:nf] ** 2
     G = L / M.sum()                        # weight / L = P = 1
@@ -183,32 +187,56 @@ def precision_worker(kn=1e5, T=5.0):
             ke=float(np.mean(ke[100:])), F_maxdev=float(np.abs(F - 1).max()),
             creep=float(np.abs(x1 - x_eq[:nf]).max()),
             finite=bool(np.isfinite(x1).all()))
-    print(json.dumps(out))
+    return out
+
+
+#: packings of the float32 test: its assertions hold for the median over these, with margins
+#: measured over seeds 0..7 (the docstring)
+PRECISION_SEEDS = (0, 1, 2, 3)
 
 
 def test_float32_cannot_hold_stiff_overlaps_in_a_paper_size_box():
     """k_n/P = 1e5: overlaps ~1e-5 d.  At |x| ~ 60 d float32's coordinate spacing is 3.8e-6 d
-    (2.6 spacings per overlap): the static pile keeps a kinetic-energy floor 1e4+ times
-    float64's (and far above the 1e-7 P d^2 arrest criterion), creeps, and its floor force
-    wanders by several %.  float64 is the same at the origin and shifted by 55 d; float32
-    at the origin (|x| < 11: 10 spacings) is much less wrong.  check_precision refuses the
-    first case and warns for the second."""
-    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "precision-worker"],
-                       capture_output=True, text=True, timeout=400, cwd=str(ROOT))
+    (2.6 spacings per overlap): the static pile keeps a kinetic-energy floor far above
+    float64's and above the 1e-7 P d^2 arrest criterion, so a float32 run there can never be
+    called arrested.  float64 is the same at the origin and shifted by 55 d; float32 at the
+    origin (|x| < 11: 4x finer spacing) is much less wrong.  check_precision refuses the
+    first case and warns for the second.
+
+    Taichi compiles for the host CPU, so each pile's trajectory (and its floor) differs
+    between CPUs; the assertions are on the median over four packings, with margins from
+    piles 0..7 measured on an AMD EPYC host (2026-12-24): float32 at 55 d, KE floor 2.6e-7 ..
+    4.6e-6 P d^2 (median 8e-7; on an Intel Xeon the pile of seed 3 gave > 1e-6 where the
+    EPYC gives 2.6e-7); float32 at the origin 1.3e-8 .. 5.7e-8 (median 3e-8); float64
+    1e-16 .. 6e-13.  Creep and the floor force's wander were also measured and are left out:
+    they scatter between packings as much as between precisions (float32 at 55 d crept
+    1.8e-6 .. 9.5e-6 d, float64 4e-6 .. 2.7e-5 d)."""
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "precision-worker",
+                        *map(str, PRECISION_SEEDS)],
+                       capture_output=True, text=True, timeout=600, cwd=str(ROOT))
     assert p.returncode == 0, p.stderr[-3000:]
-    r = json.loads(p.stdout.strip().splitlines()[-1])
-    f64, f64s, f32, f32s = r["float64:0"], r["float64:55"], r["float32:0"], r["float32:55"]
-    assert all(v["finite"] for v in r.values())
-    # float64 does not care where the box is
-    assert f64s["ke"] == pytest.approx(f64["ke"], rel=1e-3, abs=1e-16)
-    assert f64s["creep"] == pytest.approx(f64["creep"], abs=1e-9)
-    assert f64["ke"] < 1e-10
-    # float32 at |x| ~ 60 loses the overlaps
-    assert f32s["ke"] > 1e4 * f64s["ke"] and f32s["ke"] > 1e-6, (f32s, f64s)
-    assert f32s["creep"] > 20 * f64s["creep"], (f32s, f64s)
-    assert f32s["F_maxdev"] > 0.03 and f32s["F_maxdev"] > 3 * f64s["F_maxdev"], (f32s, f64s)
-    # ... and it is the coordinate magnitude that matters, as the check assumes
-    assert f32["ke"] < f32s["ke"] / 10, (f32, f32s)
+    piles = json.loads(p.stdout.strip().splitlines()[-1])
+    assert len(piles) == len(PRECISION_SEEDS)
+    for r in piles:
+        assert all(v["finite"] for v in r.values())
+        f64, f64s, f32s = r["float64:0"], r["float64:55"], r["float32:55"]
+        # float64 does not care where the box is
+        assert f64s["ke"] == pytest.approx(f64["ke"], rel=1e-3, abs=1e-16)
+        assert f64s["creep"] == pytest.approx(f64["creep"], abs=1e-9)
+        assert f64["ke"] < 1e-10
+        # float32 at |x| ~ 60 keeps a floor orders of magnitude above float64's
+        assert f32s["ke"] > 1e4 * f64s["ke"], (f32s, f64s)
+
+    def median(key):
+        return float(np.median([r[key]["ke"] for r in piles]))
+
+    # ... above the arrest criterion (7x on the median measured), where float32 at the
+    # origin stays below it (3x) ...
+    assert median("float32:55") > 1e-7, piles
+    assert median("float32:0") < 1e-7, piles
+    # ... and it is the coordinate magnitude that matters, as the check assumes: 4x coarser
+    # spacing, a floor more than 4x higher (23x measured; ~16x if it goes as the square)
+    assert median("float32:55") > 4 * median("float32:0"), piles
     stiff = Material(kn=1e5)
     with pytest.raises(ValueError, match=r"float32 cannot resolve overlaps of 1e-05 d .* "
                                          r"\|x\| up to 65 d.*use float64"):
@@ -581,7 +609,7 @@ def test_engine_applies_the_limits(planar):
 
 
 if __name__ == "__main__":
-    if sys.argv[1:] == ["precision-worker"]:
-        precision_worker()
+    if sys.argv[1:2] == ["precision-worker"]:
+        precision_worker(seeds=tuple(int(a) for a in sys.argv[2:]) or (3,))
     else:
         sys.exit(f"usage: {sys.argv[0]} precision-worker")
