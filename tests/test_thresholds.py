@@ -120,7 +120,37 @@ def test_a_significantly_falling_curve_is_reported():
     mu = np.array([0.40, 0.37, 0.33])
     p = plateau(v, mu, np.full(3, 0.002))
     assert not p.reached and p.mu_c is None
-    assert "decreases" in p.message
+    assert "rises as the wall slows" in p.message     # slope < 0: mu_wall up as v goes down
+
+
+def test_a_plateau_above_its_slowest_point_is_flagged():
+    """A concave flow curve (the demo's old R/d = 6 annulus: 0.452, 0.449, 0.421 at v_tilde
+    1e-2, 3e-3, 1e-3, error 0.007) fitted by a line puts the intercept 0.43 above the slowest
+    point 0.421 with a chi^2 a line accepts: flagged, a bound and the reason, never a
+    'plateau reached' above its own slowest point."""
+    v = np.array([1e-3, 3e-3, 1e-2])
+    mu = np.array([0.421, 0.449, 0.452])
+    sig = np.full(3, 0.007)
+    p = plateau(v, mu, sig)
+    assert not p.reached and p.mu_c is None and p.err is None
+    assert p.mu_upper == pytest.approx(0.421)
+    assert "bends down at its slowest speeds" in p.message and "at most" in p.message
+    # the same points a little flatter (intercept within the slowest point's error): reached
+    ok = plateau(v, np.array([0.428, 0.431, 0.452]), sig)
+    assert ok.reached and ok.mu_c <= 0.428 + 0.007
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_no_reached_plateau_lies_above_its_slowest_point_beyond_the_errors(seed):
+    """Random concave and convex curves: whenever a plateau is reported, it is not above the
+    slowest point by more than that point's error bar."""
+    rng = np.random.default_rng(seed)
+    v = np.array([1e-3, 3e-3, 1e-2])
+    mu = 0.4 + rng.normal(0.0, 0.02, 3)
+    sig = np.full(3, 0.006)
+    p = plateau(v, mu, sig)
+    if p.reached:
+        assert p.mu_c - mu[0] <= 0.006 + 1e-12
 
 
 def test_points_without_error_bars_are_left_out_and_said():

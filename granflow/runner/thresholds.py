@@ -106,9 +106,10 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
         mu_c, err, method = a, math.sqrt(cov[0, 0]), "line"
     if method == "line" and s < 0:
         return Plateau(None, None, False, method,
-                       f"mu_wall decreases as the wall slows (slope {s:.3g} +- {s_err:.2g} per "
-                       "unit v_tilde): not the plateau of a flow curve" + note, int(v.size),
-                       upper, s)
+                       f"mu_wall rises as the wall slows (slope d mu_wall / d v_tilde = "
+                       f"{s:.3g} +- {s_err:.2g}): not the plateau of a flow curve (a transient "
+                       "the windows have not left, or points out of order)" + note,
+                       int(v.size), upper, s)
     if dof > 0 and chi2_dist.sf(chi2, dof) < LINE_P_MIN:
         return Plateau(None, None, False, method,
                        f"the slow points do not lie on a line (chi^2 = {chi2:.1f} for {dof} "
@@ -132,6 +133,17 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
                        f"extrapolated plateau {mu_c:.3f} (more than {allowed:.3f}): still on the "
                        "rate-dependent branch; add slower wall speeds" + note, int(v.size),
                        upper, s)
+    above = max(float(e[np.argmin(v)]), tol)
+    if method == "line" and -rise > above:
+        # a concave flow curve (falling faster at the slowest speeds) fitted by a line puts
+        # the plateau above a point it cannot lie above (mu_c <= mu_wall(slowest) on every
+        # flow curve): beyond that point's own error bar, the line is the wrong model
+        return Plateau(None, None, False, method,
+                       f"the extrapolated plateau {mu_c:.3f} lies {-rise:.3f} above the slowest "
+                       f"point's mu_wall {upper:.3f} (more than that point's error bar, {above:.3f}): the flow curve "
+                       "bends down at its slowest speeds (a start-up transient the windows have "
+                       "not left, or a branch a line does not describe); the threshold is at "
+                       "most the slowest point's mu_wall" + note, int(v.size), upper, s)
     return Plateau(float(mu_c), float(err), True, method,
                    ("plateau reached" if method == "line" else
                     "plateau reached: no rate dependence resolved among the slow points") + note,
