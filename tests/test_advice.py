@@ -23,7 +23,8 @@ def test_the_time_step_matters_only_where_arrest_is_measured():
     assert _warnings("chute.toml") == []                     # the quick chute's 0.09
     # a flow curve at 0.1 tau_c (the paper's own step for these cells): nothing to say
     assert _warnings("planar_gravity.toml", **{"run.dt_over_tau_c": 0.1}) == []
-    assert _warnings("annular.toml") == []                  # the demo: ramps, 0.1 tau_c
+    assert _warnings("annular.toml") == []                  # the demo: 0.1 tau_c
+    assert _warnings("annular.toml", profile="ramps") == []  # the ramps, 0.1 tau_c
 
 
 def test_servo_and_precision_warnings_name_the_key():

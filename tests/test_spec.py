@@ -445,7 +445,7 @@ def test_cli_check_prints_resolved_toml():
     assert data["ngf"]["A"] == 0.9 and "profiles" not in data
     r = _cli("experiments/annular.toml", "--profile", "quick")
     quick = tomllib.loads(r.stdout)
-    assert r.returncode == 0 and quick["geometry"]["sizes"] == [6.0, 11.0]
+    assert r.returncode == 0 and quick["geometry"]["sizes"] == [26.0, 51.0]
     assert quick["run"]["dt_over_tau_c"] == 0.1
 
 

@@ -35,6 +35,7 @@ from granflow.runner.resume import check_resume, repair_store, stored_tasks
 from granflow.runner.runlog import LOG_NAME, write_header
 from granflow.runner.summary import point_table, report_table, size_name
 from granflow.runner.sweep import (arrested, chain_tasks, confirm_task, cost_summary,
+                                   warm_estimates,
                                    duration_words, flatten_results, measured, plan, point_id,
                                    reduce_results, run_task, supersede)
 from granflow.runner.thresholds import chute_bounds, refine_targets
@@ -58,7 +59,7 @@ def plan_tasks(spec, spec_ref: dict, store_path) -> list[dict]:
     if spec.sweep.adaptive:
         tasks = chain_tasks(point_tasks, adaptive=float(spec.sweep.target_error))
     elif spec.run.warm_start:
-        tasks = chain_tasks(point_tasks,
+        tasks = chain_tasks(warm_estimates(spec, point_tasks),
                             arrest=float(spec.run.ekin_arrest) if bounds else None)
     else:
         tasks = list(point_tasks)

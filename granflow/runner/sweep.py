@@ -243,6 +243,29 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
 
 
 # ---------------------------------------------------------------------- warm-start chains
+def warm_estimates(spec, tasks: list[dict]) -> list[dict]:
+    """The plan's tasks with the estimates of a warm-start chain: every point but the first
+    of its size (the most fluid value) runs ``run.warm_steady_fraction`` of its steady
+    window (:func:`warm_plan`), so its estimate is scaled by its steady window's share."""
+    conf = configuration(spec.experiment.config)
+    r = spec.run
+    if conf.gravity_driven:
+        steady, average = float(r.steady_time), float(r.average_time)
+    else:
+        steady = float(r.steady_displacement_over_d)
+        average = float(r.average_displacement_over_d)
+    share = steady / (steady + average) if steady + average > 0 else 0.0
+    keep = 1.0 - share * (1.0 - float(r.warm_steady_fraction))
+    out = []
+    for i in sorted({t["index"] for t in tasks}):
+        pts = sorted((t for t in tasks if t["index"] == i), key=lambda t: -t["value"])
+        out.append(pts[0])
+        for t in pts[1:]:
+            steps = int(t["steps"] * keep)
+            out.append(dict(t, steps=steps, cost=float(t["grains"]) * steps))
+    return out
+
+
 def chain_tasks(tasks: list[dict], adaptive: float | None = None,
                 arrest: float | None = None) -> list[dict]:
     """Warm-start continuation (``run.warm_start``): one chain task per size, its points from
