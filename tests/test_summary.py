@@ -17,15 +17,22 @@ def test_agreement_is_not_flagged_and_labels_dem_and_ngf():
     lines = end_of_run(_boundary(0.345, 0.004), "runs/x", ["dem_locus.png", "a.csv"])
     text = "\n".join(lines)
     assert "DEM" in text and "NGF this cell" in text and "NGF paper" in text
-    assert "0.345 +- 0.004" in text and "-0.003 (0.8 error bars)" in text
+    assert "0.345 +- 0.004" in text and "-0.003 (0.8 error bars): agrees" in text
     assert "<-- !" not in text
     assert "runs/x/report.md" in text and "runs/x/store.zarr" in text
     assert "dem_locus.png" in text and "a.csv" not in text
 
 
-def test_a_gap_of_more_than_three_error_bars_is_flagged():
+def test_a_gap_beyond_the_acceptance_is_flagged():
+    """Flagged beyond max(0.02, 2 error bars), docs/validation.md's acceptance."""
     (row,) = threshold_rows(_boundary(0.300, 0.004))
-    assert row["flag"] and "12.1 error bars" in row["gap"]
+    assert row["flag"] and "12.1 error bars): differs" in row["gap"]
+    (row,) = threshold_rows(_boundary(0.3483 - 0.019, 0.004))   # 4.8 error bars, < 0.02
+    assert not row["flag"] and row["gap"].endswith("agrees")
+    (row,) = threshold_rows(_boundary(0.3483 + 0.025, 0.015))   # > 0.02, < 2 error bars
+    assert not row["flag"]
+    (row,) = threshold_rows(_boundary(0.3483 + 0.031, 0.015))   # beyond both
+    assert row["flag"]
     table = "\n".join(report_table(_boundary(0.300, 0.004)))
     assert "**(!)**" in table and "ell/d = 11.75" in table
 
@@ -66,3 +73,22 @@ def test_point_table_marks_a_superseded_warm_run():
     rows = [ln for ln in point_table(res) if ln.startswith("| s0")]
     assert [r.split(" | ")[0] for r in rows] == ["| s0-0.46 (warm; superseded)",
                                                  "| s0-0.46-flowing-start"]
+
+
+def _two_sizes(mu_a, err_a, mu_b, err_b):
+    res = _boundary(mu_a, err_a, cell=0.351)
+    res["config"] = "annular"
+    b = dict(res["thresholds"][0], size=51.0, mu_wall=mu_b, mu_wall_err=err_b,
+             ngf_mu_wall_cell=0.321)
+    res["thresholds"] = [dict(res["thresholds"][0], size=26.0), b]
+    return res
+
+
+def test_the_size_effect_line_says_whether_the_thinner_is_stronger():
+    text = "\n".join(end_of_run(_two_sizes(0.358, 0.003, 0.324, 0.004), "runs/x", []))
+    assert ("size effect, R/d 26 vs 51: DEM +0.034 +- 0.005 (thinner stronger beyond 2 "
+            "combined error bars); NGF in the cells: +0.030") in text
+    # a zero gap, and one inside the error bars, are not a size effect
+    for mu_b in (0.358, 0.352):
+        text = "\n".join(end_of_run(_two_sizes(0.358, 0.003, mu_b, 0.004), "runs/x", []))
+        assert "not resolved within 2 combined error bars" in text, text

@@ -2,8 +2,9 @@
 
 Per size: the DEM threshold with its error (the plateau of a boundary-driven flow curve, the
 chute's or inclined plane's bracket), the NGF threshold of the cell as simulated and the
-paper's root (A of the spec), and how far apart they are in error bars.  Gaps beyond
-:data:`FLAG_SIGMA` are flagged.  Pure formatting of results.json dicts: no physics here.
+paper's root (A of the spec), and how far apart they are in error bars; a size beyond the
+acceptance max(:data:`AGREE_ABS`, :data:`AGREE_SIGMA` error bars) is flagged.  And the size
+effect itself: each thinner system against the next larger.  Pure formatting of results.json dicts: no physics here.
 """
 
 from __future__ import annotations
@@ -12,8 +13,10 @@ import math
 
 from granflow.scenes.registry import configuration
 
-#: a DEM-NGF gap larger than this many error bars is flagged
-FLAG_SIGMA = 3.0
+#: DEM and NGF (in the cell) agree when |DEM - NGF| <= max(AGREE_ABS, AGREE_SIGMA error bars)
+#: (docs/validation.md's acceptance); a size that does not is flagged
+AGREE_ABS = 0.02
+AGREE_SIGMA = 2.0
 
 
 
@@ -75,8 +78,9 @@ def threshold_rows(results: dict) -> list[dict]:
             else:
                 d = mu - ref
                 n = abs(d) / err if err else math.inf
-                row["gap"] = f"{d:+.3f} ({n:.1f} error bars)"
-                row["flag"] = n > FLAG_SIGMA
+                ok = abs(d) <= max(AGREE_ABS, AGREE_SIGMA * (err or math.inf))
+                row["gap"] = f"{d:+.3f} ({n:.1f} error bars): {'agrees' if ok else 'differs'}"
+                row["flag"] = not ok
         rows.append(row)
     return rows
 
@@ -109,6 +113,7 @@ def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
             n = abs(p["mu"] - fit) / p["mu_err"] if p.get("mu_err") else math.inf
             lines.append(f"  {p['I']:>7.4f}  {p['mu']:.4f} +- {p['mu_err']:.4f}  {fit:>6.4f}  "
                          f"{p['mu'] - fit:+.4f} ({n:.1f} error bars)")
+    lines += size_effect_lines(results)
     cost = results.get("cost")
     if cost and cost.get("points"):
         lines.append(f"cost: {cost['points']} points, {cost['grain_steps']:.3g} grain-steps, "
@@ -116,7 +121,8 @@ def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
     flagged = [r for r in rows if r["flag"]]
     if flagged:
         lines.append(f"{len(flagged)} size(s) marked <-- ! : DEM and NGF differ by more than "
-                     f"{FLAG_SIGMA:g} error bars, or no threshold could be given (report.md)")
+                     f"max({AGREE_ABS:g}, {AGREE_SIGMA:g} error bars), or no threshold could be "
+                     f"given (report.md says why)")
     lines.append(f"results: {out_dir}/results.json")
     if (results.get("points") or []):
         lines.append(f"report:  {out_dir}/report.md")
@@ -125,6 +131,39 @@ def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
     if pngs:
         lines.append(f"figures: {out_dir}/ " + ", ".join(pngs))
     return lines
+
+
+def size_effect_lines(results: dict) -> list[str]:
+    """The paper's subject in one line per pair of neighbouring sizes: is the thinner system
+    the stronger, beyond 2 combined error bars (boundary-driven), or with its lower bound above
+    the thicker's upper bound (gravity-driven), and by how much NGF in the cells says."""
+    ts = sorted((t for t in results.get("thresholds") or []), key=lambda t: t["size"])
+    if len(ts) < 2:
+        return []
+    name = size_name(results.get("config"))
+    out = []
+    for a, b in zip(ts, ts[1:]):
+        na, nb = a.get("ngf_mu_wall_cell"), b.get("ngf_mu_wall_cell")
+        ngf = f"NGF in the cells: {na - nb:+.3f}" if None not in (na, nb) else "NGF: n/a"
+        head = f"size effect, {name} {a['size']:g} vs {b['size']:g}:"
+        if _gravity_driven(results.get("config")):
+            lo, hi = a.get("mu_wall_lower"), b.get("mu_wall_upper")
+            if None in (lo, hi):
+                out.append(f"{head} not resolved (a bound is missing); {ngf}")
+            else:
+                word = "stronger" if lo > hi else "not resolved"
+                out.append(f"{head} thinner {word} (its lower bound {lo:.3f} vs the thicker's "
+                           f"upper {hi:.3f}); {ngf}")
+            continue
+        if a.get("mu_wall") is None or b.get("mu_wall") is None:
+            out.append(f"{head} not resolved (a plateau was not reached); {ngf}")
+            continue
+        g = a["mu_wall"] - b["mu_wall"]
+        e = math.hypot(a.get("mu_wall_err") or 0.0, b.get("mu_wall_err") or 0.0)
+        verdict = ("thinner stronger beyond 2 combined error bars" if g > 2 * e else
+                   "not resolved within 2 combined error bars")
+        out.append(f"{head} DEM {g:+.3f} +- {e:.3f} ({verdict}); {ngf}")
+    return out
 
 
 def report_table(results: dict) -> list[str]:
@@ -144,9 +183,12 @@ def report_table(results: dict) -> list[str]:
                    f"| {r['gap']}{flag} |")
     flagged = [r for r in rows if r["flag"]]
     if flagged:
-        out += ["", f"**(!)**: DEM and NGF differ by more than {FLAG_SIGMA:g} error bars, or no "
-                "threshold could be given: " + ", ".join(f"{size} = {r['size']:g}" for r in flagged)
-                + "."]
+        out += ["", f"**(!)**: DEM and NGF differ by more than max({AGREE_ABS:g}, "
+                f"{AGREE_SIGMA:g} error bars), or no threshold could be given: "
+                + "; ".join(f"{size} = {r['size']:g} ({r['gap']})" for r in flagged) + "."]
+    effect = size_effect_lines(results)
+    if effect:
+        out += [""] + [f"- {ln}" for ln in effect]
     return out + [""]
 
 
