@@ -271,3 +271,35 @@ def test_an_arrest_above_the_flow_crossing_is_flagged_not_reordered():
     assert b["mu_wall_lower"] == 0.38 and b["mu_wall_upper"] > 0.38
     assert b["mu_wall"] is None
     assert "0.34" in b["message"]
+
+
+@pytest.fixture(scope="module")
+def annulus51():
+    return _ngf_curve("annular", 51.0, outer_ratio=2.0)
+
+
+def test_the_linear_branch_gives_the_threshold_where_the_slowest_points_differ(annulus51):
+    """The paper's R/d = 51 annulus: NGF's own flow curve at v_tilde 1e-3 and 3e-3 differs by
+    0.017 (mu_wall - mu_c triples: the linear branch), more than 3 combined DEM error bars of
+    0.0035.  Over 40 noise realisations of the demo's error bars, the intercept of the line is
+    reported (the linear branch) and lies within 3 of its error bars of the cell's threshold
+    but for the odd one."""
+    mu_c, mu_of_v = annulus51
+    v = np.array([1e-3, 3e-3, 1e-2])
+    assert mu_of_v(3e-3) - mu_of_v(1e-3) > 3 * math.hypot(0.0035, 0.0035)
+    sig = np.array([0.0035, 0.0035, 0.012])
+    found = within = 0
+    for seed in range(40):
+        mu = mu_of_v(v) + np.random.default_rng(200 + seed).normal(0.0, sig)
+        p = plateau(v, mu, sig)
+        if p.reached:
+            found += 1
+            within += abs(p.mu_c - mu_c) < 3.0 * p.err
+    assert found >= 30 and within >= found - 2, (found, within)
+
+
+def test_three_points_on_the_curved_branch_are_not_a_linear_branch():
+    """A flow curve 0.50, 0.41, 0.365 at v_tilde 0.1, 0.03, 0.01 onto a plateau at 0.344: a line
+    through them (p = 0.004) would extrapolate to 0.358, 4 of its error bars above the truth."""
+    p = plateau([1e-1, 3e-2, 1e-2], [0.50, 0.41, 0.365], [0.004] * 3)
+    assert not p.reached and p.mu_c is None and "add slower" in p.message

@@ -4,9 +4,10 @@ Boundary-driven (planar shear with gravity, annulus): the rate-independent plate
 mu_wall as v_tilde -> 0 (:func:`plateau`).  Near the threshold the flow curve is linear,
 v_tilde ~ s (mu_wall - mu_c), so mu_c is the intercept of a weighted straight line through the
 slowest points (those within a decade of the slowest).  The plateau counts as *reached* only
-when the data show it: the two slowest points agree within their errors, the slowest lies
-within ``max(2 sigma, tol)`` of the intercept, and a line describes the slow points (chi^2
-test).  Otherwise the sweep has not gone slow enough: no threshold is reported, only the
+when the data show it: the two slowest points agree within their errors (or, with three or
+more points, a line describes them at p >= 0.05: the linear branch), the slowest lies within
+``max(2 sigma, tol)`` of the intercept and not above it beyond its error bar, and a line
+describes the slow points (chi^2 test).  Otherwise the sweep has not gone slow enough: no threshold is reported, only the
 bound mu_c <= mu_wall(slowest) and a message.
 
 Gravity-driven (chute) and the inclined plane: per size, from each target's mean kinetic
@@ -25,6 +26,9 @@ import numpy as np
 
 #: chi^2 p-value below which a straight line does not describe the slow points
 LINE_P_MIN = 1e-4
+#: ... and above which it describes them well enough to extrapolate a linear branch whose
+#: slowest points still differ (an ordinary significance level: block errors are rough)
+LINEAR_P_MIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -115,11 +119,18 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
                        f"the slow points do not lie on a line (chi^2 = {chi2:.1f} for {dof} "
                        "degrees of freedom): the sweep is on the curved, rate-dependent branch; "
                        "add slower wall speeds" + note, int(v.size), upper, s)
-    # the plateau shows in the data: the two slowest points agree within their errors
+    # the plateau shows in the data: the two slowest points agree within their errors -- or,
+    # with three or more points, they lie on a line that describes them at an ordinary
+    # significance (p >= LINEAR_P_MIN): the linear branch v_tilde ~ s (mu_wall - mu_c) that
+    # NGF's flow curves follow near the threshold (in the paper's annuli mu_wall - mu_c
+    # triples from v_tilde 1e-3 to 3e-3), whose intercept is the threshold even where the
+    # slowest points still differ.  (Points on the curved, rate-dependent branch fail that
+    # test: test_thresholds.)
     o = np.argsort(v)
     step = abs(float(m[o[1]] - m[o[0]]))
     allowed2 = max(3.0 * math.hypot(float(e[o[0]]), float(e[o[1]])), tol)
-    if step > allowed2:
+    linear = (method == "line" and dof > 0 and chi2_dist.sf(chi2, dof) >= LINEAR_P_MIN)
+    if step > allowed2 and not linear:
         return Plateau(None, None, False, method,
                        f"the two slowest points (v_tilde = {v[o[0]]:.3g}, {v[o[1]]:.3g}) differ "
                        f"by {step:.3f} (more than {allowed2:.3f}): mu_wall still changes with "
@@ -145,7 +156,10 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
                        "not left, or a branch a line does not describe); the threshold is at "
                        "most the slowest point's mu_wall" + note, int(v.size), upper, s)
     return Plateau(float(mu_c), float(err), True, method,
-                   ("plateau reached" if method == "line" else
+                   (f"plateau reached: the intercept of the linear branch through {v.size} "
+                    f"points (the two slowest still differ by {step:.3f})"
+                    if method == "line" and step > allowed2 else
+                    "plateau reached" if method == "line" else
                     "plateau reached: no rate dependence resolved among the slow points") + note,
                    int(v.size), upper, float(s) if method == "line" else 0.0)
 
