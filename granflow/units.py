@@ -1,8 +1,12 @@
 """Dimensionless groups of the paper (sections 1, 2.1 and 4).
 
 Inside granflow lengths are in grain diameters d, densities in rho_s and stresses in P_wall
-(d = rho_s = P_wall = 1), so times are in sqrt(m/P_wall) with the characteristic grain mass
-m = rho_s pi d^2 / 4 (section 2.1).  The helpers below convert once, at the edges.
+(d = rho_s = P_wall = 1), so the engine's times are in d sqrt(rho_s / P_wall)
+(:data:`ENGINE_TIME_UNIT`).  The paper writes times in sqrt(m / P_wall), with the
+characteristic grain mass m = rho_s pi d^2 / 4 (section 2.1): sqrt(m / P_wall) is sqrt(pi) / 2
+= 0.886 engine time units.  A spec's durations (``run.steady_time``, ``run.average_time``,
+``stress.hold_time``) are the paper's, converted once at load by :func:`spec_time`.  The
+helpers below convert once, at the edges.
 """
 
 from __future__ import annotations
@@ -11,6 +15,18 @@ import math
 
 #: characteristic grain mass m = rho_s pi d^2 / 4 with d = rho_s = 1 (section 2.1)
 GRAIN_MASS = math.pi / 4.0
+
+
+#: the unit of the engine's times (the store's, run.log's and results.json's ``t``)
+ENGINE_TIME_UNIT = "d sqrt(rho_s/P_wall)"
+#: the unit of a spec's durations (the paper's)
+SPEC_TIME_UNIT = "sqrt(m/P_wall)"
+
+
+def spec_time(t: float, P_wall: float = 1.0, m: float = GRAIN_MASS) -> float:
+    """A duration given in the paper's sqrt(m / P_wall) (a spec's times) in engine time units
+    d sqrt(rho_s / P_wall): ``t`` sqrt(m / P_wall)."""
+    return float(t) * math.sqrt(m / P_wall)
 
 
 def grain_mass(d: float = 1.0, rho_s: float = 1.0) -> float:

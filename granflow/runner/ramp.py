@@ -36,6 +36,8 @@ import time
 
 import numpy as np
 
+from granflow import units
+
 from granflow.measure import block_error
 from granflow.runner.dem_point import STARTUP_GP_FACTOR
 from granflow.runner.output import jsonable
@@ -56,7 +58,8 @@ RECORD = ("mu_applied", "flowing", "travel", "v_tilde", "mu_meas", "mu_meas_err"
 
 def hold_plan(scene, stress) -> dict:
     """Steps per held value: a whole number of sampling intervals."""
-    every = max(1, int(round(float(stress.hold_time) / scene.dt / SAMPLES_PER_HOLD)))
+    hold = units.spec_time(stress.hold_time, scene.p_wall)     # (given in sqrt(m/P_wall))
+    every = max(1, int(round(hold / scene.dt / SAMPLES_PER_HOLD)))
     return {"every": every, "hold_steps": every * SAMPLES_PER_HOLD}
 
 
@@ -230,7 +233,8 @@ def plan_ramps(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
     if spec.stress.mu_applied is None or not len(spec.stress.mu_applied):
         return []
     dt = float(spec.run.dt_over_tau_c) * material_from_spec(spec).tau_c()
-    steps = int(float(spec.stress.hold_time) / dt) * len(spec.stress.mu_applied)
+    hold = units.spec_time(spec.stress.hold_time, float(spec.loading.P_wall))
+    steps = int(hold / dt) * len(spec.stress.mu_applied)
     tasks = []
     for i, _ in enumerate(spec.geometry.sizes):
         n = configuration(spec.experiment.config).estimate_grains(spec, i)

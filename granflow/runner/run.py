@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from granflow import units
 from granflow.dem.backend import BackendUnavailable, ensure
 from granflow.plots.ngf import ngf_figures
 from granflow.provenance import provenance
@@ -30,6 +31,15 @@ from granflow.runner.sweep import point_plan, sweep_values
 from granflow.scenes import build_scene, configuration
 from granflow.scenes.options import material_from_spec
 from granflow.spec import SpecError, format_spec
+
+
+#: what results.json's numbers are in (granflow/units.py)
+RESULT_UNITS = {"length": "d", "stress": "P_wall", "energy": "P_wall d^2",
+                "time": units.ENGINE_TIME_UNIT,
+                "time_note": f"times (t, steady_start_t, ...) are in {units.ENGINE_TIME_UNIT} "
+                             f"= {1 / units.spec_time(1.0):.4f} {units.SPEC_TIME_UNIT}; the "
+                             f"spec's durations are in {units.SPEC_TIME_UNIT}",
+                "v_tilde": "v_wall / size * sqrt(m / P_wall)"}
 
 
 def run_point(spec, size: int = 0, value: float | None = None, *, progress=None) -> PointRun:
@@ -92,7 +102,8 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
     results = {"experiment": spec.experiment.name, "config": spec.experiment.config,
                "profile": spec.profile, "overrides": dict(ref.get("overrides") or {}),
                "overrides_tag": overrides_tag(ref.get("overrides")),
-               "spec": spec.to_dict(), "ngf": ngf, "software": provenance()}
+               "units": RESULT_UNITS, "spec": spec.to_dict(), "ngf": ngf,
+               "software": provenance()}
     figs = ngf_figures(ngf) if spec.output.figures else []
     if not ngf_only:
         dem, _ = dem_job.run_dem(spec, ref, out, resume=resume, workers=workers,

@@ -15,7 +15,8 @@ an exclusive ``flock`` of the log, and flushed at once: several worker processes
 one log, so the lines of different points interleave but never mix, and the point column
 tells them apart (``grep '^s0-0.03 ' run.log``; ``tail -f run.log`` follows the run).
 
-Columns: ``step`` the engine's step and ``t`` = step dt (sqrt(m/P_wall); a warm-started
+Columns: ``step`` the engine's step and ``t`` = step dt (d sqrt(rho_s/P_wall), the engine's
+time unit: 1.128 of the paper's sqrt(m/P_wall), in which a spec's durations are; a warm-started
 point's clock runs on from its neighbour's), ``v_wall`` the moving wall's mean speed over the
 interval (the distance it travelled / the interval; sqrt(P_wall/rho_s), the annulus's ring:
 at R), ``mu_wall`` = tau_wall/P_meas of the interval, ``P_meas`` the interval mean of the
@@ -39,6 +40,8 @@ import socket
 import sys
 import time
 from pathlib import Path
+
+from granflow import units
 
 try:  # (POSIX; elsewhere the lines are written unlocked, each in one write)
     import fcntl
@@ -107,6 +110,9 @@ def write_header(path, *, spec_text: str, provenance: dict, cost: str, tasks: li
              f"cost: {cost}",
              "", "# ---- the resolved spec (spec.resolved.toml) ----", spec_text.rstrip(),
              "# ---- end of the spec ----", "",
+             f"# units: lengths d, stresses P_wall, energies P_wall d^2, times t in "
+             f"{units.ENGINE_TIME_UNIT} (= {1 / units.spec_time(1.0):.4f} {units.SPEC_TIME_UNIT}; "
+             f"the spec's durations are in {units.SPEC_TIME_UNIT})",
              "# thermo: one line per sampling interval of each point, after its header "
              "(columns: granflow/runner/runlog.py)"]
     text = "\n".join(lines) + "\n"

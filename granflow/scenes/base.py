@@ -75,7 +75,7 @@ class SceneBase(SceneGrains):
     ngf_symmetric = False
     #: the flowing start (section 4.3): the sweep value it starts at and for how long
     prelude_value: float | None = None
-    prelude_time = 0.0
+    prelude_time = 0.0          # the flowing start's duration, in sqrt(m/P_wall)
 
     @property
     def config(self) -> str:
@@ -96,7 +96,8 @@ class SceneBase(SceneGrains):
         """Steps of a point from the spec alone (the rules of :meth:`windows`, nominal size)."""
         dt = spec_dt(spec)
         if cls.gravity_driven:
-            return int((cls.prelude_time + spec.run.steady_time + spec.run.average_time) / dt)
+            total = cls.prelude_time + spec.run.steady_time + spec.run.average_time
+            return int(units.spec_time(total, float(spec.loading.P_wall)) / dt)
         v = cls.wall_speed_for(float(spec.geometry.sizes[index]), value,
                                float(spec.loading.P_wall))
         disp = spec.run.steady_displacement_over_d + spec.run.average_displacement_over_d
@@ -173,10 +174,12 @@ class SceneBase(SceneGrains):
         return v_wall / self.size * math.sqrt(units.GRAIN_MASS / self.p_wall)
 
     def windows(self, run, value: float) -> tuple[float, float]:
-        """(steady, averaging) durations of a point from the spec's [run]: times for a
-        gravity-driven cell, else wall displacements over the wall speed."""
+        """(steady, averaging) durations of a point from the spec's [run], in engine time
+        units: a gravity-driven cell's times (given in sqrt(m/P_wall), :func:`units.spec_time`),
+        else wall displacements over the wall speed."""
         if self.gravity_driven:
-            return float(run.steady_time), float(run.average_time)
+            return (units.spec_time(run.steady_time, self.p_wall),
+                    units.spec_time(run.average_time, self.p_wall))
         v = abs(self.wall_speed(value))
         if v <= 0:
             raise ValueError(f"sweep value {value}: the wall speed must be > 0")
@@ -186,7 +189,7 @@ class SceneBase(SceneGrains):
         """The flowing start of a point at ``value``: (its sweep value, its duration), or None."""
         if self.prelude_value is None:
             return None
-        return max(self.prelude_value, value), self.prelude_time
+        return max(self.prelude_value, value), units.spec_time(self.prelude_time, self.p_wall)
 
     def wall_travel(self, eng) -> float | None:
         """Distance the driving wall has moved since the engine's state was set; None for a

@@ -1,0 +1,76 @@
+"""Spec durations are in the paper's sqrt(m/P_wall) and are converted once, at load, into the
+engine's d sqrt(rho_s/P_wall) (granflow.units.spec_time): a chute target of the paper's
+protocol averages for 19470 sqrt(m/P_wall) of simulated time (section 4.3), a held stress
+ratio of a ramp for stress.hold_time sqrt(m/P_wall), and what a run writes says which unit its
+times are in."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from granflow import units
+from granflow.runner.dem_point import plan_steps
+from granflow.runner.ramp import hold_plan, plan_ramps
+from granflow.scenes import build_scene, configuration
+from granflow.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_papers_time_unit_in_engine_units():
+    # m = rho_s pi d^2 / 4 with d = rho_s = P_wall = 1: sqrt(m/P_wall) = sqrt(pi)/2
+    assert units.spec_time(1.0) == pytest.approx(math.sqrt(math.pi) / 2, rel=1e-15)
+    assert units.spec_time(19470.0) == pytest.approx(17254.9, abs=0.1)
+    # t sqrt(m / P_wall) at another wall pressure
+    assert units.spec_time(2.0, P_wall=4.0) == pytest.approx(math.sqrt(math.pi) / 2)
+
+
+def test_a_chute_target_averages_19470_paper_time_units():
+    spec = load_spec(ROOT / "experiments" / "chute.toml",
+                     overrides={"geometry.sizes": [10.0]})
+    assert spec.run.average_time == spec.run.steady_time == 19470.0     # section 4.3
+    scene = build_scene(spec, 0)
+    pl = plan_steps(scene, 0.45, spec.run)
+    m = units.GRAIN_MASS
+    # (windows are whole sampling intervals)
+    tol = pl["every"] * scene.dt
+    assert pl["n_average"] * scene.dt == pytest.approx(19470.0 * math.sqrt(m), abs=tol)
+    assert pl["n_steady"] * scene.dt == pytest.approx(19470.0 * math.sqrt(m), abs=tol)
+    # the flowing start (the prelude) too, and the estimate from the spec alone agrees
+    _, prelude = scene.prelude(0.45)
+    assert prelude == pytest.approx(200.0 * math.sqrt(m))
+    est = configuration("chute").estimate_steps(spec, 0, 0.45)
+    assert est * scene.dt == pytest.approx((200 + 2 * 19470.0) * math.sqrt(m), rel=1e-3)
+    # 13 % shorter than reading the spec's numbers in engine units would make it
+    assert pl["n_average"] * scene.dt < 0.9 * 19470.0
+
+
+def test_a_ramps_hold_is_in_paper_time_units():
+    spec = load_spec(ROOT / "experiments" / "annular.toml", profile="ramps")
+    scene = build_scene(spec, 0)
+    hp = hold_plan(scene, spec.stress)
+    hold = float(spec.stress.hold_time) * math.sqrt(units.GRAIN_MASS)
+    assert hp["hold_steps"] * scene.dt == pytest.approx(hold, rel=0.05)
+    (task, *_) = plan_ramps(spec, {}, None)
+    n = len(spec.stress.mu_applied)
+    assert task["steps"] * scene.dt == pytest.approx(n * hold, rel=0.01)
+
+
+def test_what_a_run_writes_names_its_time_unit(tmp_path):
+    """results.json's "units" and run.log's header (a tiny --ngf-only run writes no log; the
+    header is written as a run would write it)."""
+    from granflow.provenance import provenance
+    from granflow.runner.run import RESULT_UNITS
+    from granflow.runner.runlog import write_header
+
+    assert RESULT_UNITS["time"] == "d sqrt(rho_s/P_wall)"
+    assert "1.1284 sqrt(m/P_wall)" in RESULT_UNITS["time_note"]
+    log = write_header(tmp_path / "run.log", spec_text="", provenance=provenance(), cost="",
+                       tasks=[], workers=1, scheduler=None, resume=False)
+    text = log.read_text()
+    assert "times t in d sqrt(rho_s/P_wall) (= 1.1284 sqrt(m/P_wall)" in text
+    from granflow.store.names import TIME
+    assert TIME == RESULT_UNITS["time"]
