@@ -28,7 +28,8 @@ def test_the_time_step_matters_only_where_arrest_is_measured():
 
 
 def test_servo_and_precision_warnings_name_the_key():
-    (msg,) = _warnings("annular.toml", **{"loading.g_p_over_sqrt_mkn": 1.0})
+    # (the servo matters where a stress is applied: the ramps)
+    (msg,) = _warnings("annular.toml", profile="ramps", **{"loading.g_p_over_sqrt_mkn": 1.0})
     assert msg.startswith("loading.g_p_over_sqrt_mkn = 1 ") and "under-damped" in msg
     (msg,) = _warnings("planar_gravity.toml", **{"material.precision": "float32"})
     assert msg.startswith('material.precision = "float32"')

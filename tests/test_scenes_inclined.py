@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from granflow.measure.profiles import coarse
+from granflow.units import spec_time
 from granflow.runner.dem_point import PointRun, plan_steps
 from granflow.scenes.channel.scene import channel_grains
 from granflow.scenes.inclined import START_TAN, START_TIME
@@ -241,9 +242,11 @@ def test_runner_plan_bounds_ngf_and_report(scene, arrest_spec, arrested, tmp_pat
 
     spec, ref = arrest_spec
     assert estimate_grains(spec, 0) == scene.packing.n_total
-    assert estimate_steps(spec, 0, 0.2) == int((START_TIME + 300.0 + 100.0) / scene.dt)
+    # (spec times and the flowing start are in sqrt(m/P_wall), granflow.units.spec_time)
+    assert estimate_steps(spec, 0, 0.2) == int(spec_time(START_TIME + 300.0 + 100.0) / scene.dt)
     pl = point_plan(scene, 0.2, spec)
-    assert pl["prelude_value"] == START_TAN and pl["n_prelude"] == round(START_TIME / scene.dt)
+    assert pl["prelude_value"] == START_TAN
+    assert pl["n_prelude"] == round(spec_time(START_TIME) / scene.dt)
     # the flowing point of the reduced sweep: 0.36 from its Bagnold start (as in the test above)
     fl = _point(scene, 0.36, 100.0, 100.0, 50).result()
     results = [dict(fl, id="s0-0.36", index=0), arrested[0]]

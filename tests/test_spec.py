@@ -131,6 +131,13 @@ def test_quick_profile_is_reduced(name):
     assert len(getattr(quick.sweep, sweep)) < len(getattr(full.sweep, sweep))
     if name == "chute":
         assert quick.run.steady_time < full.run.steady_time
+    elif name == "annular":
+        # the demo's annulus is a warm chain past the start-up transient: its first point
+        # shears longer than the paper's 48 d (100-150 d of transient), its others 15 d, and
+        # every average is shorter
+        assert quick.run.warm_start and quick.run.warm_steady_fraction * \
+            quick.run.steady_displacement_over_d < full.run.steady_displacement_over_d
+        assert quick.run.average_displacement_over_d < full.run.average_displacement_over_d
     else:
         assert quick.run.steady_displacement_over_d < full.run.steady_displacement_over_d
     text = (EXP / f"{name}.toml").read_text()
@@ -254,7 +261,7 @@ def test_several_problems_are_all_reported(tmp_path):
 
 def test_bad_profile_name_lists_available():
     msg = error_of(ANNULAR, profile="quik")
-    assert str(ANNULAR) in msg and "'quik'" in msg and "available profiles: paper1, quick" in msg
+    assert str(ANNULAR) in msg and "'quik'" in msg and "available profiles: paper1, paper_sizes, quick, ramps" in msg
     assert "did you mean 'quick'?" in msg
 
 
