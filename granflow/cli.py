@@ -176,7 +176,30 @@ def _load(args):
 def _cmd_check(args) -> int:
     from granflow.spec import format_spec
 
-    print(format_spec(_load(args)), end="")
+    spec = _load(args)
+    if not args.cost:
+        print(format_spec(spec), end="")
+        return 0
+    # the cost estimate alone, from the spec (nothing is prepared, run or written)
+    from granflow.runner.dem_job import long_run_notice, plan_tasks
+    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
+    from granflow.runner.sweep import cost_summary
+
+    ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile,
+           "overrides": parse_sets(args.set)}
+    tasks = plan_tasks(spec, ref, None)
+    adaptive = bool(spec.run.adaptive or spec.sweep.adaptive)
+    print(("at most (an adaptive protocol stops earlier): " if adaptive else "")
+          + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
+    from granflow.runner.dem_job import resolved_workers, wall_estimate
+    from granflow.runner.sweep import duration_words
+
+    if tasks:
+        k = resolved_workers(tasks, args.workers, None)
+        print(f"about {duration_words(wall_estimate(tasks, k))} with {k} worker "
+              f"process{'es' if k > 1 else ''}")
+    for line in long_run_notice(spec, ref, args.workers):
+        print(line)
     return 0
 
 
@@ -551,6 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("spec")
     c.add_argument("--profile", default=None, help="apply [profiles.NAME] overrides")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=set_help)
+    c.add_argument("--cost", action="store_true",
+                   help="print the run's cost estimate (grain-steps, time on this machine) "
+                        "instead of the resolved spec; runs nothing")
+    c.add_argument("--workers", type=int, default=0,
+                   help="with --cost: the worker processes to estimate for (0: one per core)")
     c.set_defaults(func=_cmd_check)
 
     r = sub.add_parser("run", help="run an experiment spec: DEM sweep, thresholds, NGF, figures")

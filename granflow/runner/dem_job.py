@@ -406,8 +406,9 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
     return figs
 
 
-def report(spec, dem: dict, seconds: float) -> str:
-    """report.md: what ran, the headline numbers, the figures."""
+def report(spec, dem: dict, seconds: float, figures: list[str] | None = None) -> str:
+    """report.md: what ran, the headline numbers, the figures (``figures``: the files the run
+    drew; every one is embedded, the flow curves and profiles first)."""
     cfg = spec.experiment.config
     sizes = ", ".join(f"{s:g}" for s in spec.geometry.sizes)
     n_ramps = len(dem.get("ramps") or [])
@@ -428,7 +429,12 @@ def report(spec, dem: dict, seconds: float) -> str:
         lines += ["", "![Fig. 1b](fig1b_mu_I.png)", ""]
     if "thresholds" in dem:
         lines += report_table(dem)
-        lines += ["![locus](dem_locus.png)", ""]
+        # the main comparison first: the flow curves against NGF's, the profiles, the locus
+        main = [(n, f) for n, f in (("flow curves", "dem_flowcurves.png"),
+                                    ("profiles", "dem_profiles.png"),
+                                    ("locus", "dem_locus.png"))
+                if figures is None or f in figures]
+        lines += [" ".join(f"![{n}]({f})" for n, f in main), ""]
     lines += with_pressure_column(point_table(dem), dem)
     if dem.get("stress"):
         lines += ["Stress-controlled ramps (docs/stress.md): thresholds bracketed by the held "
@@ -445,6 +451,10 @@ def report(spec, dem: dict, seconds: float) -> str:
     lines += configuration(cfg).report_lines(spec, dem)
     if dem.get("fields", {}).get("points"):
         lines += _fields_report(dem)
+    text = "\n".join(lines)
+    rest = [f for f in (figures or []) if f.endswith(".png") and f"({f})" not in text]
+    if rest:
+        lines += ["## The other figures", "", " ".join(f"![{f[:-4]}]({f})" for f in rest), ""]
     return "\n".join(lines) + "\n"
 
 

@@ -33,6 +33,23 @@ from granflow.scenes.options import material_from_spec
 from granflow.spec import SpecError, format_spec
 
 
+def plain_row(row: dict) -> dict:
+    """A CSV row of plain values: a nested dict's entries as ``key_subkey`` columns, a short
+    list (a bracket) as ``key_0``, ``key_1``, ...; longer lists left out (results.json has
+    them)."""
+    out = {}
+    for k, v in row.items():
+        if isinstance(v, dict):
+            out.update({f"{k}_{a}": b for a, b in v.items()
+                        if not isinstance(b, (list, dict))})
+        elif isinstance(v, (list, tuple)):
+            if len(v) <= 4 and all(not isinstance(x, (list, dict)) for x in v):
+                out.update({f"{k}_{i}": x for i, x in enumerate(v)})
+        else:
+            out[k] = v
+    return out
+
+
 #: what results.json's numbers are in (granflow/units.py)
 RESULT_UNITS = {"length": "d", "stress": "P_wall", "energy": "P_wall d^2",
                 "time": units.ENGINE_TIME_UNIT,
@@ -115,18 +132,16 @@ def _run_locked(spec, ref, out, *, resume, workers, scheduler, ngf_only, say, lo
         if "mu_I" in dem:
             tables["mu_I"] = dem["mu_I"]
         if "thresholds" in dem:
-            tables["thresholds"] = [{k: v for k, v in t.items() if not isinstance(v, list)}
-                                    for t in dem["thresholds"]]
+            tables["thresholds"] = [plain_row(t) for t in dem["thresholds"]]
         if "stress" in dem:
-            tables["stress"] = [{k: (v if not isinstance(v, list) else
-                                     "[" + ", ".join("-" if x is None else f"{x:g}" for x in v) + "]")
-                                 for k, v in row.items()} for row in dem["stress"]]
+            tables["stress"] = [plain_row(row) for row in dem["stress"]]
         if spec.output.figures:
             figs += figures(spec, dem, ngf if configuration(spec.experiment.config).ngf_config
                                    is not None else None)
     write_run(out, results, tables, figs)
     if not ngf_only:
-        (out / "report.md").write_text(report(spec, results, time.perf_counter() - t0))
+        (out / "report.md").write_text(report(spec, results, time.perf_counter() - t0,
+                                              figures=[name for name, _ in figs]))
     (out / "spec.resolved.toml").write_text(format_spec(spec))
     say(f"done in {time.perf_counter() - t0:.1f} s")
     # the end of the run: on the terminal (granflow run itself) and at the end of run.log
