@@ -169,8 +169,9 @@ def open_run(path) -> Run:
 
 
 def run(spec, out, *, workers: int = 1, scheduler: str | None = None, resume: bool = False,
-        say=None) -> Run:
-    """The whole sweep of ``spec`` into the run folder ``out`` (as ``granflow run``)."""
+        overwrite: bool = False, say=None) -> Run:
+    """The whole sweep of ``spec`` into the run folder ``out`` (as ``granflow run``): a folder
+    that holds a run is refused (ValueError) unless ``resume`` or ``overwrite``."""
     from granflow.runner.run import run_spec
 
     ref = getattr(spec, "_api_ref", None)
@@ -178,7 +179,7 @@ def run(spec, out, *, workers: int = 1, scheduler: str | None = None, resume: bo
         raise ValueError("run() needs a spec from granflow.api.load (it records the file the "
                          "workers reload)")
     run_spec(spec, ref, Path(out), resume=resume, workers=workers, scheduler=scheduler,
-             ngf_only=False, say=say or (lambda m: None))
+             ngf_only=False, say=say or (lambda m: None), overwrite=overwrite)
     return Run(Path(out))
 
 

@@ -168,3 +168,14 @@ def test_set_overrides_get_a_default_folder_of_their_own(spec_file):
     spec = load_spec(spec_file, profile="tiny", overrides=sets)
     assert default_run_dir(spec, sets) == Path("runs") / f"{name}-tiny-{tag}"
     assert default_run_dir(spec) == Path("runs") / f"{name}-tiny"
+
+
+def test_the_api_refuses_a_folder_that_holds_a_run(spec_file, finished):
+    import granflow.api as gf
+    from granflow.runner.output import RunFolderTaken
+
+    before = _digest(finished)
+    spec = gf.load(spec_file, profile="tiny")
+    with pytest.raises(RunFolderTaken, match="--overwrite"):
+        gf.run(spec, finished)
+    assert _digest(finished) == before
