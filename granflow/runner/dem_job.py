@@ -167,9 +167,11 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
 LONG_RUN_SECONDS = 3600.0
 
 #: what the usual profiles of experiments/*.toml are, for the long-run notice
-PROFILE_WORDS = {"quick": "the reduced profile (small cells, short windows; the demo)",
+PROFILE_WORDS = {"quick": "the reduced profile (smaller cells or shorter windows; the "
+                          "annulus's is the demo)",
                  "paper1": "the paper-size check: one paper-size cell, shorter windows "
-                           "(docs/validation.md)"}
+                           "(docs/validation.md)",
+                 "paper_sizes": "the size series in the paper's cells (docs/validation.md)"}
 
 
 def wall_estimate(tasks: list, workers: int) -> float:
