@@ -181,18 +181,14 @@ def _cmd_check(args) -> int:
         print(format_spec(spec), end="")
         return 0
     # the cost estimate alone, from the spec (nothing is prepared, run or written)
-    from granflow.runner.dem_job import long_run_notice, plan_tasks
-    from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
-    from granflow.runner.sweep import cost_summary
+    from granflow.runner.dem_job import (long_run_notice, plan_tasks, resolved_workers,
+                                         run_cost, wall_estimate)
+    from granflow.runner.sweep import duration_words
 
     ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile,
            "overrides": parse_sets(args.set)}
     tasks = plan_tasks(spec, ref, None)
-    adaptive = bool(spec.run.adaptive or spec.sweep.adaptive)
-    print(("at most (an adaptive protocol stops earlier): " if adaptive else "")
-          + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
-    from granflow.runner.dem_job import resolved_workers, wall_estimate
-    from granflow.runner.sweep import duration_words
+    print(run_cost(spec, tasks))
 
     if tasks:
         k = resolved_workers(tasks, args.workers, None)

@@ -27,7 +27,7 @@ from granflow.plots.stress import plot_stress_ramps
 from granflow.provenance import provenance
 from granflow.runner.dem_point import PRESSURE_TOLERANCE, SECONDS_PER_GRAIN_STEP
 from granflow.runner.executors import run_tasks
-from granflow.runner.output import RunFolderTaken
+from granflow.runner.output import RunFolderTaken, taken_message
 from granflow.runner.fields_job import figures as fields_figures
 from granflow.runner.progress import Progress
 from granflow.runner.ramp import plan_ramps, stress_summary
@@ -64,6 +64,13 @@ def plan_tasks(spec, spec_ref: dict, store_path) -> list[dict]:
     else:
         tasks = list(point_tasks)
     return tasks + plan_ramps(spec, spec_ref, str(store_path))
+
+
+def run_cost(spec, tasks: list[dict]) -> str:
+    """The cost line of a run's tasks (run.log, the terminal, ``granflow check --cost``)."""
+    adaptive = bool(spec.run.adaptive or spec.sweep.adaptive)
+    return (("at most (an adaptive protocol stops earlier): " if adaptive else "")
+            + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
 
 
 def check_run_folder(spec, spec_ref: dict, out_dir, *, resume: bool) -> None:
@@ -111,9 +118,7 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     store_path = store_path_of(out_dir)
     if not resume and (store_path.exists() or (out_dir / "dumps").exists()):
         # (run_spec refuses such a folder, or empties it for --overwrite, before this)
-        raise RunFolderTaken(f"the run folder {out_dir} holds a run store; nothing was "
-                             f"changed: continue it with --resume, or replace it with "
-                             f"--overwrite (or give another --out)")
+        raise RunFolderTaken(taken_message(out_dir, "a run store"))
     out_dir.mkdir(parents=True, exist_ok=True)
 
     tasks = plan_tasks(spec, spec_ref, store_path)
@@ -135,8 +140,7 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
         for t in tasks:
             t["checkpoint_seconds"] = checkpoint_seconds
     adaptive = bool(spec.run.adaptive or spec.sweep.adaptive)
-    cost = (("at most (an adaptive protocol stops earlier): " if adaptive else "")
-            + cost_summary(tasks, SECONDS_PER_GRAIN_STEP))
+    cost = run_cost(spec, tasks)
 
     write_header(log, spec_text=format_spec(spec), provenance=provenance(), cost=cost,
                  tasks=stored_tasks(tasks), workers=workers, scheduler=scheduler,

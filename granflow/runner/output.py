@@ -78,10 +78,15 @@ def check_run_folder_free(out_dir, *, resume: bool, overwrite: bool) -> None:
     finished = (out_dir / "results.json").exists()
     what = "a finished run" if finished and (out_dir / "store.zarr").exists() else \
         "results of a run" if finished else "an unfinished run"
-    raise RunFolderTaken(
-        f"the run folder {out_dir} holds {what} ({', '.join(p.name for p in held[:4])}"
-        f"{', ...' if len(held) > 4 else ''}); nothing was changed. Continue it with --resume, "
-        f"or replace it with --overwrite (or give another --out)")
+    raise RunFolderTaken(taken_message(
+        out_dir, f"{what} ({', '.join(p.name for p in held[:4])}"
+                 f"{', ...' if len(held) > 4 else ''})"))
+
+
+def taken_message(out_dir, what: str) -> str:
+    """The one line of a refused run folder: what it holds and the two ways on."""
+    return (f"the run folder {out_dir} holds {what}; nothing was changed. Continue it with "
+            f"--resume, or replace it with --overwrite (or give another --out)")
 
 
 def remove_run(out_dir, say=None) -> list[str]:
