@@ -51,7 +51,13 @@ def test_chute_bracket_against_ngf():
                            "ngf_mu_wall_cell": 0.375, "ngf_mu_wall": 0.379, "consistent": True}]}
     a, b = threshold_rows(res)
     assert a["gap"] == "NGF inside the bracket" and not a["flag"]
-    assert b["gap"] == "NGF below the bracket" and b["flag"]
+    assert b["gap"].startswith("NGF below the bracket by 0.025: differs") and b["flag"]
+    # within 0.02 of the band agrees (issue rule for the chute); pooled bounds show their errors
+    res["thresholds"][1].update(ngf_mu_wall_cell=0.385, packings=[{}, {}, {}],
+                                mu_wall_lower_err=0.006, mu_wall_upper_err=0.004)
+    _, c = threshold_rows(res)
+    assert c["gap"].startswith("NGF below the bracket by 0.015: agrees") and not c["flag"]
+    assert c["dem"] == "[0.400 +- 0.006, 0.460 +- 0.004]"
 
 
 def test_point_table_compares_with_ngf_at_the_same_speed():

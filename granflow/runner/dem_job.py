@@ -36,9 +36,10 @@ from granflow.runner.runlog import LOG_NAME, write_header
 from granflow.runner.summary import point_table, report_table, size_name
 from granflow.runner.sweep import (arrested, chain_tasks, confirm_task, cost_summary,
                                    warm_estimates,
-                                   duration_words, flatten_results, measured, plan, point_id,
+                                   duration_words, flatten_results, measured, packing_task,
+                                   plan, point_id,
                                    reduce_results, run_task, supersede)
-from granflow.runner.thresholds import chute_bounds, refine_targets
+from granflow.runner.thresholds import chute_bounds, deciding_targets, refine_targets
 from granflow.scenes import configuration
 from granflow.spec import format_spec, load_spec
 from granflow.store import RunStore
@@ -153,6 +154,10 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
     if configuration(spec.experiment.config).thresholds == "bounds" and spec.sweep.refine_bounds:
         results = _refine_chute(spec, spec_ref, str(store_path), point_tasks, results, run_tasks,
                                 scheduler, workers, say, refine_targets, checkpoint_seconds)
+    if configuration(spec.experiment.config).thresholds == "bounds" and \
+            int(spec.sweep.bound_packings or 1) > 1:
+        results = _more_packings(spec, point_tasks, results, run_tasks, scheduler, workers, say,
+                                 checkpoint_seconds)
     reduced = reduce_results(spec, results)
     say(prog.table([_row(spec, r) for r in results],
                    ["point", "size", "value", "mu_wall", "+-", "steps", "s"]))
@@ -365,6 +370,31 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
             got = got + confirmed
         results = results + got
     return results
+
+
+def _more_packings(spec, tasks, results, run_tasks, scheduler, workers, say,
+                   checkpoint_seconds):
+    """``sweep.bound_packings``: run each size's deciding targets
+    (:func:`granflow.runner.thresholds.deciding_targets`) again from packings 1 .. n-1
+    (:func:`granflow.runner.sweep.packing_task`), all in parallel; the bounds then pool the
+    packings (:func:`granflow.runner.thresholds.chute_bounds`)."""
+    n = int(spec.sweep.bound_packings)
+    new = []
+    for i, b in enumerate(chute_bounds(spec, measured(results))):
+        base = next(t for t in tasks if t["index"] == i)
+        for mu in deciding_targets(b, float(spec.run.ekin_flow)):
+            t = dict(base, id=point_id(i, mu), value=mu)
+            for k in range(1, n):
+                p = packing_task(t, k)
+                if checkpoint_seconds is not None:
+                    p["checkpoint_seconds"] = checkpoint_seconds
+                new.append(p)
+    if not new:
+        return results
+    say(f"{spec.experiment.config}: {len(new)} more runs of the targets that decide the bounds, "
+        f"from {n - 1} further packing(s) (sweep.bound_packings = {n})")
+    got = run_tasks(run_task, new, scheduler=scheduler, workers=workers, progress=Progress(new))
+    return results + got
 
 
 def figures(spec, dem: dict, ngf: dict | None) -> list:

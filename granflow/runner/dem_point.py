@@ -457,6 +457,8 @@ class PointRun:
                "n_grains": int(scene.n_free), "n_total": int(scene.packing.n_total),
                "phi_packing": float(scene.phi), "steps": int(self.done_steps),
                "grain_steps": float(self.done_steps) * int(scene.packing.n_total),
+               # what the fixed protocol (the same windows with the adaptive stops off) spends
+               "fixed_grain_steps": float(self.total_steps) * int(scene.packing.n_total),
                "dt": float(scene.dt), "seconds": round(self.wall_seconds, 3),
                "stopped": dict(self.stopped), "average_rows": int(n_avg_rows)}
         if self.adaptive and self.steady_end is not None:

@@ -53,15 +53,23 @@ def threshold_rows(results: dict) -> list[dict]:
         row = {"size": t["size"], "ngf_cell": cell, "ngf_paper": paper, "flag": False}
         if _gravity_driven(cfg):
             lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
-            row["dem"] = f"[{_f(lo)}, {_f(hi)}]"
+            if len(t.get("packings") or []) > 1:
+                # (bounds pooled over packings: each with its error)
+                row["dem"] = (f"[{_f(lo)} +- {_f(t.get('mu_wall_lower_err'))}, "
+                              f"{_f(hi)} +- {_f(t.get('mu_wall_upper_err'))}]")
+            else:
+                row["dem"] = f"[{_f(lo)}, {_f(hi)}]"
             if ref is None or lo is None and hi is None:
                 row["gap"] = "n/a"
             elif (lo is None or lo <= ref) and (hi is None or ref <= hi):
                 row["gap"] = "NGF inside the bracket"
             else:
                 side = "below" if lo is not None and ref < lo else "above"
-                row["gap"] = f"NGF {side} the bracket"
-                row["flag"] = True
+                off = (lo - ref) if side == "below" else (ref - hi)
+                # a chute agrees when NGF lies within AGREE_ABS of the band [lower, upper]
+                row["flag"] = off > AGREE_ABS
+                row["gap"] = (f"NGF {side} the bracket by {off:.3f}: "
+                              f"{'differs' if row['flag'] else 'agrees'} (within {AGREE_ABS:g})")
             if t.get("consistent") is False:
                 row["gap"] += "; " + t.get("message", "inconsistent targets")
                 row["flag"] = True
@@ -118,6 +126,10 @@ def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
     if cost and cost.get("points"):
         lines.append(f"cost: {cost['points']} points, {cost['grain_steps']:.3g} grain-steps, "
                      f"{cost['wall_s']:.0f} s of point wall time")
+        fixed = cost.get("fixed_grain_steps")
+        if fixed and cost.get("grain_steps") and fixed > cost["grain_steps"] * (1 + 1e-9):
+            lines.append(f"      the fixed protocol (the same windows, no adaptive stops): "
+                         f"{fixed:.3g} grain-steps, {fixed / cost['grain_steps']:.2f}x this run's")
     flagged = [r for r in rows if r["flag"]]
     if flagged:
         lines.append(f"{len(flagged)} size(s) marked <-- ! : DEM and NGF differ by more than "

@@ -115,6 +115,26 @@ def warm_plan(pl: dict, fraction: float) -> dict:
     return out
 
 
+def packing_task(task: dict, k: int) -> dict:
+    """``task`` (a chute or inclined-plane target) from the prepared packing of seed
+    ``experiment.seed + k`` (``sweep.bound_packings``), from the flowing start."""
+    out = {key: v for key, v in task.items() if key not in ("warm_from", "keep_final")}
+    out.update(id=f"{task['id']}-p{k}", packing=int(k))
+    return out
+
+
+def task_spec(task: dict):
+    """The spec a task runs: its spec reference's, with ``experiment.seed`` moved on by the
+    task's ``packing`` (:func:`packing_task`)."""
+    ref = task["spec_ref"]
+    k = int(task.get("packing", 0) or 0)
+    if not k:
+        return load_task_spec(ref)
+    seed = int(load_task_spec(ref).experiment.seed) + k
+    return load_task_spec(dict(ref, overrides={**(ref.get("overrides") or {}),
+                                               "experiment.seed": seed}))
+
+
 def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> dict:
     """Run (or resume, or just read back) one point; returns its result dict.
 
@@ -131,7 +151,7 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
         return run_chain(task)
     if kind == "ramp":
         return run_ramp_task(task)
-    spec = load_task_spec(task["spec_ref"])
+    spec = task_spec(task)
     store = None
     point = None
     if task.get("store"):
@@ -210,6 +230,9 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     res = pr.result()
     res["id"] = task["id"]
     res["index"] = task["index"]
+    if task.get("packing"):
+        res["packing"] = int(task["packing"])
+        res["seed"] = int(spec.experiment.seed)
     res["warm_start"] = warm is not None
     if warm_from is not None:
         res["warm_from"] = warm_from
@@ -413,11 +436,7 @@ def reduce_results(spec, results: list[dict]) -> dict:
                             for r in results]}
     # what the answer cost (the points' own engine time; a resumed point counts its
     # checkpointed time too)
-    out["cost"] = {"grain_steps": float(sum(r.get("grain_steps") or
-                                            r.get("steps", 0) * r.get("n_total", 0)
-                                            for r in results)),
-                   "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
-                   "points": len(results)}
+    out["cost"] = run_costs(spec, results)
     results = measured(results)        # (a superseded run counts in the cost only)
     if conf.mu_I:
         out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
@@ -445,6 +464,31 @@ def reduce_results(spec, results: list[dict]) -> dict:
 
     out["fields"] = run_fields(spec, results)
     return out
+
+
+def run_costs(spec, results: list[dict]) -> dict:
+    """What the answer cost: the points' grain-steps and engine seconds (a resumed point
+    counts its checkpointed time too), and ``fixed_grain_steps``, what the fixed protocol --
+    the same cells, windows, targets and packings with the adaptive stops off -- spends on
+    them: each run point's own (its cap, :attr:`PointRun.total_steps`) plus the plan's
+    estimate for every listed point an adaptive sweep or an arrested chain did not run
+    (``points_not_run``)."""
+
+    def gs(r):
+        return float(r.get("grain_steps") or r.get("steps", 0) * r.get("n_total", 0))
+
+    listed = plan(spec, {}, None)
+    if spec.run.warm_start:
+        listed = warm_estimates(spec, listed)
+    ran = {r.get("id") for r in results}
+    skipped = [t for t in listed if t["id"] not in ran]
+    fixed = sum(float(r.get("fixed_grain_steps", gs(r))) for r in results) \
+        + sum(float(t["cost"]) for t in skipped)
+    done = sum(gs(r) for r in results)
+    return {"grain_steps": done, "fixed_grain_steps": float(fixed),
+            "fixed_over_actual": float(fixed / done) if done > 0 else None,
+            "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
+            "points": len(results), "points_not_run": [t["id"] for t in skipped]}
 
 
 def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:

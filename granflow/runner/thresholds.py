@@ -256,16 +256,117 @@ def bounds(targets, ekin, ekin_filtered, flow: float, arrest: float) -> dict:
             "ekin_filtered": ekf.tolist()}
 
 
+def packing_of(result: dict) -> int:
+    """The packing a chute (inclined-plane) target ran from: 0 for the spec's seed, k for a
+    rerun from ``experiment.seed + k`` (``sweep.bound_packings``)."""
+    return int(result.get("packing", 0) or 0)
+
+
+def deciding_targets(bound: dict, flow: float) -> list[float]:
+    """The targets of one size (its packing-0 :func:`bounds`) whose outcomes decide the
+    bounds: the largest arrested target and the next one up (the lower bound), and the two
+    targets around the highest crossing of ``flow`` (the upper bound's interpolation)."""
+    mu, ek = bound["targets"], bound["ekin"]
+    out = set()
+    lower = bound.get("mu_wall_lower")
+    if lower is not None:
+        out.add(float(lower))
+        above = [m for m in mu if m > lower]
+        if above:
+            out.add(float(min(above)))
+    cross = [k for k in range(len(mu) - 1) if ek[k] < flow <= ek[k + 1]]
+    if cross:
+        k = cross[-1]
+        out.update((float(mu[k]), float(mu[k + 1])))
+    return sorted(out)
+
+
+def _resolution(targets, bound: float | None, *, upper: bool) -> float:
+    """Half the spacing of the targets that place ``bound``: the lower bound (a target) and
+    the next target up; the upper bound (interpolated) and the targets around it."""
+    if bound is None:
+        return math.nan
+    mu = sorted(float(m) for m in targets)
+    above = [m for m in mu if m > bound]
+    below = [m for m in mu if m < bound] if upper else [m for m in mu if m <= bound]
+    if not above or not below:
+        return math.nan
+    return 0.5 * (min(above) - max(below))
+
+
+def _pooled(values: list, resolution: float) -> tuple[float | None, float | None, float | None]:
+    """(mean, error, spread) of one bound over packings: the error combines the bisection's
+    resolution and the standard deviation between packings in quadrature (the spread is 0 with
+    one packing).  A packing that does not place the bound (no target arrests, or none flows)
+    leaves it open: (None, None, None), as one packing's open bound is reported."""
+    if not values or any(x is None for x in values):
+        return None, None, None
+    v = [float(x) for x in values]
+    sd = float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+    res = resolution if math.isfinite(resolution) else 0.0
+    return float(np.mean(v)), float(math.hypot(res, sd)), sd
+
+
+#: what each target of a size's bounds records in results.json (``target_runs``)
+TARGET_KEYS = ("id", "value", "packing", "ekin", "ekin_filtered", "stopped", "steps",
+               "grain_steps", "fixed_grain_steps", "seconds", "warm_start")
+
+
 def chute_bounds(spec, results: list[dict]) -> list[dict]:
-    """Upper and lower bounds of the chute's (inclined plane's) threshold per size."""
+    """Upper and lower bounds of the chute's (inclined plane's) threshold per size (section
+    4.3, :func:`bounds`).
+
+    With ``sweep.bound_packings`` > 1 the deciding targets (:func:`deciding_targets`) ran
+    again from further packings.  The bounds of packing k are those of the spec's packing with
+    the deciding targets' outcomes of packing k; each reported bound is the mean over the
+    packings, its error (``mu_wall_lower_err``, ``mu_wall_upper_err``) half the spacing of
+    the targets that place it and the standard deviation between packings in quadrature
+    (``*_spread``).  ``mu_wall`` and ``mu_wall_err`` are the middle and half-width of the
+    mean bounds; ``target_runs`` holds every run's outcome (``states`` are packing 0's),
+    stop reason and cost."""
     flow = float(spec.run.ekin_flow)
     arrest = float(spec.run.ekin_arrest)
     out = []
     for i, W in enumerate(spec.geometry.sizes):
         pts = sorted((r for r in results if r["index"] == i), key=lambda r: r["value"])
-        b = bounds([r["value"] for r in pts], [r["ekin"] for r in pts],
-                   [r.get("ekin_filtered", r["ekin"]) for r in pts], flow, arrest)
-        out.append({"size": float(W), **b, "measured_mu_wall": [r["mu_wall"] for r in pts]})
+        base = [r for r in pts if packing_of(r) == 0]
+
+        def of(rows):
+            return bounds([r["value"] for r in rows], [r["ekin"] for r in rows],
+                          [r.get("ekin_filtered", r["ekin"]) for r in rows], flow, arrest)
+
+        b = of(base)
+        per = [{"packing": 0, "mu_wall_lower": b["mu_wall_lower"],
+                "mu_wall_upper": b["mu_wall_upper"], "consistent": b["consistent"],
+                "message": b["message"]}]
+        for k in sorted({packing_of(r) for r in pts} - {0}):
+            mine = {r["value"]: r for r in pts if packing_of(r) == k}
+            bk = of([mine.get(r["value"], r) for r in base])
+            per.append({"packing": k, "targets": sorted(mine), "mu_wall_lower": bk["mu_wall_lower"],
+                        "mu_wall_upper": bk["mu_wall_upper"], "consistent": bk["consistent"],
+                        "message": bk["message"]})
+        row = {"size": float(W), **b, "measured_mu_wall": [r["mu_wall"] for r in base]}
+        lo, lo_err, lo_sd = _pooled([p["mu_wall_lower"] for p in per],
+                                    _resolution(b["targets"], b["mu_wall_lower"], upper=False))
+        hi, hi_err, hi_sd = _pooled([p["mu_wall_upper"] for p in per],
+                                    _resolution(b["targets"], b["mu_wall_upper"], upper=True))
+        row.update(mu_wall_lower=lo, mu_wall_lower_err=lo_err, mu_wall_lower_spread=lo_sd,
+                   mu_wall_upper=hi, mu_wall_upper_err=hi_err, mu_wall_upper_spread=hi_sd,
+                   packings=per)
+        row["consistent"] = all(p["consistent"] for p in per)
+        if row["consistent"] and lo is not None and hi is not None:
+            row["mu_wall"], row["mu_wall_err"] = 0.5 * (lo + hi), 0.5 * abs(hi - lo)
+        else:
+            row["mu_wall"] = row["mu_wall_err"] = None
+        open_ = [f"packing {p['packing']} ({p['message']})" for p in per[1:]
+                 if not p["consistent"] or (p["mu_wall_lower"] is None) != (b["mu_wall_lower"] is None)
+                 or (p["mu_wall_upper"] is None) != (b["mu_wall_upper"] is None)]
+        if open_:
+            row["message"] = f"{b['message']}; the packings disagree: " + "; ".join(open_)
+        row["target_runs"] = [{k: r.get(k) for k in TARGET_KEYS} | {
+            "packing": packing_of(r), "state": target_state(float(r["ekin"]), float(r.get("ekin_filtered", r["ekin"])),
+                                  flow, arrest)} for r in pts]
+        out.append(row)
     return out
 
 

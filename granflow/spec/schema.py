@@ -370,6 +370,13 @@ SECTIONS: tuple[Section, ...] = (
             Field("refine_bounds", "bool", True, doc="Bisect between flowing and arrested targets (mu_wall, "
                   "tan_theta) to refine the upper and lower flow-threshold bounds (section 4.3).",
                   applies_to=_takes("sweep.refine_bounds")),
+            Field("bound_packings", "int", 1, doc="Packings per deciding target: after the bisection, "
+                  "the targets that decide each bound (the largest arrested target and the next one "
+                  "up; the two around the flow crossing) run again from this many - 1 further "
+                  "prepared packings (experiment.seed + 1, + 2, ...), and each bound is the mean over "
+                  "the packings with the spread between them in its error bar (near a bound arrest is "
+                  "a waiting-time process: one run is one draw; granflow.runner.thresholds.chute_bounds).",
+                  min=1, max=16, applies_to=_takes("sweep.bound_packings")),
             Field("adaptive", "bool", False, doc="Find the plateau instead of running every listed speed: "
                   "per size, walk down sweep.v_tilde from the fastest value, each point warm-started from "
                   "the previous one's end state (run.warm_steady_fraction of its steady phase), and stop "
@@ -581,6 +588,7 @@ RESUME_SCOPE: dict[str, str] = {
     "sweep.mu_wall": "value",
     "sweep.tan_theta": "value",
     "sweep.refine_bounds": "free",        # which further points run, not what one computes
+    "sweep.bound_packings": "free",       # which further points run (each records its seed)
     "run.ekin_flow": "free",              # flowing / arrested classification, thresholds
     "run.ekin_arrest": "free",
     "run.threads": "free",                # serial loop: one thread; parallel loop: bitwise
@@ -830,6 +838,7 @@ class Sweep:
     mu_wall: tuple[float, ...] | None
     tan_theta: tuple[float, ...] | None
     refine_bounds: bool | None
+    bound_packings: int | None = None
     adaptive: bool | None = None
     target_error: float | None = None
 
