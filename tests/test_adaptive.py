@@ -106,7 +106,8 @@ def test_a_chute_target_near_its_threshold_averages_for_the_fixed_window():
         every = pl["every"]
         pr.steady_end = every * 10
         pr.startup_end = 0
-        fixed_end = base["n_steady"] + base["n_average"]
+        pr._windows_from_startup()       # (what ending the start-up does: the time at the
+        fixed_end = base["n_steady"] + base["n_average"]    # target counts from there)
         assert pr.n_exposure_end == fixed_end > pl["n_steady"] + pl["n_average"]
         k = 10
         while not pr.finished:

@@ -98,3 +98,12 @@ def test_the_size_effect_line_says_whether_the_thinner_is_stronger():
     for mu_b in (0.358, 0.352):
         text = "\n".join(end_of_run(_two_sizes(0.358, 0.003, mu_b, 0.004), "runs/x", []))
         assert "not resolved within 2 combined error bars" in text, text
+
+
+def test_the_end_of_a_run_prints_the_fixed_protocols_cost_and_the_ratio():
+    res = {"config": "chute", "points": [{}], "thresholds": [],
+           "cost": {"points": 3, "grain_steps": 2.0e9, "wall_s": 10.0,
+                    "fixed_grain_steps": 7.0e9}}
+    text = "\n".join(end_of_run(res, "runs/x", []))
+    assert "cost: 3 points, 2e+09 grain-steps" in text
+    assert "fixed protocol" in text and "7e+09 grain-steps, 3.50x" in text

@@ -43,9 +43,60 @@ def test_a_chute_target_averages_19470_paper_time_units():
     _, prelude = scene.prelude(0.45)
     assert prelude == pytest.approx(200.0 * math.sqrt(m))
     est = configuration("chute").estimate_steps(spec, 0, 0.45)
-    assert est * scene.dt == pytest.approx((200 + 2 * 19470.0) * math.sqrt(m), rel=1e-3)
+    # (+ the light start-up servo, half the steady window, before the windows)
+    assert est * scene.dt == pytest.approx((200 + 2.5 * 19470.0) * math.sqrt(m), rel=1e-3)
     # 13 % shorter than reading the spec's numbers in engine units would make it
     assert pl["n_average"] * scene.dt < 0.9 * 19470.0
+
+
+def test_only_time_at_the_specs_servo_gain_counts_toward_a_chute_window():
+    """The light start-up servo (granflow.runner.dem_point.STARTUP_GP_FACTOR) comes before a
+    gravity-driven target's windows: the steady and averaging windows are each as long as the
+    spec says at the spec's g_p, and the light phase is extra (fixed protocol and adaptive)."""
+    from granflow.runner.sweep import point_plan
+    from granflow.runner.dem_point import PointRun
+
+    over = {"geometry.sizes": [10.0], "geometry.length_over_d": 20.0, "sweep.mu_wall": [0.6],
+            "run.steady_time": 40.0, "run.average_time": 40.0, "run.snapshots": 20,
+            "run.median_filter_width": 5, "sweep.refine_bounds": False}
+    spec = load_spec(ROOT / "experiments" / "chute.toml", profile="quick", overrides=over)
+    scene = build_scene(spec, 0)
+    pl = point_plan(scene, 0.6, spec)
+    pr = PointRun(scene, 0.6, pl)
+    assert pr.light_first and pr.n_light > 0
+    phases = []
+    while not pr.finished:
+        pr.advance(max_chunks=1)
+        phases.append((pr.done_steps, pr._servo_phase))
+    start = pr.n_prelude
+    spec_steps = [k for k, ph in phases if ph == "spec"]
+    light_end = min(spec_steps)
+    # the phase recorded after an interval is the next interval's gain
+    assert light_end - start == pr.n_light
+    assert pr.steady_end - light_end == pl["n_steady"]
+    assert pr.done_steps - pr.steady_end == pl["n_average"]
+    assert all(ph == "spec" for k, ph in phases if k >= light_end)
+    assert pr.result()["fixed_grain_steps"] == pr.result()["grain_steps"]
+
+    # adaptive: the start-up ends when the pressure is held; the steady cap counts from there
+    spec = load_spec(ROOT / "experiments" / "chute.toml", profile="quick",
+                     overrides={**over, "run.adaptive": True})
+    pl = point_plan(scene, 0.6, spec)
+    pr = PointRun(scene, 0.6, pl)
+    every = pl["every"]
+    pr.startup_end = pr.n_prelude + 3 * every
+    pr._windows_from_startup()
+    assert pr.n_exposure_end == pr.startup_end + pl["n_steady"] + pl["n_average"]
+    k = 3
+    while pr.steady_end is None:
+        k += 1
+        pr.done_steps = pr.n_prelude + every * k
+        # rows that never look stationary (a rising E_kin): the steady phase runs to its cap
+        pr.rows.append([pr.done_steps * scene.dt, pr.done_steps, 0.6, 0.6, 1.0, 1.0, 1e-3 * k, 10.0])
+        pr._adapt()
+        assert k < 10000
+    assert pr.steady_end - pr.startup_end == pl["n_steady"]
+    assert pr.stopped["steady"] == "cap"
 
 
 def test_a_ramps_hold_is_in_paper_time_units():

@@ -140,6 +140,11 @@ class PointRun:
             "n_startup", half)) // every)
         self.eng = scene.engine(self.plan.get("prelude_value", self.value)
                                 if self.n_prelude else self.value)
+        # a gravity-driven cell's windows count only time at the spec's servo gain (the paper
+        # ran its windows at its g_p): the light start-up comes before them, not inside the
+        # steady window (boundary-driven points keep it inside: their windows are wall travel)
+        self.light_first = bool(scene.gravity_driven and self.eng.effects.any_servo)
+        self.n_light = half if self.light_first else 0
         self.eng.wall_sums(reset=True)
         z0, dz, n = scene.lines(line_spacing)
         if scene.polar:
@@ -150,14 +155,16 @@ class PointRun:
         self.done_steps = 0
         self.adaptive = bool(self.plan.get("adaptive", False))
         # step at which the steady phase ended (fixed protocol: known in advance)
-        self.steady_end = None if self.adaptive else self.n_prelude + self.plan["n_steady"]
+        self.steady_end = None if self.adaptive else \
+            self.n_prelude + self.n_light + self.plan["n_steady"]
         # step at which the light start-up servo ended (adaptive: decided when it happens)
         self.startup_end = None if self.adaptive else self.n_startup
         self.stopped = {"steady": "fixed", "average": "fixed"}
         # a gravity-driven target near its threshold averages on to the fixed protocol's
         # time at the target (:meth:`_adapt`)
-        self.n_exposure_end = self.n_prelude + int(self.plan.get(
-            "n_exposure", self.plan["n_steady"] + self.plan["n_average"]))
+        self.n_exposure = int(self.plan.get("n_exposure",
+                                            self.plan["n_steady"] + self.plan["n_average"]))
+        self.n_exposure_end = self.n_prelude + self.n_light + self.n_exposure
         self._holding = False
         # an adaptive boundary-driven point averages from where its steady phase became
         # stationary (the MSER cut of its series), so its steady phase samples profiles too,
@@ -210,18 +217,24 @@ class PointRun:
         speed into a ten times larger deficit: ended at the floor, W = 20 d chutes reached
         their steady cap 7-15 % low."""
         if (self.done_steps >= self.n_startup_cap or not self.eng.effects.any_servo
-                or not self.scene.gravity_driven):
+                or not self.scene.gravity_driven
+                or self._servo_deviation() <= 0.5 * PRESSURE_TOLERANCE):
             self.startup_end = self.done_steps
-            return
-        if self._servo_deviation() <= 0.5 * PRESSURE_TOLERANCE:
-            self.startup_end = self.done_steps
+            self._windows_from_startup()
+
+    def _windows_from_startup(self) -> None:
+        """With the light start-up before the windows (:attr:`light_first`): a target near its
+        threshold is held for the fixed protocol's time at the spec's gain from the end of
+        the start-up."""
+        if self.light_first and self.startup_end is not None:
+            self.n_exposure_end = self.startup_end + self.n_exposure
 
     # ----------------------------------------------------------------- running
     @property
     def total_steps(self) -> int:
         """Steps of the fixed protocol: the adaptive one's cap (a warm-started
         gravity-driven target's: its own windows, or the fixed time at the target)."""
-        own = self.n_prelude + self.plan["n_steady"] + self.plan["n_average"]
+        own = self.n_prelude + self.n_light + self.plan["n_steady"] + self.plan["n_average"]
         if self.adaptive and self.scene.gravity_driven:
             return max(own, self.n_exposure_end)
         return own
@@ -299,7 +312,10 @@ class PointRun:
             self._end_startup()
         if self.steady_end is None:
             done = self.done_steps - self.n_prelude
-            if done >= pl["n_steady"]:
+            # (the steady window at the spec's gain: from the start-up's end, if it comes first)
+            at_spec = done if not self.light_first else (
+                0 if self.startup_end is None else self.done_steps - self.startup_end)
+            if at_spec >= pl["n_steady"]:
                 # (a floor as long as the window is the fixed protocol's steady phase)
                 self.steady_end = self.done_steps
                 self.stopped["steady"] = "fixed" if pl["n_steady_min"] >= pl["n_steady"] else "cap"
@@ -433,6 +449,7 @@ class PointRun:
             self.reused_rows = int(st.get("reused_rows", 0))
             a, b = (int(i) for i in np.asarray(st.get("stopped", [0, 0])).ravel()[:2])
             self.stopped = {"steady": STOP_REASONS[a], "average": STOP_REASONS[b]}
+            self._windows_from_startup()
         self._servo_phase = None
         self._set_servo_phase()
         if self.n_prelude and self.done_steps >= self.n_prelude:

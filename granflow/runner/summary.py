@@ -127,7 +127,7 @@ def end_of_run(results: dict, out_dir, files: list[str]) -> list[str]:
         lines.append(f"cost: {cost['points']} points, {cost['grain_steps']:.3g} grain-steps, "
                      f"{cost['wall_s']:.0f} s of point wall time")
         fixed = cost.get("fixed_grain_steps")
-        if fixed and cost.get("grain_steps") and fixed > cost["grain_steps"] * (1 + 1e-9):
+        if fixed and cost.get("grain_steps"):
             lines.append(f"      the fixed protocol (the same windows, no adaptive stops): "
                          f"{fixed:.3g} grain-steps, {fixed / cost['grain_steps']:.2f}x this run's")
     flagged = [r for r in rows if r["flag"]]

@@ -67,6 +67,8 @@ class SceneBase(SceneGrains):
     # ------------------------------------------------------------------ configuration
     thresholds: str | None = None
     gravity_driven = False
+    #: a wall held at P_wall by the servo (section 2.2); the inclined plane's free surface has none
+    servo_wall = True
     mu_I = False
     polar = False
     ngf_config: str | None = None
@@ -96,7 +98,10 @@ class SceneBase(SceneGrains):
         """Steps of a point from the spec alone (the rules of :meth:`windows`, nominal size)."""
         dt = spec_dt(spec)
         if cls.gravity_driven:
-            total = cls.prelude_time + spec.run.steady_time + spec.run.average_time
+            # (a servo wall's light start-up, half the steady window, comes before the windows:
+            # granflow.runner.dem_point.PointRun.light_first)
+            light = 0.5 * spec.run.steady_time if cls.servo_wall else 0.0
+            total = cls.prelude_time + light + spec.run.steady_time + spec.run.average_time
             return int(units.spec_time(total, float(spec.loading.P_wall)) / dt)
         v = cls.wall_speed_for(float(spec.geometry.sizes[index]), value,
                                float(spec.loading.P_wall))

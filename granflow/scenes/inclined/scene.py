@@ -116,6 +116,7 @@ class Inclined(SceneBase):
                     symbol=r"H", color="C4")
     thresholds = "bounds"
     gravity_driven = True
+    servo_wall = False
     ngf_config = "inclined"
     prelude_value = START_TAN
     prelude_time = START_TIME
