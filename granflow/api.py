@@ -37,22 +37,28 @@ def load(path, profile: str | None = None, overrides: dict | None = None):
     return spec
 
 
+def _var(dim: str, name: str, values):
+    """An xarray variable with the store's ``long_name`` and ``units`` (granflow.store.names)."""
+    from granflow.store.names import array_attrs
+
+    return (dim, np.asarray(values), array_attrs(name))
+
+
 def _series_dataset(series: dict):
     import xarray as xr
 
-    t = series["t"]
-    return xr.Dataset({k: ("t", np.asarray(v)) for k, v in series.items() if k != "t"},
-                      coords={"t": np.asarray(t)})
+    return xr.Dataset({k: _var("t", k, v) for k, v in series.items() if k != "t"},
+                      coords={"t": _var("t", "t", series["t"])})
 
 
 def _profiles_dataset(prof: dict, radial: bool):
     import xarray as xr
 
     dim = "r" if radial else "z"
-    coord = np.asarray(prof["coord"])
-    data = {k: (dim, np.asarray(v)) for k, v in prof.items()
+    data = {k: _var(dim, k, v) for k, v in prof.items()
             if k not in ("coord", "frames") and np.ndim(v) == 1}
-    return xr.Dataset(data, coords={dim: coord}, attrs={"frames": int(prof.get("frames", 0))})
+    return xr.Dataset(data, coords={dim: _var(dim, dim, prof["coord"])},
+                      attrs={"frames": int(prof.get("frames", 0))})
 
 
 @dataclass
@@ -129,8 +135,8 @@ class StoredPoint:
             stored = "r" if cfg is not None and configuration(cfg).polar else "z"
         dim = stored
         coord = self._pt.read_field("line")
-        return xr.Dataset({n: (dim, self._pt.read_field(n)) for n in names},
-                          coords={dim: coord})
+        return xr.Dataset({n: _var(dim, n, self._pt.read_field(n)) for n in names},
+                          coords={dim: _var(dim, dim, coord)})
 
     def snapshot(self, k: int = -1) -> dict:
         return self._pt.read_snapshot(k)
@@ -162,6 +168,7 @@ class Run:
 
 
 def open_run(path) -> Run:
+    """A finished run folder (results.json, store.zarr), as :func:`run` returns it."""
     path = Path(path)
     if not (path / "results.json").exists():
         raise FileNotFoundError(f"{path} is not a finished run folder (no results.json)")

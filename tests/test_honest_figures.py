@@ -196,3 +196,46 @@ def test_render_picks_a_point_with_snapshots_and_explains_a_ramp(tmp_path):
     assert "points with snapshots: s0-0.1" in p.stderr and "Traceback" not in p.stderr
     p = _granflow("render", store, "--point", "s1-0.1")
     assert p.returncode == 2 and "has no snapshots yet" in p.stderr
+
+
+def test_the_ngf_and_dem_loci_of_a_run_share_one_axis_scale():
+    """ngf_locus.png and dem_locus.png of one run read on the same kind of size axis (both log
+    over the model's decades), and each NGF line of ngf_flowcurves.png says what it is."""
+    from granflow.plots.dem import dem_locus_figure
+    from granflow.plots.ngf import ngf_locus_figure, plot_flowcurves
+
+    locus = [{"size": s, "mu_wall": 0.272 + 0.9 / s} for s in np.geomspace(5, 200, 40)]
+    thr = [{"size": 26.0, "mu_wall": 0.36, "mu_wall_err": 0.004, "ngf_mu_wall_cell": 0.351},
+           {"size": 51.0, "mu_wall": 0.323, "mu_wall_err": 0.002, "ngf_mu_wall_cell": 0.321}]
+    ngf = {"config": "annular", "locus": locus, "mu_s": 0.272,
+           "thresholds": [{"size": 26.0, "mu_wall": 0.351}, {"size": 51.0, "mu_wall": 0.321}]}
+    figs = [ngf_locus_figure(ngf), dem_locus_figure("annular", thr, ngf)]
+    try:
+        scales = [f.axes[0].get_yscale() for f in figs]
+        assert scales == ["log", "log"], scales
+        lims = [f.axes[0].get_ylim() for f in figs]
+        assert all(lo < 5 and hi > 200 for lo, hi in lims), lims
+    finally:
+        for f in figs:
+            plt.close(f)
+
+    captured = {}
+    import granflow.plots.ngf as ngf_plots
+
+    def keep(fig, path):
+        captured["labels"] = fig.axes[0].get_legend_handles_labels()[1]
+        plt.close(fig)
+
+    curve = {"size": 26.0, "mu_wall_cell_threshold": 0.35,
+             "points": [{"v_tilde": v, "mu_wall": 0.35 + v} for v in (1e-3, 1e-2, 1e-1)]}
+    orig = ngf_plots.save_figure
+    ngf_plots.save_figure = keep
+    try:
+        plot_flowcurves({"config": "annular", "flow_curves": [curve],
+                         "thresholds": [{"size": 26.0, "mu_wall": 0.351}]}, "unused.png")
+    finally:
+        ngf_plots.save_figure = orig
+    labels = captured["labels"]
+    assert any("in the paper's cell" in s for s in labels), labels
+    assert any("semi-infinite" in s for s in labels), labels
+    assert any("threshold of the cell" in s for s in labels), labels

@@ -99,3 +99,8 @@ def test_the_verdict_rule_can_fail():
             "ngf_cell": {"mu_wall": 0.40}}
     assert size_series.verdict("chute", band)["agrees"] is False
     assert size_series.verdict("chute", band, ngf_cell=0.455)["agrees"] is True
+    # the paper's root must lie within 0.02 of the band too
+    band["ngf_root"] = 0.50
+    assert size_series.verdict("chute", band, ngf_cell=0.455)["agrees"] is False
+    band["ngf_root"] = 0.47
+    assert size_series.verdict("chute", band, ngf_cell=0.455)["agrees"] is True

@@ -43,7 +43,8 @@ BAND_TOL = 0.02
 
 POINT_KEYS = ("id", "v_tilde", "value", "mu_wall", "mu_wall_err", "P_meas_rel_dev", "steady",
               "stopped", "grain_steps", "seconds", "steps", "dt", "n_grains", "warm_start",
-              "ekin", "ekin_filtered", "ngf_cell_mu_wall", "ngf_cell_v_first_over_v_wall")
+              "ekin", "ekin_filtered", "ngf_cell_mu_wall", "ngf_cell_v_first_over_v_wall",
+              "packing", "seed", "fixed_grain_steps")
 
 
 def _sessions(run: Path) -> list[dict]:
@@ -107,6 +108,9 @@ def sizes_of_run(run: Path) -> tuple[dict, list[dict]]:
         out.append({
             "size": size,
             "threshold": {k: v for k, v in t.items() if not isinstance(v, (list, dict))},
+            # (a chute's: each packing's bounds, every target run's outcome, stop and cost)
+            **({"packings": t["packings"], "target_runs": t["target_runs"]}
+               if "target_runs" in t else {}),
             "ngf_cell": {"mu_wall": c.get("mu_wall_cell", t.get("ngf_mu_wall_cell")),
                          "cell": c.get("cell") or t.get("ngf_cell"),
                          "flow_curve": [q for q in c.get("flow_curve") or []
@@ -179,13 +183,19 @@ def verdict(config: str, s: dict, ngf_cell: float | None = None) -> dict:
     t = s["threshold"]
     n = s["ngf_cell"]["mu_wall"] if ngf_cell is None else ngf_cell
     if config == "chute":
+        # both the cell's NGF threshold and the paper's root within BAND_TOL of the band
         lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
+        root = s.get("ngf_root")
         if lo is None or hi is None or n is None:
             return {"agrees": None, "text": "bounds not measured"}
-        off = max(lo - n, n - hi, 0.0)
-        return {"agrees": off <= BAND_TOL, "diff": off, "allowed": BAND_TOL,
-                "text": f"NGF {n:.3f} {'inside' if off == 0 else f'{off:.3f} outside'} "
-                        f"[{lo:.3f}, {hi:.3f}]"}
+        offs = [max(lo - x, x - hi, 0.0) for x in (n, root) if x is not None]
+        off = max(offs)
+
+        def where(x, o):
+            return "inside" if o == 0 else f"{o:.3f} outside"
+        text = f"cell's NGF {where(n, offs[0])}" + (
+            f", root {where(root, offs[1])}" if len(offs) > 1 else "")
+        return {"agrees": off <= BAND_TOL, "diff": off, "allowed": BAND_TOL, "text": text}
     if t.get("mu_wall") is None or n is None:
         return {"agrees": None, "text": "plateau not reached: " + str(t.get("message"))}
     d = t["mu_wall"] - n
@@ -228,7 +238,9 @@ def table(data: Path = DATA) -> str:
                   "|---|---|---|---|---|---|---|---|"]
         for s in doc["sizes"]:
             t, v = s["threshold"], verdict(cfg, s)
-            dem = (f"[{t['mu_wall_lower']:.3f}, {t['mu_wall_upper']:.3f}]" if cfg == "chute"
+            dem = (f"[{t['mu_wall_lower']:.3f} +- {t.get('mu_wall_lower_err') or 0:.3f}, "
+                   f"{t['mu_wall_upper']:.3f} +- {t.get('mu_wall_upper_err') or 0:.3f}]"
+                   if cfg == "chute"
                    and t.get("mu_wall_lower") is not None and t.get("mu_wall_upper") is not None
                    else f"{t['mu_wall']:.3f} +- {t['mu_wall_err']:.3f}" if t.get("mu_wall")
                    is not None else f"<= {t.get('mu_wall_upper_bound') or float('nan'):.3f} "

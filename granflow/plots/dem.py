@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 
 from granflow.plots.labels import LabelMap, is_gravity_driven, labels  # noqa: E402
 from granflow.plots.files import save_figure  # noqa: E402
-from granflow.plots.ngf import EQ, MU_LABEL, SIZE_LABEL  # noqa: E402
+from granflow.plots.ngf import EQ, MU_LABEL, SIZE_LABEL, set_locus_axes  # noqa: E402
 
 
 def plot_fig1b(mu_I: list, path, mu_s: float = 0.272, b: float = 1.168) -> None:
@@ -92,13 +92,18 @@ def dem_locus_figure(config: str, thresholds: list, ngf: dict | None):
             e = t.get("mu_wall_err") or 0.0
             xs += [t["mu_wall"] - e, t["mu_wall"] + e]
     if is_gravity_driven(config):
-        for t in thresholds:
+        for k, t in enumerate(thresholds):
             lo, hi = t.get("mu_wall_lower"), t.get("mu_wall_upper")
             if lo is not None and hi is not None:
                 ax.plot([lo, hi], [t["size"]] * 2, "k:", lw=1)
-            for m in (lo, hi):
+            for m, key, mark, name in ((lo, "mu_wall_lower_err", ">", "DEM lower bound"),
+                                       (hi, "mu_wall_upper_err", "<", "DEM upper bound")):
                 if m is not None:
-                    ax.plot(m, t["size"], "x", color="C3")
+                    # (pooled over packings: the bisection's resolution and their spread)
+                    e = t.get(key) or 0.0
+                    ax.errorbar([m], [t["size"]], xerr=[e] if e else None, fmt=mark,
+                                color="C3", capsize=2, label=name if k == 0 else None)
+                    xs += [m - e, m + e]
     else:
         ok = [t for t in thresholds if t.get("mu_wall") is not None]
         if ok:
@@ -120,19 +125,7 @@ def dem_locus_figure(config: str, thresholds: list, ngf: dict | None):
         xs.append(ngf["mu_s"])
     ax.set_xlabel(MU_LABEL.get(config, r"$\mu_{\rm wall}$"))
     ax.set_ylabel(SIZE_LABEL.get(config, "size"))
-    xs = [x for x in xs if x is not None and np.isfinite(x)]
-    ys = [y for y in ys if y is not None and np.isfinite(y) and y > 0]
-    if ys:
-        lo, hi = min(ys), max(ys)
-        if hi / lo > 8:      # sizes over decades (the model's locus): a log axis
-            ax.set_yscale("log")
-            ax.set_ylim(lo / 1.25, hi * 1.25)
-        else:
-            pad = 0.1 * (hi - lo) or 0.2 * hi
-            ax.set_ylim(max(0.0, lo - pad), hi + pad)
-    if xs:
-        pad = 0.06 * (max(xs) - min(xs)) or 0.02
-        ax.set_xlim(min(xs) - pad, max(xs) + pad)
+    set_locus_axes(ax, xs, ys)
     ax.set_title(f"flow threshold locus, {config}", fontsize=10)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     return fig

@@ -22,8 +22,33 @@ EQ = LabelMap("eq")
 X_LABEL = LabelMap("x_ngf")
 
 
+def set_locus_axes(ax, xs, ys) -> None:
+    """The axes of a threshold locus (the NGF run's and the DEM run's draw theirs alike, so
+    the two figures of one run read on one scale): a log size axis when the sizes cover more
+    than a factor 8 (the model's locus over decades), the mu_wall axis spanning every drawn
+    value with a margin."""
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    ys = [y for y in ys if y is not None and np.isfinite(y) and y > 0]
+    if ys:
+        lo, hi = min(ys), max(ys)
+        if hi / lo > 8:
+            ax.set_yscale("log")
+            ax.set_ylim(lo / 1.25, hi * 1.25)
+        else:
+            pad = 0.1 * (hi - lo) or 0.2 * hi
+            ax.set_ylim(max(0.0, lo - pad), hi + pad)
+    if xs:
+        pad = 0.06 * (max(xs) - min(xs)) or 0.02
+        ax.set_xlim(min(xs) - pad, max(xs) + pad)
+
+
 def plot_locus(ngf: dict, path) -> None:
     """Flow-threshold locus: size against mu_wall, flowing to the right (Figs. 2c, 3c, 4b)."""
+    save_figure(ngf_locus_figure(ngf), path)
+
+
+def ngf_locus_figure(ngf: dict):
+    """The figure of :func:`plot_locus`."""
     c = ngf["config"]
     fig, ax = plt.subplots(figsize=(4.5, 4))
     loc = ngf["locus"]
@@ -33,13 +58,15 @@ def plot_locus(ngf: dict, path) -> None:
     ax.plot([p["mu_wall"] for p in th], [p["size"] for p in th], "o", mfc="w", mec="C3",
             label="spec sizes")
     ax.axvline(ngf["mu_s"], color="0.6", ls=":", label=r"$\mu_s$")
+    set_locus_axes(ax, [p["mu_wall"] for p in loc + th] + [ngf["mu_s"]],
+                   [p["size"] for p in loc + th])
     ax.set_xlabel(MU_LABEL[c])
     ax.set_ylabel(SIZE_LABEL[c])
     ax.set_title(f"flow threshold locus, {c}")
     ax.text(0.97, 0.5, "flow", transform=ax.transAxes, ha="right", color="0.4")
     ax.text(0.03, 0.03, "no flow", transform=ax.transAxes, ha="left", va="bottom", color="0.4")
     ax.legend(loc="upper right", fontsize=8)
-    save_figure(fig, path)
+    return fig
 
 
 def plot_flowcurves(ngf: dict, path) -> None:
@@ -51,13 +78,20 @@ def plot_flowcurves(ngf: dict, path) -> None:
         pts = [p for p in cur["points"] if p["v_tilde"]]
         col = f"C{k}"
         ax.semilogx([p["v_tilde"] for p in pts], [p["mu_wall"] for p in pts], "-", color=col,
-                    label=f"{SIZE_LABEL[c]} = {cur['size']:g}")
+                    label=f"{SIZE_LABEL[c]} = {cur['size']:g}: NGF in the paper's cell")
         ax.axhline(thr[cur["size"]], color=col, ls="--", lw=0.8)
+        cell = cur.get("mu_wall_cell_threshold")
+        if cell is not None:
+            ax.axhline(cell, color=col, ls=":", lw=0.8)
+    # (the line styles, once: each size's colour as above)
+    ax.plot([], [], "k--", lw=0.8, label=f"analytic root {EQ[c]} (semi-infinite system)")
+    if any(cur.get("mu_wall_cell_threshold") is not None for cur in ngf["flow_curves"]):
+        ax.plot([], [], "k:", lw=0.8, label="threshold of the cell (where its curve ends)")
     ax.set_xlabel(r"$\tilde v_{\rm wall}$")
     ax.set_ylabel(r"$\mu_{\rm wall}$")
-    ax.set_title(f"NGF flow curves (2)+(3), {c}\n(dashed: analytic threshold {EQ[c]})",
-                 fontsize=9)
-    ax.legend(fontsize=8)
+    ax.set_title(f"NGF flow curves (2)+(3), {c}: the cell's curves level off at the cell's "
+                 f"threshold,\nnot at the semi-infinite root {EQ[c]}", fontsize=8)
+    ax.legend(fontsize=7)
     save_figure(fig, path)
 
 
