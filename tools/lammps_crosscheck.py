@@ -196,7 +196,53 @@ def second_half_median(rows, n_blocks):
 
 
 # ---------------------------------------------------------------------- binary collision
-def _lammps_collision(work, data, dt, nsteps, mat, pair):
+#: box of the two-grain collisions (no periodic axis; the grains stay near the origin)
+COLLISION_BOUNDS = ((-5.0, 5.0), (-5.0, 5.0))
+
+
+def collision_setup(target: str, r1: float, v0, gap: float = 0.01):
+    """Grain 1 (free, radius r1, velocity v0) at ``gap`` to the left of grain 2 (d = 1 at the
+    origin; ``target`` "wall": a fixed wall grain, "free": a free grain at rest).  Returns
+    (x, radius, kind, v)."""
+    x = np.array([[-(r1 + 0.5) - gap, 0.0], [0.0, 0.0]])
+    rad = np.array([r1, 0.5])
+    kind = np.array([0, 1 if target == "wall" else 0])
+    v = np.array([np.asarray(v0, float), [0.0, 0.0]])
+    return x, rad, kind, v
+
+
+def granflow_collision(mat, dt, nsteps, x, rad, kind, v):
+    """The collision of :func:`collision_setup` in granflow for ``nsteps`` steps of ``dt``:
+    (final [[vx, vy, omega] of grain 1], [same of grain 2]], steps in contact), a step in
+    contact when the centres are closer than r1 + r2 after it (as :func:`lammps_collision`)."""
+    from granflow.dem import Effects, Engine, Wall, WallMode
+
+    walls = (Wall("w", mode=WallMode.FIXED),) if kind[1] else ()
+    eff = Effects(friction=True, gravity=False, periodic=(False, False), walls=walls)
+    eng = Engine.acquire(eff, mat, 2, dt=dt, bounds=COLLISION_BOUNDS,
+                         max_radius=float(rad.max()) + 0.1)
+    eng.set_state(x, rad, kind, v=v, omega=np.zeros(2))
+    # free flight up to just before the contact in one launch, then step by step
+    v1 = float(np.hypot(*v[0]))
+    gap = float(np.hypot(*(x[1] - x[0])) - rad.sum())
+    n_free = max(0, min(nsteps, int(gap / (v1 * dt)) - 2))
+    eng.run(n_free)
+    in_contact, seen = 0, False
+    for _ in range(nsteps - n_free):
+        eng.run(1)
+        p = eng.x.to_numpy()
+        touch = float(np.hypot(*(p[1] - p[0]))) < rad.sum()
+        in_contact += touch
+        if seen and not touch:
+            break                               # separated: no force any more
+        seen = seen or touch
+    st = eng.state()
+    return np.column_stack([st["v"], st["om"]]), in_contact
+
+
+def lammps_collision(work, data, dt, nsteps, mat, pair, lmp="lmp"):
+    """The collision in the data file ``data`` in LAMMPS (pair ``hooke`` or ``tsuji``, module
+    docstring) for ``nsteps`` steps of ``dt``: as :func:`granflow_collision`."""
     co = pair_coefficients(mat.kn, mat.kt, mat.e, mat.mu_surf)
     if pair == "hooke":
         pline = (f"pair_style gran/hooke/history {mat.kn} {mat.kt} "
@@ -205,6 +251,7 @@ def _lammps_collision(work, data, dt, nsteps, mat, pair):
         pline = ("pair_style granular\npair_coeff * * hooke "
                  f"{mat.kn} {co['tsuji_e']:.17g} tangential linear_history {mat.kt} "
                  f"0.0 {mat.mu_surf} damping tsuji")
+    work = Path(work)
     deck = work / "in.coll"
     deck.write_text(f"""dimension 2
 units lj
@@ -222,35 +269,43 @@ neighbor 0.2 bin
 timestep {dt:.17g}
 fix integ flow nve/sphere disc
 fix plane all enforce2d
-compute pom all property/atom omegaz
+compute pom all property/atom omegaz radius
 variable vx1 equal vx[1]
 variable vy1 equal vy[1]
-variable om1 equal c_pom[1]
+variable om1 equal c_pom[1][1]
 variable vx2 equal vx[2]
 variable vy2 equal vy[2]
-variable om2 equal c_pom[2]
+variable om2 equal c_pom[2][1]
+# steps in contact: centres closer than r1 + r2 after the step, summed over the run
+variable touch equal sqrt((x[2]-x[1])^2+(y[2]-y[1])^2)<(c_pom[1][2]+c_pom[2][2])
+fix ntouch all ave/time 1 {nsteps} {nsteps} v_touch ave one
+variable nc equal round(f_ntouch*{nsteps})
 thermo_style custom step v_vx1 v_vy1 v_om1 v_vx2 v_vy2 v_om2
 thermo {nsteps}
 run {nsteps}
-print "RESULT ${{vx1}} ${{vy1}} ${{om1}} ${{vx2}} ${{vy2}} ${{om2}}"
+print "RESULT $(v_vx1:%.17g) $(v_vy1:%.17g) $(v_om1:%.17g) $(v_vx2:%.17g) $(v_vy2:%.17g) $(v_om2:%.17g) ${{nc}}"
 """)
-    subprocess.run(["lmp", "-in", str(deck), "-log", str(work / "log.c"), "-screen", "none"],
-                   capture_output=True, text=True, cwd=work)
-    txt = (work / "log.c").read_text()
-    line = [ln for ln in txt.splitlines() if ln.startswith("RESULT")][-1].split()
-    return np.array([float(q) for q in line[1:]]).reshape(2, 3)
+    r = subprocess.run([lmp, "-in", deck.name, "-log", "log.c", "-screen", "none"],
+                       capture_output=True, text=True, cwd=work)
+    log = work / "log.c"
+    txt = log.read_text() if log.exists() else ""
+    res = [ln for ln in txt.splitlines() if ln.startswith("RESULT")]
+    if r.returncode != 0 or "ERROR" in txt or not res:
+        raise RuntimeError(f"LAMMPS collision failed ({work}):\n{r.stderr[-2000:]}\n"
+                           f"{txt[-2000:]}")
+    q = [float(t) for t in res[-1].split()[1:]]
+    return np.array(q[:6]).reshape(2, 3), int(q[6])
 
 
 def collision(a):
     """A free grain hitting a fixed wall grain (d = 1) or a free grain of d = 1, head-on and at
     30 degrees, in granflow and in LAMMPS (both pair styles): normal restitution of the
     relative velocity, final tangential velocity and spin of the first grain."""
-    from granflow.dem import Effects, Engine, Material, Wall, WallMode
+    from granflow.dem import Material
     from write_data import write_state
 
     mat = Material(e=a.e, mu_surf=a.mu_surf)
     dt = a.dt_over_tauc * mat.tau_c()
-    bounds = ((-5.0, 5.0), (-5.0, 5.0))
     work = Path(tempfile.mkdtemp(prefix="gf_coll_"))
     print(f"binary collision, grain 1 (radius r, |v0| = 1) on grain 2 (d = 1), dt = "
           f"{a.dt_over_tauc} tau_c, e = {a.e}, mu_surf = {a.mu_surf}; e_n of the relative "
@@ -258,27 +313,18 @@ def collision(a):
     print(f"{'target':>6} {'r':>4} {'ang':>3} | {'e_n gf':>8} {'hooke':>8} {'tsuji':>8} |"
           f" {'vy1 gf':>8} {'hooke':>8} {'tsuji':>8} | {'om1 gf':>8} {'hooke':>8} {'tsuji':>8}")
     for target in ("wall", "free"):
-        walls = (Wall("w", mode=WallMode.FIXED),) if target == "wall" else ()
-        eff = Effects(friction=True, gravity=False, periodic=(False, False), walls=walls)
         for rfree in (0.5, 0.4, 0.6):
             for ang in (0.0, 30.0):
                 th = math.radians(ang)
                 v0 = np.array([math.cos(th), -math.sin(th)])
-                x = np.array([[-(rfree + 0.5) - 0.01, 0.0], [0.0, 0.0]])
-                rad = np.array([rfree, 0.5])
-                kind = np.array([0, 1 if target == "wall" else 0])
-                v = np.array([v0, [0.0, 0.0]])
-                eng = Engine.acquire(eff, mat, 2, dt=dt, bounds=bounds, max_radius=0.6)
-                eng.set_state(x, rad, kind, v=v, omega=np.zeros(2))
+                x, rad, kind, v = collision_setup(target, rfree, v0)
                 nsteps = int(round(0.2 / dt))
-                eng.run(nsteps)
-                st = eng.state()
-                g = np.column_stack([st["v"], st["om"]])
+                g, _ = granflow_collision(mat, dt, nsteps, x, rad, kind, v)
                 data = work / "c.data"
-                write_state(data, x, rad, kind, v, np.zeros(2), bounds, "collision")
+                write_state(data, x, rad, kind, v, np.zeros(2), COLLISION_BOUNDS, "collision")
                 res = {"gf": g}
                 for pair in ("hooke", "tsuji"):
-                    res[pair] = _lammps_collision(work, data, dt, nsteps, mat, pair)
+                    res[pair], _ = lammps_collision(work, data, dt, nsteps, mat, pair)
                 en = {k: -(r[0, 0] - r[1, 0]) / v0[0] for k, r in res.items()}
                 print(f"{target:>6} {rfree:4.2f} {ang:3.0f} | {en['gf']:8.5f} {en['hooke']:8.5f} "
                       f"{en['tsuji']:8.5f} | {res['gf'][0, 1]:8.5f} {res['hooke'][0, 1]:8.5f} "

@@ -53,9 +53,17 @@ def mu_wall_estimate(tau, P) -> tuple[float, float]:
     return mu, float(block_error((tau - mu * P) / np.mean(P)))
 
 
-def run_lammps(deck: Path, ranks: int, nsteps: int | None = None, every: int | None = None):
+def mean_error(x) -> tuple[float, float]:
+    """Mean of a block series and its block error (the runner's block_error)."""
+    from granflow.measure import block_error
+
+    return float(np.mean(x)), float(block_error(np.asarray(x, float)))
+
+
+def run_lammps(deck: Path, ranks: int, nsteps: int | None = None, every: int | None = None,
+               exe: str = "lmp"):
     """Run ``deck`` in its folder; returns (seconds, command)."""
-    lmp = ["lmp", "-in", deck.name, "-log", deck.with_suffix(".log").name, "-screen", "none"]
+    lmp = [exe, "-in", deck.name, "-log", deck.with_suffix(".log").name, "-screen", "none"]
     if nsteps is not None:
         lmp += ["-var", "nsteps", str(nsteps), "-var", "every", str(every)]
     cmd = (["mpirun", "-np", str(ranks), "--allow-run-as-root", "--oversubscribe", *lmp]
@@ -71,14 +79,16 @@ def run_lammps(deck: Path, ranks: int, nsteps: int | None = None, every: int | N
 
 
 def lammps_mu(scene, params, walls_file: Path, every: int):
-    """(mu_wall, error, blocks, free grains at the end, atoms at the end) from the deck's
-    per-block output."""
+    """(mu_wall, error, blocks, free grains at the end, atoms at the end, P_meas, its error)
+    from the deck's per-block output."""
     from granflow.interop.lammps import block_sums, read_wall_blocks
 
     blocks = read_wall_blocks(walls_file, params)
     obs = [scene.wall_observables(s) for s in block_sums(blocks, params, every)]
-    mu, err = mu_wall_estimate([o["tau_wall"] for o in obs], [o["P_meas"] for o in obs])
-    return mu, err, len(obs), int(blocks["nflow"][-1]), int(blocks["natoms"][-1])
+    P = [o["P_meas"] for o in obs]
+    mu, err = mu_wall_estimate([o["tau_wall"] for o in obs], P)
+    return (mu, err, len(obs), int(blocks["nflow"][-1]), int(blocks["natoms"][-1])
+            ) + mean_error(P)
 
 
 def in_process(a, work: Path):
@@ -123,7 +133,8 @@ def in_process(a, work: Path):
             f"{res['v_wall']:.4g}), dt = {a.dt:g} tau_c; steady {plan['n_steady']} steps, then "
             f"both codes {plan['n_average']} steps = {plan['snapshots']} blocks of "
             f"{plan['every']}; granflow {gf_s:.0f} s")
-    gf_row = ("granflow", mu_g, err_g, plan["snapshots"], scene.n_free, state.n)
+    gf_row = ("granflow", mu_g, err_g, plan["snapshots"], scene.n_free, state.n,
+              *mean_error(s["P_meas"][avg]))
     return scene, params, decks, plan, head, gf_row, None
 
 
@@ -146,11 +157,12 @@ def from_store(a, work: Path):
             f"LAMMPS from its last snapshot for {plan['n_average']} steps = "
             f"{plan['snapshots']} blocks of {plan['every']}")
     gf_row = ("granflow", res.get("mu_wall", math.nan), res.get("mu_wall_err", math.nan),
-              plan["snapshots"], res.get("n_grains", scene.n_free), res.get("n_total", 0))
+              plan["snapshots"], res.get("n_grains", scene.n_free), res.get("n_total", 0),
+              res.get("P_meas", math.nan), res.get("P_meas_err", math.nan))
     return scene, params, decks, plan, head, gf_row, " (granflow: the stored window)"
 
 
-def main(argv=None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", type=float, default=20.0, help="H/d (default 20)")
@@ -166,8 +178,28 @@ def main(argv=None) -> int:
     ap.add_argument("--run-dir", default=None, help="take a stored point instead (with --point)")
     ap.add_argument("--point", default=None)
     ap.add_argument("--workdir", default="", help="keep the LAMMPS files here (default: temp)")
-    a = ap.parse_args(argv)
-    if shutil.which("lmp") is None:
+    ap.add_argument("--lmp", default="lmp", help="LAMMPS executable (default: lmp)")
+    return ap
+
+
+def crosscheck(a, work: Path, log=print):
+    """Run the comparison of the options ``a`` (:func:`parser`) in ``work``: (head, rows),
+    rows (code, mu_wall, error, blocks, free grains, atoms, P_meas, error), granflow's first."""
+    scene, params, decks, plan, head, gf_row, note = (from_store if a.run_dir else in_process)(
+        a, work)
+    log(f"# {head}\n# files in {work}")
+    rows = [gf_row]
+    for pair, paths in decks.items():
+        sec, cmd = run_lammps(paths["deck"], a.ranks, exe=a.lmp)
+        log(f"# LAMMPS {pair}: {sec:.0f} s: (cd {paths['deck'].parent} && {cmd})")
+        rows.append((f"LAMMPS {pair}", *lammps_mu(scene, params, paths["walls"],
+                                                  plan["every"])))
+    return head, rows, note
+
+
+def main(argv=None) -> int:
+    a = parser().parse_args(argv)
+    if shutil.which(a.lmp) is None:
         sys.exit("lammps_export_crosscheck: `lmp` (LAMMPS) not on PATH")
     if a.ranks > 1 and shutil.which("mpirun") is None:
         sys.exit("lammps_export_crosscheck: `mpirun` not on PATH (or use --ranks 1)")
@@ -175,22 +207,17 @@ def main(argv=None) -> int:
         sys.exit("lammps_export_crosscheck: --run-dir and --point go together")
     work = Path(a.workdir or tempfile.mkdtemp(prefix="gf_export_xc_"))
     work.mkdir(parents=True, exist_ok=True)
-    scene, params, decks, plan, head, gf_row, note = (from_store if a.run_dir else in_process)(
-        a, work)
-    print(f"# {head}\n# files in {work}", flush=True)
-    rows = [gf_row]
-    for pair, paths in decks.items():
-        sec, cmd = run_lammps(paths["deck"], a.ranks)
-        print(f"# LAMMPS {pair}: {sec:.0f} s: (cd {paths['deck'].parent} && {cmd})", flush=True)
-        mu, err, nb, nflow, natoms = lammps_mu(scene, params, paths["walls"], plan["every"])
-        rows.append((f"LAMMPS {pair}", mu, err, nb, nflow, natoms))
+    head, rows, note = crosscheck(a, work, log=lambda t: print(t, flush=True))
     print(f"\n{'code':>14} {'mu_wall':>9} {'+-':>7} {'blocks':>6} {'free':>6} {'atoms':>6} "
-          f"{'diff/sigma':>10}")
+          f"{'diff/sigma':>10} {'P_meas':>8} {'+-':>7} {'diff/sigma':>10}")
     g = rows[0]
     for r in rows:
         d = ("" if r is g else
              f"{(r[1] - g[1]) / math.hypot(r[2], g[2]):10.2f}")
-        print(f"{r[0]:>14} {r[1]:9.4f} {r[2]:7.4f} {r[3]:6d} {r[4]:6d} {r[5]:6d} {d}")
+        dp = ("" if r is g else
+              f"{(r[6] - g[6]) / math.hypot(r[7], g[7]):10.2f}")
+        print(f"{r[0]:>14} {r[1]:9.4f} {r[2]:7.4f} {r[3]:6d} {r[4]:6d} {r[5]:6d} {d:>10} "
+              f"{r[6]:8.4f} {r[7]:7.4f} {dp:>10}")
     if note:
         print(note)
     return 0

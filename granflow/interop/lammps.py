@@ -287,12 +287,13 @@ def read_wall_blocks(path, params: DemParams) -> dict:
 
 def block_sums(blocks: dict, params: DemParams, every: int) -> list[dict]:
     """Per block, the :meth:`granflow.dem.Engine.wall_sums` dict it corresponds to (sums over
-    the block's steps), for a scene's ``wall_observables``."""
+    the block's steps, the walls' names), for a scene's ``wall_observables``."""
     out = []
     for b in range(len(blocks["step"])):
         force = np.array([[blocks[f"{w.name}_fx"][b], blocks[f"{w.name}_fy"][b]]
                           for w in params.walls]) * every
         torque = np.array([blocks[f"{w.name}_torque"][b] for w in params.walls]) * every
         normal = np.array([blocks[f"{w.name}_normal"][b] for w in params.walls]) * every
-        out.append({"force": force, "torque": torque, "normal": normal, "steps": every})
+        out.append({"force": force, "torque": torque, "normal": normal, "steps": every,
+                    "names": tuple(w.name for w in params.walls)})
     return out
