@@ -29,11 +29,6 @@ def spec_time(t: float, P_wall: float = 1.0, m: float = GRAIN_MASS) -> float:
     return float(t) * math.sqrt(m / P_wall)
 
 
-def grain_mass(d: float = 1.0, rho_s: float = 1.0) -> float:
-    """m = rho_s pi d^2 / 4 (section 2.1)."""
-    return rho_s * math.pi * d * d / 4.0
-
-
 def tau_c(k_n: float, e: float, m: float = GRAIN_MASS) -> float:
     """Binary collision time as printed in section 2.1: tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)).
 
@@ -65,26 +60,7 @@ def inertial_number(gamma_dot: float, P: float, m: float = GRAIN_MASS) -> float:
     return gamma_dot * math.sqrt(m / P)
 
 
-def v_tilde_planar(v_wall: float, ell: float, P_wall: float = 1.0, m: float = GRAIN_MASS) -> float:
-    """v_tilde = (v_wall / ell) sqrt(m / P_wall) (section 4.1)."""
-    return v_wall / ell * math.sqrt(m / P_wall)
-
-
 def v_tilde_annular(v_wall: float, R: float, P_wall: float = 1.0, m: float = GRAIN_MASS) -> float:
     """v_tilde = (v_wall / R) sqrt(m / P_wall) (section 4.2)."""
     return v_wall / R * math.sqrt(m / P_wall)
 
-
-def loading_length(P_wall: float, phi: float, G: float, rho_s: float = 1.0) -> float:
-    """ell = P_wall / (phi rho_s G) (section 4.1, below eq. 9)."""
-    return P_wall / (phi * rho_s * G)
-
-
-def gravity_for_loading_length(ell: float, phi: float, P_wall: float = 1.0, rho_s: float = 1.0) -> float:
-    """G such that P_wall / (phi rho_s G) = ell."""
-    return P_wall / (phi * rho_s * ell)
-
-
-def chute_mu_wall(phi: float, G: float, W: float, P_wall: float = 1.0, rho_s: float = 1.0) -> float:
-    """mu_wall = phi rho_s G W / (2 P_wall) (section 4.3, below eq. 17)."""
-    return phi * rho_s * G * W / (2.0 * P_wall)

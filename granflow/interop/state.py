@@ -109,13 +109,6 @@ class DemParams:
     skin: float = 0.2
     label: str = ""
 
-    @property
-    def g_n_mean_pair(self) -> float:
-        """The paper's printed g_n (section 2.1), the damping of the mean pair m_eff = m/2."""
-        from granflow import units
-
-        return units.g_n(self.kn, self.e)
-
 
 def _walls(effects, vel, omega, P, L, gp) -> tuple:
     out = []

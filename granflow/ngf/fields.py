@@ -38,27 +38,6 @@ ANNULAR_OUTER_RATIO = 2.0
 ANNULAR_OUTER_RATIO_SMALL = 4.0  # R/d = 11 uses R_o = 4R (section 4.2)
 
 
-def mu_inclined(z, mu_wall: float):
-    """Inclined plane: mu = tan(theta), constant (section 3)."""
-    return np.full_like(np.asarray(z, dtype=float), mu_wall)
-
-
-def mu_planar_gravity(z, mu_wall: float, ell: float):
-    """Planar shear with gravity, eq. (9): mu(z) = mu_wall / (1 + z/ell), z from the moving wall."""
-    return mu_wall / (1.0 + np.asarray(z, dtype=float) / ell)
-
-
-def mu_annular(r, mu_wall: float, R: float):
-    """Annular shear, eq. (13): mu(r) = mu_wall (R/r)^2."""
-    r = np.asarray(r, dtype=float)
-    return mu_wall * (R / r) ** 2
-
-
-def mu_chute(x, mu_wall: float, W: float):
-    """Vertical chute, eq. (17): mu(x) = mu_wall |x| / (W/2), x from the centre line."""
-    return mu_wall * np.abs(np.asarray(x, dtype=float)) / (0.5 * W)
-
-
 @dataclass(frozen=True)
 class Problem:
     """A 1D NGF problem: domain [x0, x1] (x1 may be inf), geometry and boundary conditions.

@@ -20,7 +20,7 @@ bracketing targets), the lower bound the largest target whose filtered <E_kin> i
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,10 +43,6 @@ class Plateau:
     n_points: int            # points in the fit
     mu_upper: float | None   # mu_wall of the slowest point: the threshold is at most this
     slope: float | None      # d mu_wall / d v_tilde of the fit
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
 
 def _line(v, m, e):
     """Weighted least squares m = a + s v: (a, s, cov, chi2)."""

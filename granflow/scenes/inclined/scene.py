@@ -237,10 +237,6 @@ class Inclined(SceneBase):
         G_n = self.G_n
         return Drive(gravity=(G_n * float(value), -G_n), v_wall=0.0)
 
-    def tilt_angle(self, value: float) -> float:
-        """theta in degrees."""
-        return math.degrees(math.atan(float(value)))
-
     # ------------------------------------------------------------------ engine
     def engine(self, value: float, *, linear_profile: bool = True, load: dict | None = None):
         """A (pooled) engine with the layer loaded and gravity tilted to tan(theta) = ``value``;
