@@ -39,8 +39,9 @@ import tempfile
 import time
 from pathlib import Path
 
-NGF_CONFIGS = ("inclined", "planar_gravity", "annular", "chute")
-FLOW_CONFIGS = ("planar_gravity", "annular", "chute")
+# the NGF model's own table of configurations (granflow.ngf.fields), for the ngf commands
+from granflow.ngf.fields import CONFIGS as NGF_CONFIGS  # noqa: E402
+from granflow.ngf.fields import STEADY_CONFIGS as FLOW_CONFIGS  # noqa: E402
 
 
 class UsageError(Exception):

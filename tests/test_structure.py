@@ -146,7 +146,8 @@ def _is_name(node, config_names) -> bool:
 
 def _name_branches(tree, config_names) -> list[int]:
     """Lines that compare something with a configuration's name (==, !=, in, not in; match
-    cases) or key a dict by configuration names: a branch on the configuration."""
+    cases), key a dict by configuration names, or hold configuration names in a tuple, list
+    or set: a branch on the configuration, or a list of them beside the scene table."""
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Compare) and any(
@@ -157,7 +158,12 @@ def _name_branches(tree, config_names) -> list[int]:
             out.append(node.lineno)
         elif isinstance(node, ast.MatchValue) and _is_name(node.value, config_names):
             out.append(node.lineno)
-    return sorted(out)
+        elif isinstance(node, (ast.Tuple, ast.List, ast.Set)) and sum(
+                _is_name(e, config_names) for e in node.elts) >= 2:
+            # a list of configurations kept outside the table (a new scene would miss it;
+            # one name in a tuple is a label, e.g. a table row's)
+            out.append(node.lineno)
+    return sorted(set(out))
 
 
 def test_no_configuration_name_branch_outside_the_scene_table_and_the_ngf_model():

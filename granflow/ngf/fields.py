@@ -25,6 +25,9 @@ from typing import Callable
 import numpy as np
 
 CONFIGS = ("inclined", "planar_gravity", "annular", "chute")
+#: the configurations with a steady NGF solution in a finite cell driven at mu_wall (the
+#: flow curves of eqs. (2)+(3)); the inclined plane's layer is solved for its threshold only
+STEADY_CONFIGS = ("planar_gravity", "annular", "chute")
 
 #: the quantity a configuration's "size" stands for (in grain diameters)
 SIZE_NAME = {"inclined": "H/d", "planar_gravity": "ell/d", "annular": "R/d", "chute": "W/d"}

@@ -23,19 +23,23 @@ from granflow.dem.limits import (LARGE_NETWORK, OVER_DAMPED, PAPER_MAX_DT_OVER_T
 #: the environment variable that tells worker processes the driver has said the warnings
 ENV = "GRANFLOW_ENGINE_WARNINGS"
 
-#: configurations whose thresholds come from a kinetic-energy arrest criterion
-ARREST_CONFIGS = ("chute", "inclined")
+def _arrest_decides(cfg: str) -> bool:
+    """Does this configuration's threshold come from a kinetic-energy arrest criterion (the
+    gravity-driven ones of the scene table: chute, inclined plane)?"""
+    from granflow.scenes import configuration
+
+    return bool(configuration(cfg).gravity_driven)
 
 
 def run_warnings(spec, material) -> list[str]:
     """The warnings of this spec, one line each."""
     cfg = spec.experiment.config
     out = []
-    tc = math.sqrt(math.pi / 4 * (math.pi**2 + math.log(material.e) ** 2) / (4 * material.kn))
+    tc = material.tau_c()
     c = float(spec.run.dt_over_tau_c)
     rmin = 0.5 * (1.0 - float(spec.material.polydispersity))
     large = stable_dt_bound(material, rmin, network=LARGE_NETWORK) / tc
-    if cfg in ARREST_CONFIGS and c > large:
+    if _arrest_decides(cfg) and c > large:
         out.append(f"run.dt_over_tau_c = {c:g} is above {large:.4f}, where a few grains of a "
                    f"dense packing of thousands keep rattling (kinetic energy up to ~1e-4 P d^2) "
                    f"instead of coming to rest; this run decides arrest from E_kin < "
@@ -46,7 +50,7 @@ def run_warnings(spec, material) -> list[str]:
                    f"({PAPER_MAX_DT_OVER_TAUC:g}, section 2.1): the rheology changes by more "
                    "than its error bars there (docs/accuracy.md)")
     g = float(spec.loading.g_p_over_sqrt_mkn)
-    if g <= UNDER_DAMPED and (cfg in ARREST_CONFIGS or list(spec.stress.mu_applied or [])):
+    if g <= UNDER_DAMPED and (_arrest_decides(cfg) or list(spec.stress.mu_applied or [])):
         out.append(f"loading.g_p_over_sqrt_mkn = {g:g} is at or below {UNDER_DAMPED:g}: the "
                    "servo wall is under-damped and its oscillations keep the grains moving "
                    "(section 4.3), so this run's arrests would not happen; use the paper's 100")
