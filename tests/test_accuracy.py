@@ -34,7 +34,8 @@ def test_bad_study_names_the_key(tmp_path):
         load_study(p)
 
 
-def test_tiny_study_runs_and_resumes(tmp_path):
+def test_tiny_study_runs_and_resumes(tmp_path, monkeypatch):
+    import granflow.runner.accuracy as accuracy
     from granflow.cli import main
 
     study = tmp_path / "tiny.toml"
@@ -62,7 +63,37 @@ values = [0.1]
     assert coarse["steps"] < ref["steps"] / 4          # 5x the step: 5x fewer steps
     assert coarse["error"] == pytest.approx(abs(coarse["value"] - ref["value"]))
     assert (out / "accuracy.png").stat().st_size > 5000
-    # interrupted studies resume: a second call reuses the stored settings
+    # a second call reuses every stored setting: no point is run (one would fail here) and
+    # the stored settings are not rewritten
+    partial = out / "accuracy.partial.json"
+    before = (partial.read_bytes(), partial.stat().st_mtime_ns)
+    real_run_point = accuracy.run_point
+    computed = []
+
+    def no_run(spec, **kw):
+        raise AssertionError("a stored setting was computed again")
+
+    monkeypatch.setattr(accuracy, "run_point", no_run)
     assert main(["accuracy", str(study), "--out", str(out)]) == 0
+    assert (partial.read_bytes(), partial.stat().st_mtime_ns) == before
     again = json.loads((out / "accuracy.json").read_text())
-    assert [r["value"] for r in again["rows"]] == [r["value"] for r in res["rows"]]
+    assert again["rows"] == res["rows"]          # wall times included: the stored rows
+    # interrupted after the reference (the coarse setting not stored): the resumed study runs
+    # the coarse setting alone, and reuses the reference's row as stored
+    stored = json.loads(partial.read_text())
+    (coarse_key,) = [k for k, row in stored.items() if row["knob_value"] == 0.1]
+    del stored[coarse_key]
+    partial.write_text(json.dumps(stored))
+
+    def counted(spec, **kw):
+        computed.append(spec.run.dt_over_tau_c)
+        return real_run_point(spec, **kw)
+
+    monkeypatch.setattr(accuracy, "run_point", counted)
+    assert main(["accuracy", str(study), "--out", str(out)]) == 0
+    assert computed == [0.1]
+    resumed = json.loads((out / "accuracy.json").read_text())["rows"]
+    # (the Pareto flag is recomputed from both rows' wall times: left out)
+    assert {k: v for k, v in resumed[0].items() if k != "pareto"} == \
+        {k: v for k, v in res["rows"][0].items() if k != "pareto"}
+    assert resumed[1]["value"] == res["rows"][1]["value"]       # (runs are deterministic)

@@ -296,6 +296,9 @@ def test_resume_falls_back_to_the_previous_checkpoint(reference, tmp_path, monke
         f"engine--x: " in said[0]
     assert "unreadable" in said[0] or "does not match the digest" in said[0], said[0]
     assert f"resuming from the previous one, {previous} (step {step})" in said[0]
+    # and it did: the point continued from the previous checkpoint's step (not from 0)
+    assert 0 < step < json.loads((reference[1] / "results.json").read_text())["points"][0]["steps"]
+    assert RunStore.open(out / "store.zarr").point(POINT).result["resumed_from"] == step
     same_as_reference(out, reference)
 
 
@@ -311,6 +314,7 @@ def test_resume_restarts_a_point_without_a_usable_checkpoint(reference, tmp_path
             "usable" in ln]
     assert len(said) == 1 and said[0].endswith("the point is computed again from the start")
     assert f"points/{POINT}/checkpoints/" in said[0] and "engine--v: missing" in said[0]
+    assert RunStore.open(out / "store.zarr").point(POINT).result["resumed_from"] == 0
     same_as_reference(out, reference)
 
 

@@ -106,29 +106,81 @@ def test_quick_profiles_linear_and_uniform(quick_run):
         assert pt.n_snapshots == 100
 
 
+def snapshot_stress_identity(pt) -> dict:
+    """The two sides of the identity between a point's stored per-grain stresses and its
+    stored stress profile (Appendix A).  The profile is the mean over its frames (one per
+    snapshot) of s_yy(z_k) = sum_i L_i(z_k) sigma_yy,i / L, so summed over its lines,
+    L dz sum_k s_yy(z_k) = mean over snapshots of sum_i Q_i sigma_yy,i with
+    Q_i = dz sum_k L_i(z_k) -- the area of grain i that the lines see (pi r_i^2 for a grain
+    well inside the lines, up to the lines' quadrature): the same sum in another order, so
+    equal to round-off.  Q_i from granflow.measure.averaging.line_weights, the dense form
+    of the sampler's sparse sums."""
+    from granflow.measure.averaging import line_weights
+
+    z = pt.read_field("line")
+    dz = float(z[1] - z[0])
+    box = pt.read_field("box")
+    L = float(box[0, 1] - box[0, 0])                  # the periodic length (the lines')
+    seen, scale = [], []
+    for k in range(pt.n_snapshots):
+        f = pt.read_snapshot(k)
+        free = f["kind"] == 0
+        s_yy, r, y = f["stress"][free, 1, 1], f["radius"][free], f["x"][free, 1]
+        Q = line_weights(z, y, r).sum(axis=0) * dz
+        seen.append(float(np.sum(Q * s_yy)))
+        scale.append(float(np.sum(np.abs(Q * s_yy))))
+    return {"profile": float(L * dz * np.sum(pt.read_field("s_yy"))),
+            "snapshots": float(np.mean(seen)), "scale": float(np.mean(scale))}
+
+
 def test_snapshot_stresses_are_stored_when_asked(tmp_path):
-    """output.snapshot_stresses: each snapshot holds the per-grain stresses; their area-
-    weighted sum over the free grains is the line-averaged stress times the cell area."""
+    """output.snapshot_stresses: each snapshot holds the per-grain stresses of that instant,
+    the ones the point's stress profile was averaged from: summed with the weights of the
+    profile's lines, over the free grains and the snapshots, they give the stored s_yy
+    profile times L dz (snapshot_stress_identity), to round-off."""
     ov = dict(TINY, **{"output.snapshot_stresses": True})
     task, store = _tiny_task(tmp_path, "st", overrides=ov)
     task["spec_ref"]["overrides"] = ov
-    run_task(task)
+    res = run_task(task)
     pt = RunStore.open(str(store)).point(task["id"])
     f = pt.read_snapshot(-1)
     s = f["stress"]
     assert s.shape == (f["x"].shape[0], 2, 2)
     free = f["kind"] == 0
     assert np.all(s[~free] == 0)
-    sigma_yy = s[free, 1, 1] * np.pi * f["radius"][free] ** 2
-    assert sigma_yy.sum() < 0                    # compressive (P = -sigma_yy > 0)
+    # every profile frame is a stored snapshot: the identity sums over the same frames
+    assert res["profile_frames"] == pt.n_snapshots == 20
+    ident = snapshot_stress_identity(pt)
+    assert ident["profile"] < 0                    # compressive (P = -sigma_yy > 0)
+    # round-off of float64 sums of ~1e4 terms of either sign: 1e-12 of their magnitude
+    assert abs(ident["snapshots"] - ident["profile"]) <= 1e-12 * ident["scale"], ident
 
 
-def test_done_point_is_not_recomputed(tmp_path):
+def _files(folder: Path) -> dict:
+    """Every file under ``folder``: its bytes' digest and its mtime (a rewrite shows)."""
+    import hashlib
+
+    return {str(p.relative_to(folder)): (hashlib.sha256(p.read_bytes()).hexdigest(),
+                                         p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_done_point_is_not_recomputed(tmp_path, monkeypatch):
+    """A finished point asked again hands back its stored result: nothing is built or run
+    (a scene built would fail here) and none of the store's files is rewritten."""
+    import granflow.runner.sweep as sweep
+
     task, store = _tiny_task(tmp_path, "a")
     r1 = run_task(task)
-    t0 = time.perf_counter()
+    before = _files(store)
+
+    def no_scene(*a, **k):
+        raise AssertionError("the finished point was computed again")
+
+    monkeypatch.setattr(sweep, "build_scene", no_scene)
     r2 = run_task(task)
-    assert time.perf_counter() - t0 < 5.0
+    assert _files(store) == before
+    assert r2 == RunStore.open(str(store)).point(task["id"]).result
     assert r2["mu_wall"] == r1["mu_wall"] and r2["steps"] == r1["steps"]
 
 
@@ -146,6 +198,8 @@ def test_interrupted_point_resumes_bitwise(tmp_path, monkeypatch):
     ck = pt.read_checkpoint()
     assert ck is not None and 0 < ck[1]["step"] < ref["steps"]
     res = run_task(task)
+    assert res["resumed_from"] == ck[1]["step"]         # continued from that checkpoint
+    assert ref["resumed_from"] == 0
     assert res["steps"] == ref["steps"]
     a = RunStore.open(str(ref_store)).point(task["id"])
     b = RunStore.open(str(store)).point(task["id"])

@@ -61,11 +61,13 @@ def run_entries(out_dir) -> list[Path]:
     return sorted(p for p in (out_dir / n for n in names) if p.exists() or p.is_symlink())
 
 
-def check_run_folder_free(out_dir, *, resume: bool, overwrite: bool) -> None:
+def check_run_folder_free(out_dir, *, resume: bool, overwrite: bool,
+                          locked: bool = False) -> None:
     """Refuse (RunFolderTaken, naming the folder and the two ways on) to start a run without
     ``--resume`` or ``--overwrite`` in a folder that holds one, finished or not; a folder
     whose store another live run holds is refused first (StoreLocked, naming it).  Reads
-    only."""
+    only.  ``locked``: the caller holds the folder's store lock (the check again once it is
+    taken), so the lock is not looked at."""
     from granflow.store.lock import check_free
 
     out_dir = Path(out_dir)
@@ -74,7 +76,8 @@ def check_run_folder_free(out_dir, *, resume: bool, overwrite: bool) -> None:
     held = run_entries(out_dir)
     if not held:
         return
-    check_free(out_dir.resolve() / "store.zarr")    # another run holds it: say who, first
+    if not locked:
+        check_free(out_dir.resolve() / "store.zarr")    # another run holds it: say who, first
     finished = (out_dir / "results.json").exists()
     what = "a finished run" if finished and (out_dir / "store.zarr").exists() else \
         "results of a run" if finished else "an unfinished run"

@@ -97,6 +97,11 @@ def run_spec(spec, ref: dict, out: Path, *, resume: bool = False, workers: int =
     try:
         if overwrite:
             remove_run(out, say)
+        else:
+            # again, now that no other driver can write: one that took the lock, ran and
+            # ended between the check above and this lock left its run here (an --ngf-only
+            # run, which has no store for run_dem to find, used to be written over)
+            check_run_folder_free(out, resume=resume, overwrite=False, locked=True)
         # SIGTERM / SIGHUP stop the run as Ctrl-C does: points checkpoint, workers end
         with stop_on_signals():
             return _run_locked(spec, ref, out, resume=resume, workers=workers,

@@ -135,6 +135,12 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
     interval = float(task.get("checkpoint_seconds")
                      or os.environ.get("GRANFLOW_CHECKPOINT_SECONDS") or CHECKPOINT_SECONDS)
     slice_s = min(interval, float(task.get("slice_seconds", 2.0)))
+    # A stop signal (Ctrl-C, SIGTERM, SIGHUP) waits for the end of the sampling interval
+    # being run: raised inside the engine's run it left the engine some steps past the
+    # point's own count of its intervals, so the checkpoint resumed onto a shifted sample
+    # grid (not bitwise the uninterrupted run).  The handler in place is called then.
+    pending: list = []
+    deferred = _defer_stops(pending)
     watch = None
     try:
         # run.log's thermo lines and the live dump (task["log"], task["dump_every"]): they
@@ -144,14 +150,22 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
                             else None).attach()
         last = time.monotonic()
         while not pr.finished:
-            # short slices for the progress display, a checkpoint every ``interval`` seconds
-            pr.advance(deadline=time.monotonic() + slice_s)
+            # short slices for the progress display, a checkpoint every ``interval`` seconds;
+            # one sampling interval at a time, a stop acted on between two
+            end = time.monotonic() + slice_s
+            while True:
+                pr.advance(max_chunks=1)
+                if pending or pr.finished or time.monotonic() >= end:
+                    break
+            _act_on_stop(pending, deferred)
             check_lock(task)
             progress.report(span[0] + span[1] * pr.fraction, f"step {pr.eng.step}")
             if not pr.finished and time.monotonic() - last >= interval:
                 checkpoint()
                 last = time.monotonic()
+            _act_on_stop(pending, deferred)
     except (KeyboardInterrupt, _Stop) as exc:
+        _restore(deferred)
         checkpoint()
         if watch is not None:
             watch.interrupted()
@@ -168,7 +182,49 @@ def drive_task(pr, task: dict, point, *, extra=lambda: {}, on_restore=None, on_f
             watch.say(f"failed at step {pr.eng.step}: {type(exc).__name__}: {exc}")
         raise
     finally:
+        _restore(deferred)
         if old is not None:
             signal.signal(signal.SIGTERM, old)
     watch.finished()
     return start
+
+
+def _defer_stops(pending: list) -> dict:
+    """Replace the Python handlers of SIGINT, SIGTERM and SIGHUP by one that notes the signal
+    in ``pending`` (main thread only; ignored or default-handled signals are left as they
+    are); returns ``{signum: the handler replaced}``."""
+    def note(signum, frame):
+        pending.append(signum)
+
+    replaced = {}
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        s = getattr(signal, name, None)
+        if s is None:
+            continue
+        try:
+            h = signal.getsignal(s)
+            if callable(h):
+                signal.signal(s, note)
+                replaced[s] = h
+        except ValueError:     # not the main thread (a Dask worker thread): nothing deferred
+            break
+    return replaced
+
+
+def _restore(replaced: dict) -> None:
+    while replaced:
+        s, h = replaced.popitem()
+        signal.signal(s, h)
+
+
+def _act_on_stop(pending: list, replaced: dict) -> None:
+    """A stop noted meanwhile: the handlers back, and the first signal's handler called (it
+    raises: KeyboardInterrupt, executors.Stopped, _Stop)."""
+    if not pending:
+        return
+    signum = pending[0]
+    handler = replaced.get(signum)
+    _restore(replaced)
+    if callable(handler):
+        handler(signum, None)
+    raise KeyboardInterrupt(f"stopped by signal {signum}")

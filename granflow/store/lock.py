@@ -123,15 +123,60 @@ def _refuse(store: Path, h: dict, flag: str) -> None:
                       f"run ({_describe(h)}); {how}, or use another {flag}")
 
 
+def _settled_holder(store) -> dict | None:
+    """:func:`holder`, waiting up to half a second while the lock cannot be read (a lock
+    being written by a granflow older than the atomic :func:`_create`, or by another host
+    on a shared file system)."""
+    h = holder(store)
+    for _ in range(10):
+        if not (h and h.get("unreadable")):
+            break
+        time.sleep(0.05)
+        h = holder(store)
+    return h
+
+
 def check_free(store, *, flag: str = "--out") -> dict | None:
     """Raise StoreLocked if another live process holds the lock of ``store`` (reads only);
     returns the content of a stale lock (one :func:`acquire` would take over), else None."""
     store = Path(store)
-    h = holder(store)
+    h = _settled_holder(store)
     if h is None:
         return None
     _refuse(store, h, flag)
     return h
+
+
+def _create(path: Path, text: str, token: str) -> bool:
+    """Create the lock file ``path`` holding ``text`` if there is none (False if there is).
+
+    Written into a file of its own first and then hard-linked into place, so that the lock
+    appears with its content: a driver starting at the same moment never reads an empty lock
+    (it used to, between the exclusive create and the write, and refused with "cannot be
+    read ... delete that file" -- advice that would break the lock of a live run).  Where
+    hard links are not supported, an exclusive create and a write."""
+    tmp = path.with_name(f"{path.name}.{token}.new")
+    try:
+        tmp.write_text(text)
+        try:
+            os.link(tmp, path)
+            return True
+        except FileExistsError:
+            return False
+        except OSError:
+            pass                               # no hard links here: the exclusive create
+    finally:
+        try:
+            tmp.unlink()
+        except FileNotFoundError:
+            pass
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        return False
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+    return True
 
 
 def acquire(store, *, flag: str = "--out") -> RunLock:
@@ -144,13 +189,7 @@ def acquire(store, *, flag: str = "--out") -> RunLock:
     text = json.dumps(me)
     path.parent.mkdir(parents=True, exist_ok=True)
     for attempt in range(20):
-        try:
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            pass
-        else:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
+        if _create(path, text, me["token"]):
             return RunLock(store, me["token"])
         h = holder(store)
         if h is None:
