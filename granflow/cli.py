@@ -211,6 +211,12 @@ def _cmd_run(args) -> int:
     from granflow.runner.output import check_run_folder_free
 
     check_run_folder_free(out, resume=args.resume, overwrite=args.overwrite)
+    if not args.ngf_only:
+        from granflow.runner.advice import memory_refusal
+
+        refusal = memory_refusal(spec)       # (before the long-run notice: it cannot start)
+        if refusal:
+            raise UsageError(refusal)
     ref = {"path": str(Path(args.spec).resolve()), "profile": args.profile,
            "overrides": parse_sets(args.set)}
     global _VERBOSITY

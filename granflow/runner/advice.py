@@ -64,6 +64,49 @@ def run_warnings(spec, material) -> list[str]:
     return out
 
 
+#: engine memory per grain (bytes): the state and force fields in float64 (~140 B), the
+#: neighbour pairs with their tangential history (12 per grain, ~30 B each) and the packing's
+#: and snapshots' copies in the driver, rounded up (an estimate: it refuses what cannot fit,
+#: it does not plan memory)
+BYTES_PER_GRAIN = 1024
+#: ... per cell of the neighbour grid (cells of 2 max radius + skin): the serial loop's counts
+#: and starts (8 B), the parallel loop's 32 grain slots (128 B)
+BYTES_PER_CELL = {"serial": 8, "parallel": 132}
+
+
+def physical_memory() -> int | None:
+    """Bytes of memory of this machine (None where the OS does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_refusal(spec, available: int | None = None) -> str | None:
+    """Why a run of ``spec`` cannot fit in this machine's memory, or None: each size's engine
+    from the geometry alone (the configuration's estimated grains and domain, nothing
+    prepared), against the physical memory.  A 2e4 d annulus otherwise prepares for a minute
+    and then fails allocating ~29 GiB of neighbour cells."""
+    conf = configuration(spec.experiment.config)
+    mem = physical_memory() if available is None else int(available)
+    if not mem:
+        return None
+    loop = spec.run.loop if spec.run.loop in BYTES_PER_CELL else (
+        "serial" if spec.run.backend == "cpu" else "parallel")
+    cell = 2.0 * 0.5 * (1.0 + float(spec.material.polydispersity)) + float(spec.run.neighbour_skin)
+    lx, ly = conf.domain_lengths(spec)
+    cells = (math.floor(lx / cell) + 2) * (math.floor(ly / cell) + 2)
+    for i, size in enumerate(spec.geometry.sizes):
+        grains = conf.estimate_grains(spec, i)
+        need = grains * BYTES_PER_GRAIN + cells * BYTES_PER_CELL[loop]
+        if need > mem:
+            return (f"geometry.sizes = {size:g}: about {grains:.3g} grains in a "
+                    f"{lx:.3g} d x {ly:.3g} d domain need about {need / 2**30:.3g} GiB, more "
+                    f"than this machine's {mem / 2**30:.3g} GiB; allowed are sizes whose "
+                    f"engine fits (a GPU or cluster node with more memory, or a smaller size)")
+    return None
+
+
 def _box_lengths(spec):
     """The domain of the spec's largest cell (the configuration's estimate)."""
     return configuration(spec.experiment.config).domain_lengths(spec)

@@ -17,7 +17,7 @@ from granflow import units
 from granflow.dem.backend import BackendUnavailable, ensure
 from granflow.plots.ngf import ngf_figures
 from granflow.provenance import provenance
-from granflow.runner.advice import run_warnings, silence_engine_warnings
+from granflow.runner.advice import memory_refusal, run_warnings, silence_engine_warnings
 from granflow.runner import dem_job
 from granflow.runner.dem_job import (attach_ngf, check_run_folder, figures, point_flags, report,
                                      take_lock)
@@ -29,6 +29,7 @@ from granflow.runner.runlog import append
 from granflow.runner.summary import end_of_run
 from granflow.runner.sweep import point_plan, sweep_values
 from granflow.scenes import build_scene, configuration
+from granflow.scenes.cache import check_cache_usable
 from granflow.scenes.options import material_from_spec
 from granflow.spec import SpecError, format_spec
 
@@ -88,6 +89,11 @@ def run_spec(spec, ref: dict, out: Path, *, resume: bool = False, workers: int =
         raise ValueError("--resume continues the run in the folder and --overwrite replaces "
                          "it: give one of them")
     check_run_folder_free(out, resume=resume, overwrite=overwrite)
+    if not ngf_only:
+        refusal = memory_refusal(spec)
+        if refusal:
+            raise ValueError(refusal)
+        check_cache_usable()
     if not ngf_only and spec.run.backend != "cpu":
         check_backend(spec)
     # before any work, reading only: the store is not in use, a resume reuses only points

@@ -34,6 +34,21 @@ def cache_dir() -> Path:
     return Path(root)
 
 
+def check_cache_usable() -> None:
+    """ValueError (one line naming the folder and the way on) unless packings can be written
+    under :func:`cache_dir`: checked before a run starts, so that an unusable cache does not
+    fail the first point after the run folder was made."""
+    root = cache_dir() / "packings"
+    probe = root / f".probe-{os.getpid()}"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"the packing cache {root} cannot be written ({exc.strerror or exc}); "
+                         f"set GRANFLOW_CACHE to a writable folder") from None
+
+
 # ---------------------------------------------------------------------- the cache
 _SOURCE_HASHES: dict = {}
 
