@@ -15,7 +15,7 @@ Commands:
                  [--workers N] [--scheduler ADDR] [--quiet | --verbose] [--yes]
     granflow fit RUN_DIR [RUN_DIR ...] [--out DIR]
     granflow accuracy STUDY.toml [--out DIR]
-    granflow info STORE [--arrays]
+    granflow info STORE [--arrays] [--verify]
     granflow render STORE [--point P] [--frame N] [--movie] [--out PATH]
     granflow export RUN_DIR --point ID --format lammps|dump|xyz [--frame K|--all] --out DIR
     granflow ngf threshold CONFIG --size S [S ...] [--mu-s X] [--A X] [--method M] [--json]
@@ -301,12 +301,43 @@ def _cmd_info(args) -> int:
     from granflow.store import StoreDamaged
     from granflow.store.info import describe
 
+    if args.verify:
+        return _verify(args.store)
     st = _open_store(args.store)
     probs = st.problems()          # reads every committed row back
     if probs:
         raise _damaged(StoreDamaged.from_problems(args.store, probs))
     print(describe(args.store, arrays=args.arrays))
     return 0
+
+
+def _verify(path) -> int:
+    """``granflow info --verify STORE|RUN_FOLDER``: every finished point's arrays and result,
+    its kept checkpoint and the run's results.json against their digests; one line on stderr
+    for each part that changed or is damaged (exit status 2), a summary on stdout."""
+    from granflow.store.digests import results_path
+    from granflow.store.verify import verify_run
+
+    path = Path(path)
+    if not path.exists():
+        raise UsageError(f"no such run store or run folder: {path}")
+    store = path / "store.zarr" if (path / "store.zarr").is_dir() else path
+    # (a run folder's results.json; given its store.zarr, the one beside it)
+    results = path / "results.json" if (path / "results.json").is_file() else \
+        results_path(store) if store.name == "store.zarr" else None
+    if not (store / "zarr.json").is_file():
+        if results is None:
+            raise UsageError(f"{path}: neither a run folder (store.zarr, results.json) nor a "
+                             f"run store")
+        store = None
+    else:
+        _open_store(store)          # (not a run store: one line)
+    bad, notes = verify_run(store, results)
+    for line in notes:
+        print(line)
+    for m in bad:
+        print(f"granflow: {m.line()}", file=sys.stderr)
+    return 2 if bad else 0
 
 
 def _cmd_render(args) -> int:
@@ -337,6 +368,7 @@ def _cmd_render(args) -> int:
         [(f"points/{pid}/zarr.json", "missing")]
     if probs:
         raise _damaged(StoreDamaged.from_problems(args.store, probs))
+    _warn_changed(args.store, pt)
     n = pt.n_snapshots
     if n == 0:
         others = [p for p in points if p != pid and _has_snapshots(st, p)]
@@ -374,6 +406,18 @@ def _cmd_render(args) -> int:
                         path=out, **{k2: kw[k2] for k2 in ("box", "periodic")})
     print(out)
     return 0
+
+
+def _warn_changed(store, pt) -> None:
+    """render draws what it reads even when it no longer matches the digests written when
+    the point was done (a figure to look at, not a result): one line on stderr says so."""
+    from granflow.store.digests import check_point
+
+    bad = check_point(pt, result=False, under=("snapshots", "fields"))
+    if bad:
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        print(f"granflow: warning: {store}: {bad[0].line()}{more}; rendering it as it is now "
+              f"(`granflow info --verify` lists every change)", file=sys.stderr)
 
 
 def _is_ramp(pt) -> bool:
@@ -617,6 +661,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("store")
     i.add_argument("--arrays", action="store_true",
                    help="also list every array (shape, dtype, dimensions, units, codecs, sizes)")
+    i.add_argument("--verify", action="store_true",
+                   help="check every finished point (arrays, result, kept checkpoint) and "
+                        "results.json against the digests written with them; STORE may be "
+                        "the run folder; exit status 2 names each change")
     i.set_defaults(func=_cmd_info)
 
     rd = sub.add_parser("render", help="draw a stored snapshot as the paper's panels (a) do")

@@ -109,6 +109,16 @@ def open_point(run_dir, point_id: str):
         raise ExportError(f"{StoreDamaged.from_problems(store_path, probs)}; `granflow run SPEC "
                           f"--out RUN --resume` computes the damaged points again (and keeps "
                           f"the others)")
+    # and as written: an export hands the data on to other tools, so a finished point's
+    # snapshots and fields that no longer match their digests are not exported
+    # (the checkpoint whose spins it may read: problems() above checked its digests)
+    from granflow.store.digests import check_point
+
+    bad = check_point(point, result=False, under=("snapshots", "fields"))
+    if bad:
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise ExportError(f"{store_path}: {bad[0].line()}{more}; nothing was exported "
+                          f"(`granflow info --verify {folder}` lists every change)")
     return folder, store, point
 
 

@@ -17,6 +17,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from granflow.store.digests import RESULTS_KEY, results_digest
+
 
 def overrides_tag(overrides) -> str | None:
     """A short name for a set of ``--set`` overrides (the first 8 hex digits of the SHA-256 of
@@ -122,6 +124,7 @@ def jsonable(obj):
 
 def write_run(out_dir: Path, results: dict, tables: dict[str, list[dict]], figures) -> Path:
     """Write results.json, one CSV per table and the figures (callables taking a folder).
+    results.json gets its own SHA-256 under ``"digest"`` (granflow.store.digests).
 
     ``figures`` is a list of ``(filename, draw(path))``; they are drawn into the temporary
     folder, so a plotting failure also leaves nothing half-written.
@@ -146,8 +149,11 @@ def write_run(out_dir: Path, results: dict, tables: dict[str, list[dict]], figur
         results = dict(results)
         results["files"] = sorted([f"{n}.csv" for n, r in tables.items() if r] + written
                                   + ["results.json"])
+        # (its digest inside it: file and digest land in one rename; granflow.store.digests)
+        results = json.loads(json.dumps(jsonable(results)))
+        results[RESULTS_KEY] = results_digest(results)
         with open(tmp / "results.json", "w") as fh:
-            json.dump(jsonable(results), fh, indent=1)
+            json.dump(results, fh, indent=1)
             fh.write("\n")
         out_dir.mkdir(parents=True, exist_ok=True)
         names = sorted(p.name for p in tmp.iterdir() if p.name != "results.json")

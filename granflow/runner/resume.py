@@ -14,7 +14,9 @@ gives now.  Each point records, when it is created (:func:`dependency_record`, s
 
 :func:`check_resume` compares the record of every stored point the new plan would reuse with
 what the spec gives now and raises :class:`ResumeRefused` -- one line naming each differing
-key with its old and new value and the two ways on -- before anything is written.
+key with its old and new value and the two ways on -- before anything is written; so does a
+finished point whose result (or kept final checkpoint) no longer matches the digest written
+when it was done (:func:`changed_finished`).
 :func:`repair_store` then reads back what the resume keeps and restarts what is damaged
 (:meth:`granflow.store.PointStore.latest_good_checkpoint`), saying so in one line each.
 """
@@ -199,6 +201,12 @@ def check_resume(spec: dict, tasks: list[dict], store_path, *, folder=None) -> i
         raise ResumeRefused(f"--resume: the run store {store_path} cannot be read ({exc}); "
                             f"run again without --resume into a new folder "
                             f"(--out NEW_FOLDER)") from None
+    changed = changed_finished(store)
+    if changed is not None:
+        raise ResumeRefused(
+            f"--resume refused: {folder}: {changed.line()}; nothing was written. "
+            f"`granflow info --verify {folder}` lists every change; run again without --resume "
+            f"into a new folder (--out NEW_FOLDER), or put the original data back")
     diffs: dict[str, tuple[Any, Any, list[str]]] = {}
     engine_ids: list[str] = []
     engine_old = None
@@ -247,6 +255,36 @@ def check_resume(spec: dict, tasks: list[dict], store_path, *, folder=None) -> i
                     + (f"; the run started at git revision {rev}" if rev else "") + ")")
     raise ResumeRefused(f"--resume refused: {folder} holds {_ids(ids_all)} computed "
                         + " and ".join(what) + f"; {ways}.")
+
+
+def changed_finished(store: RunStore):
+    """The first finished point of ``store`` whose reused data no longer match the digests
+    written when it was done, as a :class:`granflow.store.digests.Mismatch`, or None.
+
+    What a resume reuses of a finished point: its result (the summary the sweep reads back
+    instead of running it) and, a warm-start chain's or a bisection's, the final checkpoint
+    the next point continues from.  Its series, fields and snapshots are not read by a
+    resume: ``granflow info --verify`` checks them.  Every finished point of the store is
+    checked, not only the planned ones: the chute's and the inclined plane's refinements
+    plan theirs as they go.  Stores written before digests have none: nothing to check.
+    A checkpoint that cannot be read at all is damage, left to :func:`repair_store` (the
+    point is computed again); so are points whose metadata cannot be read."""
+    from granflow.store.digests import check_point
+
+    for pid in store.point_dirs():
+        try:
+            pt = store.point(pid)
+            final = False
+            if pt.is_done:
+                ck = pt.checkpoint_info()
+                final = bool(ck and (ck.get("extra") or {}).get("final"))
+            found = check_point(pt, arrays=False, checkpoint=final)
+        except Exception:
+            continue           # damaged metadata: repair_store starts the point again
+        for m in found or ():
+            if m.kind == "changed":
+                return m
+    return None
 
 
 def repair_store(store_path, tasks: list[dict], say: Callable[[str], None]) -> None:

@@ -6,7 +6,8 @@ Layout, format 2 (``[attrs]``; arrays listed with their dimension names; docs/st
                                         + keys the driver adds with update_attrs, e.g. results;
                                         consolidated_metadata]
       points/                          (plain group, written once by create())
-        <point_id>/                    [params, depends, status="running"|"done", result]
+        <point_id>/                    [params, depends, status="running"|"done", result,
+                                        digests (when done: granflow.store.digests)]
           <series>/                    [dim, columns, n]    <col> (t,)   one time series ("series":
                                        the point's, "contacts": its contact forces, dim contact)
           fields/                      [coords]  <field> (z,) or (r,)  and the coordinate z or r
@@ -101,6 +102,7 @@ except ImportError:  # pragma: no cover (not POSIX: no lock, one writer at a tim
     fcntl = None
 from zarr.codecs import BloscCodec
 
+from granflow.store.digests import point_digests
 from granflow.store.names import array_attrs
 from granflow.store.rle import RLECodec, expand_runs, rle_encode
 
@@ -526,6 +528,15 @@ class RunStore:
             out += PointStore(self, pid).problems(checkpoints="all")
         return out
 
+    def array_damage(self, path: str) -> str | None:
+        """What is wrong with the array at ``path`` inside the store (a chunk file missing,
+        a chunk that does not decode, metadata that does not parse), or None."""
+        try:
+            arr = zarr.open_array(store=self._store, path=path, mode="r", zarr_format=3)
+        except Exception as exc:
+            return f"metadata unreadable ({_why(exc)})"
+        return _array_problem(self.path, path, arr, None, self.all_chunks)
+
     def __repr__(self) -> str:
         return f"RunStore({str(self.path)!r}, mode={self.mode!r})"
 
@@ -582,11 +593,51 @@ class PointStore:
     def result(self) -> dict[str, Any] | None:
         return self._group().attrs.get("result")
 
+    @property
+    def digests(self) -> dict[str, Any] | None:
+        """The digests recorded when the point was marked done (granflow.store.digests), or
+        None (running, or done before digests were recorded)."""
+        return self._group().attrs.get("digests")
+
+    def array_paths(self) -> list[str]:
+        """Paths (relative to the point's group) of its arrays, checkpoints left out, from the
+        file system: ``series/t``, ``fields/phi``, ``snapshots/x``, ``contacts/f_n``..."""
+        base = self.run.path / self.path
+        out = []
+        for dirpath, dirnames, files in os.walk(base):
+            rel = Path(dirpath).relative_to(base)
+            dirnames.sort()
+            if not rel.parts:
+                dirnames[:] = [d for d in dirnames if d != "checkpoints"]
+                continue
+            if "zarr.json" not in files:
+                dirnames[:] = []          # (no node: nothing of zarr's below it)
+                continue
+            try:
+                kind = json.loads((Path(dirpath) / "zarr.json").read_text()).get("node_type")
+            except (OSError, ValueError, AttributeError):
+                kind = None               # unreadable metadata: problems() names it
+            if kind == "array":
+                out.append(rel.as_posix())
+                dirnames[:] = []          # (its chunks)
+        return out
+
+    def array(self, rel: str) -> zarr.Array:
+        """The array at ``rel`` under the point's group (``snapshots/x``), read-only."""
+        return zarr.open_array(store=self._store, path=f"{self.path}/{rel}", mode="r",
+                               zarr_format=3)
+
     def mark_done(self, result: Mapping[str, Any], *, drop_checkpoints: bool = False) -> None:
         """Record the point's result and mark it done (one atomic attribute write); then keep
         only its last checkpoint (``drop_checkpoints``: none) and consolidate the store's
-        metadata (:meth:`RunStore.consolidate`).  A running point keeps KEEP_CHECKPOINTS."""
-        self._group().update_attributes({"status": "done", "result": _jsonable(dict(result))})
+        metadata (:meth:`RunStore.consolidate`).  A running point keeps KEEP_CHECKPOINTS.
+
+        The same write records the ``digests`` of the result and of every array of the point
+        but its checkpoints (granflow.store.digests: SHA-256 of the decoded values), so a
+        done point always has them and ``granflow info --verify`` can tell what changed."""
+        result = _jsonable(dict(result))
+        self._group().update_attributes({"status": "done", "result": result,
+                                         "digests": point_digests(self, result)})
         if self.has_group("checkpoints"):
             if drop_checkpoints:
                 del self._group()["checkpoints"]
