@@ -269,11 +269,12 @@ def test_snapshot_contacts_round_trip_through_the_store(tmp_path):
         assert np.all(np.abs(c["f_t"]) <= 0.4 * np.abs(c["f_n"]) * (1 + 1e-5) + 1e-9)
 
 
-def test_annulus_fields_decay_from_the_inner_wall_and_integrate_to_omega():
+def test_annulus_fields_decay_from_the_inner_wall_and_balance_the_wall_torque():
     """A small annulus point (R = 11 d, ~1e8 grain-steps): the polar shear rate r d(omega)/dr and sigma_rtheta
-    agree in sign (g > 0), g decays away from the driven inner wall, and gamma_dot / r
-    integrates to the angular-velocity drop across the bins; the NGF solution matched to
-    the same v_tilde is attached and also decays."""
+    agree in sign (g > 0), g decays away from the driven inner wall, and the shear stress
+    of the fields carries the torque the grains put on the inner ring (r^2 tau constant,
+    eq. 13's mu(r) ~ (R/r)^2); the NGF solution matched to the same v_tilde is attached and
+    also decays."""
     from granflow.runner.fields_job import run_fields
 
     ann = SHEAR.parent / "annular.toml"
@@ -286,9 +287,10 @@ def test_annulus_fields_decay_from_the_inner_wall_and_integrate_to_omega():
     r = run_task(task)
     f = {k: np.asarray(v, float) for k, v in r["fields"].items()}
     assert np.all(f["g"][:-1] > 0) and f["g"][0] > 2 * f["g"][-1]
-    omega = f["v"] / f["coord"]
-    drop = np.trapezoid(f["gamma_dot"] / f["coord"], f["coord"])
-    assert drop == pytest.approx(omega[0] - omega[-1], rel=0.1)
+    # torque balance (no body force, steady): r^2 tau(r) = tau_wall R^2 at every radius,
+    # tau_wall from the ring's torque -- the wall forces, not the grain stresses averaged here
+    torque = np.abs(f["tau"]) * f["coord"] ** 2
+    np.testing.assert_allclose(torque, r["tau_wall"] * r["R"] ** 2, rtol=0.1)
     (row,) = run_fields(spec, [r])["points"]
     ng = np.asarray(row["ngf_g_tilde"])
     assert ng[0] > ng[-1] > 0

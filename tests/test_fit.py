@@ -373,26 +373,70 @@ def real_runs(tmp_path_factory):
     return dirs
 
 
+def _usable(cfg: str, t: dict) -> bool:
+    """Whether a written threshold has what the fit of A needs: a chute's two bounds, another
+    configuration's mu_wall with a finite, positive error bar."""
+    def num(v):
+        return v is not None and math.isfinite(v)
+
+    if cfg == "chute":
+        return num(t.get("mu_wall_lower")) and num(t.get("mu_wall_upper"))
+    return num(t.get("mu_wall")) and num(t.get("mu_wall_err")) and t["mu_wall_err"] > 0
+
+
+def _chi2(points: list[dict], A: float, mu_s: float) -> float:
+    """chi^2 of threshold points against the NGF thresholds, computed here from the NGF
+    functions (a point's cell as simulated, else the paper's root), not by the fit's model."""
+    from granflow.runner.ngf_cell import cell_problem_as_simulated
+    from granflow.runner.ngf_job import cell_threshold
+
+    s = 0.0
+    for p in points:
+        if p.get("cell"):
+            T = cell_threshold(cell_problem_as_simulated(p["config"], p["size"], p["cell"]),
+                               mu_s, A, F.CELL_GRID)
+        else:
+            T = threshold_locus(p["config"], [p["size"]], mu_s=mu_s, A=A)[0].mu_wall
+        s += ((p["mu_wall"] - T) / p["err"]) ** 2
+    return s
+
+
 def test_real_runs_structure(real_runs):
     """`granflow fit` reads what `granflow run` writes: every configuration's points are
-    found, counted and reported (the numbers of runs this short are not tested)."""
+    found, counted and reported, and A is the least-squares A of the thresholds used (what
+    the thresholds of runs this short are is not tested)."""
     res = F.fit_runs(real_runs, profile=False)
     assert [r["config"] for r in res["runs"]] == list(REDUCED)
     runs = {r["config"]: r for r in res["runs"]}
     assert runs["planar_shear"]["n_mu_I"] == 2
     assert res["mu_I"] is not None and res["mu_I"]["n"] == 2
+    n_used = 0
     for cfg in ("planar_gravity", "annular", "chute"):
         written = json.loads((real_runs[list(REDUCED).index(cfg)] / "results.json")
                              .read_text())["thresholds"]
         assert len(written) == 1                         # one size
+        (t,) = written
         r = runs[cfg]
-        assert r["n_thresholds"] + r["n_skipped"] == 1, r   # used, or skipped with a note
-        if r["n_skipped"]:
-            assert any(cfg in n and "size" in n for n in res["notes"]), res["notes"]
+        used = _usable(cfg, t)
+        assert (r["n_thresholds"], r["n_skipped"]) == (int(used), int(not used)), (r, t)
+        # a skipped threshold is named (run and size) in a note; a used one is not
+        said = [n for n in res["notes"] if n.startswith(f"{r['dir']}: {cfg} size {t['size']:g}")]
+        assert len(said) == r["n_skipped"], res["notes"]
+        n_used += used
     txt = F.format_fit(res)
     assert txt.startswith("granflow fit: 4 run folder(s)")
     assert "local rheology" in txt
-    if res["thresholds"]:
-        assert F.A_BOUNDS[0] <= res["thresholds"]["A"]["value"] <= F.A_BOUNDS[1]
-        used = [p for p in res["thresholds"]["points"]]
-        assert all(p.get("cell") for p in used if p["config"] != "chute")  # the cell as run
+    # the two-speed flow curves of the reduced planar_gravity and annular runs give plateaus:
+    # without a usable threshold this test would not exercise the fit of A on real output
+    th = res["thresholds"]
+    assert n_used >= 1 and th is not None and th["n"] == n_used, res["notes"]
+    used = th["points"]
+    assert all(p.get("cell") for p in used if p["config"] != "chute")  # the cell as run
+    # (these thresholds have no known A: test_A_recovered_within_ci checks a known one)
+    # A minimises chi^2 of the used points, and its error bar is where chi^2 rises by ~1
+    A, err, mu_s = th["A"]["value"], th["A"]["err"], th["mu_s"]["value"]
+    c0 = _chi2(used, A, mu_s)
+    assert c0 == pytest.approx(th["chi2"], rel=1e-9, abs=1e-12)
+    assert _chi2(used, 0.95 * A, mu_s) > c0 and _chi2(used, 1.05 * A, mu_s) > c0, th["A"]
+    for a in (A - err, A + err):
+        assert 0.5 < _chi2(used, a, mu_s) - c0 < 2.0, (a, th["A"])

@@ -188,16 +188,19 @@ def run_interrupted(task, monkeypatch, at_report: int) -> None:
     monkeypatch.setattr(progress, "report", real)
 
 
-def test_observed_point_is_bitwise_and_a_resume_continues_log_and_dump(tmp_path, monkeypatch):
+def test_observed_point_is_bitwise_and_a_resume_continues_log_and_dump(tmp_path, monkeypatch,
+                                                                       tiny_shear_point):
     """A point with run.log lines and a dump of every row computes bitwise what an unobserved
-    point does; interrupted and resumed, its dump is byte for byte the uninterrupted one's
-    (the frames after the checkpoint cut off and computed again), and its log says where it
-    resumed."""
+    point does (the session's tiny_shear_point, tests/conftest.py); interrupted and resumed,
+    its dump is byte for byte the uninterrupted one's (the frames after the checkpoint cut off
+    and computed again), and its log says where it resumed."""
     from granflow.runner.sweep import plan, run_task
     from granflow.spec import load_spec
     from granflow.store import RunStore
 
-    def task_in(name, observe):
+    assert tiny_shear_point["overrides"] == TINY       # the unobserved twin of this point
+
+    def task_in(name):          # the point, observed: a run.log and a dump of every row
         ref = {"path": str(SHEAR), "profile": None, "overrides": TINY}
         spec = load_spec(SHEAR, overrides=TINY)
         folder = tmp_path / name
@@ -205,16 +208,15 @@ def test_observed_point_is_bitwise_and_a_resume_continues_log_and_dump(tmp_path,
         store = folder / "store.zarr"
         RunStore.create(str(store), spec.to_dict(), {})
         (task,) = plan(spec, ref, str(store))
-        if observe:
-            task["log"] = str(folder / "run.log")
-            task["dump_every"] = 1
+        task["log"] = str(folder / "run.log")
+        task["dump_every"] = 1
         return task, folder
 
-    plain, pf = task_in("plain", False)
-    r0 = run_task(plain)
-    seen, sf = task_in("seen", True)
+    plain, r0 = tiny_shear_point["task"], tiny_shear_point["result"]
+    pf = tiny_shear_point["folder"]
+    seen, sf = task_in("seen")
     r1 = run_task(seen)
-    cut, cf = task_in("cut", True)
+    cut, cf = task_in("cut")
     cut["slice_seconds"] = 0.05
     run_interrupted(cut, monkeypatch, at_report=3)
     r2 = run_task(cut)

@@ -408,8 +408,10 @@ def test_create_existing_store(tmp_path):
     with pytest.raises(ValueError, match="not a granflow run store"):
         RunStore.open(tmp_path / "other/z.zarr")
     ro = RunStore.open(tmp_path / "r.zarr", "r")
-    with pytest.raises(Exception):
+    # zarr's read-only LocalStore refuses the root metadata write (granflow passes it on)
+    with pytest.raises(ValueError, match="opened in read-only mode"):
         ro.update_attrs(results={})
+    assert "results" not in ro.attrs
     fresh.update_attrs(results={"threshold": 0.3})
     assert ro.attrs["results"] == {"threshold": 0.3} and ro.spec["mu"] == 0.5
 
