@@ -104,3 +104,20 @@ def test_the_verdict_rule_can_fail():
     assert size_series.verdict("chute", band, ngf_cell=0.455)["agrees"] is False
     band["ngf_root"] = 0.47
     assert size_series.verdict("chute", band, ngf_cell=0.455)["agrees"] is True
+
+
+def test_the_one_A_the_page_states_is_the_fit_of_the_committed_data():
+    """docs/validation.md's A over all reached thresholds is what fitting the committed data
+    gives now (tools/size_series.py fit): a change of the data, the NGF model or the fit
+    shows here; and the fit's own check: the paper's A = 0.90 lies inside its interval."""
+    text = (ROOT / "docs" / "validation.md").read_text()
+    m = re.search(r"over\s+the\s+(\w+)\s+reached\s+thresholds\s+\*\*A = ([0-9.]+) \+- ([0-9.]+),"
+                  r"\s+95 % CI\s+([0-9.]+) \.\. ([0-9.]+)\*\*", text)
+    assert m, "docs/validation.md states no one-A fit"
+    words = {"five": 5, "six": 6, "seven": 7, "eight": 8, "nine": 9, "ten": 10, "eleven": 11}
+    line = size_series.fit()[0]
+    n, A, err = re.search(r"all: n = (\d+), A = ([0-9.]+) \+- ([0-9.]+)", line).groups()
+    assert words[m.group(1)] == int(n) == len(size_series.fit_points())
+    assert (m.group(2), m.group(3)) == (A, err), (m.groups(), line)
+    lo, hi = float(m.group(4)), float(m.group(5))
+    assert lo < 0.90 < hi

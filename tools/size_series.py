@@ -313,6 +313,53 @@ def figures(data: Path = DATA, out: Path = FIGURES) -> list[Path]:
     return written
 
 
+# ----------------------------------------------------------------------------- one A
+def fit_points(data: Path = DATA) -> list[dict]:
+    """The reached thresholds of the committed data as granflow.runner.fit.fit_A points
+    (each with its cell as simulated; a chute width with both bounds: the band's middle and
+    half-width, as granflow fit takes it)."""
+    pts = []
+    for cfg in FIGS:
+        path = data / f"{cfg}.json"
+        if not path.exists():
+            continue
+        for s in json.loads(path.read_text())["sizes"]:
+            t = s["threshold"]
+            mu, e = t.get("mu_wall"), t.get("mu_wall_err")
+            if cfg == "chute" and None not in (t.get("mu_wall_lower"), t.get("mu_wall_upper")):
+                lo, hi = t["mu_wall_lower"], t["mu_wall_upper"]
+                mu, e = 0.5 * (lo + hi), max(0.5 * (hi - lo), t.get("mu_wall_lower_err") or 0.0,
+                                             t.get("mu_wall_upper_err") or 0.0)
+            if mu is None or not e:
+                continue
+            pt = {"config": cfg, "size": s["size"], "mu_wall": mu, "err": e}
+            if isinstance(s["ngf_cell"].get("cell"), dict):
+                pt["cell"] = dict(s["ngf_cell"]["cell"])
+            pts.append(pt)
+    return pts
+
+
+def fit(data: Path = DATA, mu_s: float = 0.272) -> list[str]:
+    """One A over every reached threshold of the data, and each configuration's own
+    (granflow.runner.fit.fit_A, mu_s fixed): lines as docs/validation.md quotes them."""
+    sys.path.insert(0, str(ROOT))
+    from granflow.runner.fit import fit_A
+
+    pts = fit_points(data)
+    groups = [("all", pts)] + [(c, [p for p in pts if p["config"] == c]) for c in FIGS]
+    out = []
+    for name, g in groups:
+        if not g:
+            continue
+        r = fit_A(g, mu_s=mu_s)
+        A, sc = r["A"], r.get("A_scaled")
+        lo, hi = A["ci95"]
+        out.append(f"{name}: n = {len(g)}, A = {A['value']:.3f} +- {A['err']:.3f}, 95 % CI "
+                   f"{lo:.3f} .. {hi:.3f}, chi^2/dof = {r['chi2']:.3g}/{r['dof']}"
+                   + (f", scaled {sc['ci95'][0]:.3f} .. {sc['ci95'][1]:.3f}" if sc else ""))
+    return out
+
+
 VALIDATION = ROOT / "docs" / "validation.md"
 BEGIN = "<!-- size-series tables: written by `python tools/size_series.py table` -->"
 END = "<!-- end of the size-series tables -->"
@@ -339,6 +386,8 @@ def main(argv=None) -> int:
     f.add_argument("--out", type=Path, default=FIGURES)
     t = sub.add_parser("table", help="print the verdict table (markdown)")
     t.add_argument("--data", type=Path, default=DATA)
+    ft = sub.add_parser("fit", help="one A over the committed thresholds, and per configuration")
+    ft.add_argument("--data", type=Path, default=DATA)
     d = sub.add_parser("docs", help="the figures and docs/validation.md's tables, redrawn")
     d.add_argument("--data", type=Path, default=DATA)
     a = ap.parse_args(argv)
@@ -350,6 +399,9 @@ def main(argv=None) -> int:
     elif a.cmd == "figures":
         for p in figures(a.data, a.out):
             print(p)
+    elif a.cmd == "fit":
+        for line in fit(a.data):
+            print(line)
     elif a.cmd == "docs":
         for p in write_docs(a.data):
             print(p)
