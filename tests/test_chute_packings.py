@@ -140,7 +140,8 @@ def test_a_run_with_two_packings_records_each_targets_seed_and_outcome(tmp_path)
     results.json gives the pooled bounds, each packing's and every run's outcome and cost."""
     over = {"geometry.sizes": [10.0], "geometry.length_over_d": 20.0,
             "sweep.mu_wall": [0.3, 0.45, 0.6], "run.steady_time": 60.0, "run.average_time": 60.0,
-            "run.snapshots": 30, "sweep.bound_packings": 2, "output.figures": False}
+            "run.snapshots": 30, "sweep.bound_packings": 2, "sweep.refine_bounds": False,
+            "output.figures": False}
     out = tmp_path / "run"
     gf.run(gf.load(CHUTE, profile="quick", overrides=over), out, workers=1)
     res = json.loads((out / "results.json").read_text())

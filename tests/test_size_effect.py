@@ -1,15 +1,22 @@
 """The paper's main result at reduced size: thinner is stronger, by as much as NGF predicts.
 
-Planar shear with gravity (section 4.1) in a 20 d x 20 d cell at ell/d = 11.75 and 47 (the
-quick profile's sizes), v_tilde = 3e-3 and 1e-2, 100 d + 100 d of wall travel, dt = 0.1 tau_c:
-four points, ~2e9 grain-steps, about a minute on two cores -- the one test of the suite above
-the ~1e8 grain-steps of the others, because a threshold with error bars of ~0.01 needs it.
+Planar shear with gravity (section 4.1) in a 20 d x 20 d cell at ell/d = 11.75 and 47: the
+quick profile as it is (v_tilde = 1e-3, 3e-3, 1e-2, 100 d + 100 d of wall travel, dt = 0.1
+tau_c), six points, ~8e9 grain-steps, a few minutes on two cores -- the one test of the suite
+far above the ~1e8 grain-steps of the others, because a size gap resolved to ~0.01 needs it.
 
 Checked against the NGF model of the cell as simulated (eq. 6 on the finite cell, A = 0.90,
 :mod:`granflow.runner.ngf_cell`):
 
 * each size's plateau (granflow.runner.thresholds.plateau) is reached and agrees with the
-  cell's NGF threshold within 3 combined error bars (at least 0.015);
+  cell's NGF threshold within max(0.025, 3 error bars): the block error bar (~0.006 here)
+  is one trajectory's, and the quick plateau at ell/d = 11.75 moved by 0.018 between two runs
+  of the same protocol (0.346 +- 0.006 on 2026-12-17, 0.364 +- 0.006 on 2026-12-25, both
+  sizes 0.016-0.017 above NGF that day: the 20 d cell's own offset, common to both);
+* the size effect's size: the DEM gap between the two plateaus equals NGF's gap in the same
+  cells within 3 combined error bars (the common offset cancels in the gap; measured
+  +0.044 +- 0.009 against NGF's +0.046), a check that fails on a zero gap (NGF's gap is 5
+  of those error bars; tested on the doctored gap too);
 * the thinner system is the stronger one: its plateau is the higher, and at each common
   speed its mu_wall is higher, by more than 1.5 error bars pooled over the speeds (in this
   20 d cell the measured difference is about half of NGF's; the plateaus, linear
@@ -29,14 +36,14 @@ import pytest
 import granflow.api as gf
 
 SIZES = [11.75, 47.0]
-V_TILDE = [3e-3, 1e-2]
+V_TILDE = [1e-3, 3e-3, 1e-2]
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     spec = gf.load("experiments/planar_gravity.toml", profile="quick",
-                   overrides={"geometry.sizes": SIZES, "sweep.v_tilde": V_TILDE,
-                              "output.figures": False})
+                   overrides={"output.figures": False})
+    assert list(spec.geometry.sizes) == SIZES and list(spec.sweep.v_tilde) == V_TILDE
     return gf.run(spec, tmp_path_factory.mktemp("size_effect") / "run", workers=2).results
 
 
@@ -51,7 +58,7 @@ def test_plateau_agrees_with_the_cell_ngf_threshold(run, k):
     t = run["thresholds"][k]
     assert t["size"] == SIZES[k]
     assert t["plateau_reached"], t["message"]
-    tol = max(0.015, 3.0 * t["mu_wall_err"])
+    tol = max(0.025, 3.0 * t["mu_wall_err"])
     assert abs(t["mu_wall"] - t["ngf_mu_wall_cell"]) < tol, (t["mu_wall"], t["mu_wall_err"],
                                                              t["ngf_mu_wall_cell"])
 
@@ -77,3 +84,24 @@ def test_the_moving_wall_grips(run):
         assert 0.85 < ngf < 1.0                      # NGF: no slip, a steep profile
         assert first >= 0.6 * ngf, (p["id"], first, ngf)
         assert abs(p["walls"]["v_first_bottom_over_v_wall"]) < 0.05   # the fixed wall
+
+
+def gap_agrees(a: dict, b: dict) -> tuple[bool, float, float]:
+    """(agrees, DEM gap - NGF gap, tolerance) of two sizes' thresholds (a the thinner):
+    within 3 combined error bars."""
+    gap = a["mu_wall"] - b["mu_wall"]
+    ngf = a["ngf_mu_wall_cell"] - b["ngf_mu_wall_cell"]
+    tol = 3.0 * math.hypot(a["mu_wall_err"], b["mu_wall_err"])
+    return abs(gap - ngf) <= tol, gap - ngf, tol
+
+
+def test_the_size_gap_is_ngfs_and_the_check_fails_on_a_zero_gap(run):
+    a, b = run["thresholds"]
+    ok, diff, tol = gap_agrees(a, b)
+    assert ok, (a["mu_wall"], b["mu_wall"], diff, tol)
+    ngf_gap = a["ngf_mu_wall_cell"] - b["ngf_mu_wall_cell"]
+    assert ngf_gap > tol + 0.01, (ngf_gap, tol)      # the check has the power to see none
+    flat = dict(b, mu_wall=a["mu_wall"])               # doctored: no size effect
+    assert not gap_agrees(a, flat)[0]
+    half = dict(b, mu_wall=a["mu_wall"] - 0.3 * ngf_gap)   # doctored: a third of NGF's
+    assert not gap_agrees(a, half)[0]

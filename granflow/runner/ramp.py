@@ -44,7 +44,7 @@ from granflow.runner.output import jsonable
 from granflow.runner.resume import dependency_record, same_record
 from granflow.runner.task import check_lock, drive_task, load_task_spec
 from granflow.scenes import build_scene, configuration
-from granflow.scenes.options import material_from_spec
+from granflow.scenes.base import spec_dt
 from granflow.store import RunStore
 
 
@@ -232,7 +232,7 @@ def plan_ramps(spec, spec_ref: dict, store_path: str | None) -> list[dict]:
 
     if spec.stress.mu_applied is None or not len(spec.stress.mu_applied):
         return []
-    dt = float(spec.run.dt_over_tau_c) * material_from_spec(spec).tau_c()
+    dt = spec_dt(spec)
     hold = units.spec_time(spec.stress.hold_time, float(spec.loading.P_wall))
     steps = int(hold / dt) * len(spec.stress.mu_applied)
     tasks = []
