@@ -41,7 +41,9 @@ TWO_POINTS = """
 #: what differs between two runs of one spec: wall times, where a point started, and the
 #: software record (a commit made between the two runs changes its git revision)
 RUN_DEPENDENT = {"seconds", "wall_s", "software", "resumed_from", "resumed_fraction", "resumed_by",
-                 "resumed_checkpoint_by"}
+                 "resumed_checkpoint_by",
+                 # results.json's own digest covers the entries above (granflow.store.digests)
+                 "digest"}
 
 
 def _numbers(obj):

@@ -196,8 +196,9 @@ def plain_python(tmp_path_factory):
 def test_store_opens_in_an_environment_with_only_zarr_and_xarray(stores, plain_python):
     from granflow.store import RunStore
 
-    r = subprocess.run([str(plain_python), "-c", "import importlib.util as u, json; print(json."
-                        "dumps([u.find_spec(m) is not None for m in ('granflow', 'taichi')]))"],
+    # (isolated, -I: no PYTHONPATH nor user site, which could put a granflow checkout on the path)
+    r = subprocess.run([str(plain_python), "-I", "-c", "import importlib.util as u, json; print("
+                        "json.dumps([u.find_spec(m) is not None for m in ('granflow', 'taichi')]))"],
                        capture_output=True, text=True, timeout=120, cwd="/")
     assert json.loads(r.stdout) == [False, False], r.stdout + r.stderr
     store, pid = stores["new"]
