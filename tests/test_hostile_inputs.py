@@ -119,3 +119,15 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_previous_one(tmp_path, monkey
     assert extra["seq"] == 0 and np.all(state["a"] == 0)
     pt.write_checkpoint({"a": np.full(10, 2.0), "seq": 2}, {"seq": 2})   # space again
     assert pt.read_checkpoint()[1]["seq"] == 2
+
+
+def test_run_lengths_that_do_not_add_up_are_named_damaged():
+    from granflow.store import rle_decode, rle_encode
+
+    kind = np.r_[np.zeros(150, np.int8), np.ones(6, np.int8)]
+    values, lengths = rle_encode(kind)
+    assert np.array_equal(rle_decode(values, lengths, kind.shape), kind)
+    edited = lengths.copy()
+    edited[-1] += 1                                      # one grain too many
+    with pytest.raises(ValueError, match=r"add up to 157 elements.*\(156,\) has 156"):
+        rle_decode(values, edited, kind.shape)

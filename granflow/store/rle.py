@@ -80,6 +80,12 @@ def rle_decode(values: np.ndarray, lengths: np.ndarray, shape: tuple[int, ...] |
         raise ValueError("values and lengths must be 1-D arrays of equal length")
     if lengths.size and lengths.min() < 0:
         raise ValueError("negative run length")
+    if shape is not None:
+        # (an edited or damaged lengths array: say so, not numpy's reshape error)
+        total, want = int(lengths.sum()), int(np.prod(shape, dtype=np.int64))
+        if total != want:
+            raise ValueError(f"damaged run-length pair: its runs add up to {total} elements, "
+                             f"the array of shape {tuple(shape)} has {want}")
     out = np.repeat(values, lengths.astype(np.intp, copy=False))
     return out if shape is None else out.reshape(shape)
 
