@@ -46,10 +46,10 @@ def test_deciding_targets_are_the_two_around_each_bound():
                [r["ekin_filtered"] for r in BASE], FLOW, ARREST)
     assert b["mu_wall_lower"] == 0.44
     assert 0.46 < b["mu_wall_upper"] < 0.48
-    assert deciding_targets(b, FLOW) == [0.44, 0.46, 0.48]
+    assert deciding_targets(b) == [0.44, 0.46, 0.48]
     # every target flows: the upper bound is open, only the smallest target decides nothing
     allflow = bounds([0.4, 0.5], [0.1, 0.2], [0.1, 0.2], FLOW, ARREST)
-    assert deciding_targets(allflow, FLOW) == []
+    assert deciding_targets(allflow) == []
 
 
 def test_one_packing_gives_the_bounds_of_its_targets_with_the_bisection_resolution():
@@ -152,7 +152,7 @@ def test_a_run_with_two_packings_records_each_targets_seed_and_outcome(tmp_path)
     first = {r["value"]: r for r in runs if r["packing"] == 0}
     b0 = bounds(list(first), [r["ekin"] for r in first.values()],
                 [r["ekin_filtered"] for r in first.values()], FLOW, ARREST)
-    assert sorted(r["value"] for r in again) == deciding_targets(b0, FLOW)
+    assert sorted(r["value"] for r in again) == deciding_targets(b0)
     assert all(r["ekin"] != first[r["value"]]["ekin"] for r in again)
     assert [p["packing"] for p in t["packings"]] == [0, 1]
     for r in runs:

@@ -382,7 +382,7 @@ def _more_packings(spec, tasks, results, run_tasks, scheduler, workers, say,
     new = []
     for i, b in enumerate(chute_bounds(spec, measured(results))):
         base = next(t for t in tasks if t["index"] == i)
-        for mu in deciding_targets(b, float(spec.run.ekin_flow)):
+        for mu in deciding_targets(b):
             t = dict(base, id=point_id(i, mu), value=mu)
             for k in range(1, n):
                 p = packing_task(t, k)

@@ -33,7 +33,7 @@ from granflow.runner.runlog import append, point_done_line
 from granflow.runner.stopping import plateau_found
 from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded, check_lock,  # noqa: F401
                                   drive_task, flatten_state, load_task_spec, unflatten_state)
-from granflow.runner.thresholds import boundary_thresholds, chute_bounds
+from granflow.runner.thresholds import boundary_thresholds, chute_bounds, packing_of
 from granflow.scenes import build_scene, configuration
 from granflow.store import RunStore
 from granflow.store.runstore import SNAPSHOT_CHUNK
@@ -127,7 +127,7 @@ def task_spec(task: dict):
     """The spec a task runs: its spec reference's, with ``experiment.seed`` moved on by the
     task's ``packing`` (:func:`packing_task`)."""
     ref = task["spec_ref"]
-    k = int(task.get("packing", 0) or 0)
+    k = packing_of(task)
     if not k:
         return load_task_spec(ref)
     seed = int(load_task_spec(ref).experiment.seed) + k

@@ -220,15 +220,19 @@ def bounds(targets, ekin, ekin_filtered, flow: float, arrest: float) -> dict:
     mu = np.asarray(targets, float)[order]
     ek = np.maximum(np.asarray(ekin, float)[order], 1e-300)
     ekf = np.maximum(np.asarray(ekin_filtered, float)[order], 1e-300)
-    upper, upper_open = None, False
+    upper, upper_open, upper_bracket = None, False, None
     for k in range(len(mu) - 1):
         if ek[k] < flow <= ek[k + 1]:
             a, b = math.log(ek[k]), math.log(ek[k + 1])
             upper = float(mu[k] + (math.log(flow) - a) / (b - a) * (mu[k + 1] - mu[k]))
+            upper_bracket = [float(mu[k]), float(mu[k + 1])]
     if upper is None and len(mu) and ek[0] >= flow:
         upper, upper_open = float(mu[0]), True
     arrested = mu[ekf < arrest]
     lower = float(arrested.max()) if arrested.size else None
+    # the targets that place the lower bound: it and the next one up (None: none above)
+    lower_bracket = None if lower is None else [lower, next(
+        (float(m) for m in mu if m > lower), None)]
     states = [target_state(float(a), float(b), flow, arrest) for a, b in zip(ek, ekf)]
     consistent, message = True, "bounds bracket the threshold"
     flowing_below = [float(m) for m, st in zip(mu, states) if st == "flowing"
@@ -247,6 +251,7 @@ def bounds(targets, ekin, ekin_filtered, flow: float, arrest: float) -> dict:
     if consistent and lower is not None and upper is not None:
         mid, err = 0.5 * (lower + upper), 0.5 * (upper - lower)
     return {"mu_wall_lower": lower, "mu_wall_upper": upper, "upper_open": upper_open,
+            "lower_bracket": lower_bracket, "upper_bracket": upper_bracket,
             "mu_wall": mid, "mu_wall_err": err, "consistent": consistent, "message": message,
             "states": states, "targets": mu.tolist(), "ekin": ek.tolist(),
             "ekin_filtered": ekf.tolist()}
@@ -258,36 +263,19 @@ def packing_of(result: dict) -> int:
     return int(result.get("packing", 0) or 0)
 
 
-def deciding_targets(bound: dict, flow: float) -> list[float]:
+def deciding_targets(bound: dict) -> list[float]:
     """The targets of one size (its packing-0 :func:`bounds`) whose outcomes decide the
     bounds: the largest arrested target and the next one up (the lower bound), and the two
-    targets around the highest crossing of ``flow`` (the upper bound's interpolation)."""
-    mu, ek = bound["targets"], bound["ekin"]
-    out = set()
-    lower = bound.get("mu_wall_lower")
-    if lower is not None:
-        out.add(float(lower))
-        above = [m for m in mu if m > lower]
-        if above:
-            out.add(float(min(above)))
-    cross = [k for k in range(len(mu) - 1) if ek[k] < flow <= ek[k + 1]]
-    if cross:
-        k = cross[-1]
-        out.update((float(mu[k]), float(mu[k + 1])))
-    return sorted(out)
+    targets around the highest crossing of ``ekin_flow`` (the upper bound's interpolation)."""
+    brackets = (bound.get("lower_bracket") or []) + (bound.get("upper_bracket") or [])
+    return sorted({m for m in brackets if m is not None})
 
 
-def _resolution(targets, bound: float | None, *, upper: bool) -> float:
-    """Half the spacing of the targets that place ``bound``: the lower bound (a target) and
-    the next target up; the upper bound (interpolated) and the targets around it."""
-    if bound is None:
+def _resolution(bracket) -> float:
+    """Half the spacing of the two targets that place a bound (NaN without both)."""
+    if not bracket or None in bracket:
         return math.nan
-    mu = sorted(float(m) for m in targets)
-    above = [m for m in mu if m > bound]
-    below = [m for m in mu if m < bound] if upper else [m for m in mu if m <= bound]
-    if not above or not below:
-        return math.nan
-    return 0.5 * (min(above) - max(below))
+    return 0.5 * (bracket[1] - bracket[0])
 
 
 def _pooled(values: list, resolution: float) -> tuple[float | None, float | None, float | None]:
@@ -343,9 +331,9 @@ def chute_bounds(spec, results: list[dict]) -> list[dict]:
                         "message": bk["message"]})
         row = {"size": float(W), **b, "measured_mu_wall": [r["mu_wall"] for r in base]}
         lo, lo_err, lo_sd = _pooled([p["mu_wall_lower"] for p in per],
-                                    _resolution(b["targets"], b["mu_wall_lower"], upper=False))
+                                    _resolution(b["lower_bracket"]))
         hi, hi_err, hi_sd = _pooled([p["mu_wall_upper"] for p in per],
-                                    _resolution(b["targets"], b["mu_wall_upper"], upper=True))
+                                    _resolution(b["upper_bracket"]))
         row.update(mu_wall_lower=lo, mu_wall_lower_err=lo_err, mu_wall_lower_spread=lo_sd,
                    mu_wall_upper=hi, mu_wall_upper_err=hi_err, mu_wall_upper_spread=hi_sd,
                    packings=per)
@@ -359,9 +347,11 @@ def chute_bounds(spec, results: list[dict]) -> list[dict]:
                  or (p["mu_wall_upper"] is None) != (b["mu_wall_upper"] is None)]
         if open_:
             row["message"] = f"{b['message']}; the packings disagree: " + "; ".join(open_)
-        row["target_runs"] = [{k: r.get(k) for k in TARGET_KEYS} | {
-            "packing": packing_of(r), "state": target_state(float(r["ekin"]), float(r.get("ekin_filtered", r["ekin"])),
-                                  flow, arrest)} for r in pts]
+        row["target_runs"] = [
+            {k: r.get(k) for k in TARGET_KEYS}
+            | {"packing": packing_of(r),
+               "state": target_state(float(r["ekin"]), float(r.get("ekin_filtered", r["ekin"])),
+                                     flow, arrest)} for r in pts]
         out.append(row)
     return out
 
