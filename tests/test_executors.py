@@ -383,6 +383,7 @@ def test_progress_eta_from_cost_weights():
     tasks = [dict(id="a", cost=100), dict(id="b", cost=300), dict(id="c", cost=600)]
     p = Progress(tasks, stream=out, min_interval=2.0, clock=clock, tty=False)
     assert p.eta() is None and p.total == 3 and p.total_cost == 1000
+    p.update("b", 0.0)                   # b starts (its first report: nothing inherited)
     clock.t += 10
     p.done("a", "ok")                    # 100 cost in 10 s -> 10 / s, 900 left
     assert p.work_done() == 100 and p.rate() == pytest.approx(10.0)
@@ -396,7 +397,7 @@ def test_progress_eta_from_cost_weights():
     p.update("b", 2.0)                   # clamped to 1
     assert p.work_done() == pytest.approx(400.0)
     p.update("zzz", 0.5)                 # unknown ids are ignored
-    lines = out.getvalue().splitlines()
+    lines = out.getvalue().splitlines()[1:]
     assert lines == ["[1/3] a done: ok | elapsed 10s | ETA 1m30s",
                      "[1/3] b 50% half | elapsed 20s | ETA 1m00s",
                      "[1/3] b 100% | elapsed 22s | ETA 33s"]
@@ -405,6 +406,23 @@ def test_progress_eta_from_cost_weights():
     assert p.eta() == 0.0 and p.n_done == 3
     p.update("c", 0.1)                   # after done: ignored
     assert out.getvalue().splitlines()[-1] == "[3/3] c done: last | elapsed 22s | ETA 0s"
+
+
+def test_progress_eta_of_a_resumed_point_counts_only_fresh_work():
+    """A point resumed at 77 % first reports 77 %: that share counts as done, not as this
+    process's rate.  Then 4 % in 10 s leaves 19 % at 0.4 %/s: 47.5 s (counting the inherited
+    share as fresh work would give 0.19 / (0.81 / 10 s) = 2.3 s)."""
+    clock = Clock()
+    p = Progress([dict(id="a", cost=100)], stream=io.StringIO(), clock=clock, tty=False)
+    clock.t += 1
+    p.update("a", 0.77)
+    assert p.work_done() == pytest.approx(77.0) and p.fresh_work() == pytest.approx(0.0)
+    assert p.eta() is None               # no fresh work yet: unknown, not "0s"
+    clock.t += 9
+    p.update("a", 0.81)
+    assert p.eta() == pytest.approx(0.19 / (0.04 / 10.0))
+    p.done("a")
+    assert p.eta() == 0.0
 
 
 def test_progress_tty_rewrites_one_line():
@@ -422,9 +440,10 @@ def test_progress_tty_rewrites_one_line():
     p.close()
     s = out.getvalue()
     assert s.startswith("\r[0/2] a 50% long message here | elapsed 0s | ETA --")
-    second = "\r[0/2] a 75% | elapsed 1s | ETA 2s"
+    # a was first seen at 50 %: that half counts as done, not toward the rate
+    second = "\r[0/2] a 75% | elapsed 1s | ETA 5s"
     assert second + " " * (len("long message here") + 1) + "\r" in s   # padded over line 1
-    assert "\r[1/2] a done: fine | elapsed 2s | ETA 2s" in s
+    assert "\r[1/2] a done: fine | elapsed 2s | ETA 4s" in s
     assert s.endswith("\n") and s.count("\n") == 2
 
 

@@ -5,11 +5,14 @@ the arithmetic is testable.  The ETA weights points by their ``"cost"`` (an esti
 grain-steps)::
 
     work done  = sum(cost of finished points) + sum(fraction * cost of running points)
-    rate       = work done / elapsed
+    fresh work = work done - sum(first fraction reported * cost)   (work of this process)
+    rate       = fresh work / elapsed
     ETA        = (total cost - work done) / rate          (unknown until some work is done)
 
-A point that resumes from its checkpoint and finishes at once counts its full cost in a
-short time, so the ETA right after a ``--resume`` is optimistic until fresh work dominates.
+A point resumed from its checkpoint first reports the fraction it resumed at: that share was
+done by an earlier process, so it counts as done but not toward the rate (otherwise the ETA
+after a ``--resume`` is the checkpoint's share too optimistic: "ETA 20s" for 15 minutes).
+A fresh point's first report comes one sampling interval in, a negligible share.
 
 Reporting from inside a point
 -----------------------------
@@ -125,6 +128,7 @@ class Progress:
         self.fraction: dict = {}   # running points: id -> fraction
         self.message: dict = {}    # running points: id -> message
         self.summaries: dict = {}  # finished points: id -> summary
+        self.first: dict = {}      # points seen running: id -> first fraction reported
         self._last_print = -math.inf
         self._line_len = 0         # length of the status line on the terminal (0: none)
 
@@ -146,10 +150,15 @@ class Progress:
         w += sum(f * self.costs[i] for i, f in self.fraction.items())
         return w
 
+    def fresh_work(self) -> float:
+        """Work done by this process: the work done less each point's first reported share
+        (what a resumed point had done before it resumed)."""
+        return self.work_done() - sum(f * self.costs[i] for i, f in self.first.items())
+
     def rate(self) -> float | None:
-        """Measured cost per second, or None before any work or time."""
+        """Measured cost per second of this process's work, or None before any."""
         el = self.elapsed()
-        w = self.work_done()
+        w = self.fresh_work()
         return w / el if el > 0 and w > 0 else None
 
     def eta(self) -> float | None:
@@ -161,7 +170,7 @@ class Progress:
         if self.n_done >= self.total:
             return 0.0
         r = self.rate()
-        if r is None or self.work_done() < ETA_MIN_WORK * self.total_cost:
+        if r is None or self.fresh_work() < ETA_MIN_WORK * self.total_cost:
             return None
         return max(0.0, self.total_cost - self.work_done()) / r
 
@@ -172,6 +181,7 @@ class Progress:
             return
         f = float(fraction)
         self.fraction[task_id] = min(1.0, max(0.0, f)) if math.isfinite(f) else 0.0
+        self.first.setdefault(task_id, self.fraction[task_id])
         self.message[task_id] = str(message)
         now = self.clock()
         interval = TTY_INTERVAL if self.tty else self.min_interval
