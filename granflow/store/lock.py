@@ -9,7 +9,8 @@ inside it, where zarr would take it for a damaged node), created exclusively, ho
 * :func:`acquire` creates it, or stops with :class:`StoreLocked` naming the holder -- a live
   process on this host, or any process on another host (whose liveness cannot be checked
   from here).  The lock of a process that no longer runs on this host (a driver killed with
-  SIGKILL, a crash) is stale: it is taken over, and the caller is told so.
+  SIGKILL, a crash) is stale: it is taken over (by one of several drivers starting at once,
+  :func:`_take_over`), and the caller is told so.
 * The workers of the run get the token with their task and check :func:`holds` before they
   write (:func:`granflow.runner.sweep.drive_task`): a worker whose driver is gone (its lock
   released, or taken over by another driver) stops without writing.
@@ -179,6 +180,42 @@ def _create(path: Path, text: str, token: str) -> bool:
     return True
 
 
+#: a takeover mark older than this is left by a taker that died inside its takeover
+BREAK_STALE_S = 10.0
+
+
+def _take_over(store: Path, stale: dict, text: str, token: str) -> bool:
+    """Replace the stale lock ``stale`` at ``path`` by ``text``; False if another taker did.
+
+    Takers serialize on an exclusive mark ``<lock>.break``: under it a taker checks that the
+    lock is still the stale one it judged (same token) and replaces it atomically (never
+    removed first: a driver's plain exclusive create would slip into the gap).  A
+    replace-then-check without the mark let two takers both win when one was delayed between
+    reading the stale lock and replacing it (tests/test_lock_takeover.py)."""
+    path = lock_path(store)
+    mark = path.with_name(path.name + ".break")
+    if not _create(mark, token, token):
+        try:
+            if time.time() - mark.stat().st_mtime > BREAK_STALE_S:
+                mark.unlink()                  # its taker died mid-takeover
+        except FileNotFoundError:
+            pass
+        return False
+    try:
+        now = holder(store)
+        if not now or now.get("token") != stale.get("token"):
+            return False                       # taken over (or released) meanwhile
+        tmp = path.with_name(f"{path.name}.{token}")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+        return True
+    finally:
+        try:
+            mark.unlink()
+        except FileNotFoundError:
+            pass
+
+
 def acquire(store, *, flag: str = "--out") -> RunLock:
     """Take the lock of ``store`` for this process (see the module docstring)."""
     store = Path(store)
@@ -198,12 +235,9 @@ def acquire(store, *, flag: str = "--out") -> RunLock:
             time.sleep(0.05)                   # being written right now
             continue
         _refuse(store, h, flag)
-        # a stale lock: replace it atomically, then make sure no other taker won the race
-        tmp = path.with_name(f"{path.name}.{me['token']}")
-        tmp.write_text(text)
-        os.replace(tmp, path)
-        time.sleep(0.05)
-        if holds(store, me["token"]):
+        taken = _take_over(store, h, text, me["token"])
+        if taken:
             return RunLock(store, me["token"], taken_over=h)
+        time.sleep(0.02)                       # another taker is at it: look again
     raise StoreLocked(f"{flag} {store.parent}: could not take the store lock {path} "
                       f"(another granflow run is starting on it)")
