@@ -62,7 +62,7 @@ def _session_cache(tmp_path_factory) -> Path:
 #: profiles (in-process or as subprocesses), interrupted and resumed points, worker processes
 SLOW_MODULES = {
     "test_runner_dem", "test_resume", "test_stop", "test_run_folder", "test_size_effect",
-    "test_scenes_channel", "test_stress", "test_adaptive", "test_chute_packings", "test_bench",
+    "test_size_effect_chute", "test_scenes_channel", "test_stress", "test_adaptive", "test_chute_packings", "test_bench",
     "test_sigterm_resume", "test_digests", "test_concurrent_runs",
 }
 
