@@ -23,7 +23,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from granflow.spec import SECTIONS, SpecError, format_spec, load_spec, schema_reference_markdown
-from granflow.spec.schema import RULES, all_paths, lookup
+from granflow.spec.rules import RULES
+from granflow.spec.schema import all_paths, lookup
 from granflow.spec.toml_writer import format_value
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,23 +8,11 @@ renders the schema for docs/spec.md, and every problem is a :class:`SpecError`.
 """
 
 from granflow.spec.docs import schema_reference_markdown
+from granflow.spec.fields import CONFIGS, Field, Section
 from granflow.spec.loader import SpecError, format_spec, load_spec
-from granflow.spec.schema import (
-    CONFIGS,
-    NGF,
-    RULES,
-    SECTIONS,
-    Experiment,
-    Field,
-    Geometry,
-    Loading,
-    Material,
-    Output,
-    Run,
-    Section,
-    Spec,
-    Sweep,
-)
+from granflow.spec.model import NGF, Experiment, Geometry, Loading, Material, Output, Run, Spec, Sweep
+from granflow.spec.rules import RULES
+from granflow.spec.schema import SECTIONS
 
 __all__ = [
     "CONFIGS",

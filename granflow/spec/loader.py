@@ -25,18 +25,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
-from granflow.spec.schema import (
-    CONFIGS,
-    FILE_STEM,
-    REQUIRED,
-    RULES,
-    SECTION_BY_NAME,
-    SECTION_CLASSES,
-    SECTIONS,
-    Field,
-    Spec,
-    all_paths,
-)
+from granflow.spec.fields import CONFIGS, FILE_STEM, REQUIRED, Field, Section
+from granflow.spec.model import SECTION_CLASSES, Spec
+from granflow.spec.rules import RULES
+from granflow.spec.schema import SECTION_BY_NAME, SECTIONS, all_paths
 from granflow.spec.toml_writer import format_string, format_value
 
 PROFILES_KEY = "profiles"
@@ -282,10 +274,31 @@ def _resolve(raw: Mapping[str, Any], *, source: Path, profile: str | None,
              overrides: Mapping[str, Any] | None) -> Spec:
     src = str(source)
     problems: list[_Problem] = []
-    values: dict[str, tuple[Any, str]] = {}
-    known = set(all_paths())
+    # value of each given key path, with where it came from: the file, then the selected
+    # profile, then the caller's overrides (e.g. from the command line)
+    values = _file_values(raw, problems)
+    profiles = _profile_tables(raw.get(PROFILES_KEY, {}), problems)
+    if profile is not None:
+        values.update(_selected_profile(profiles, profile, src))
+    if overrides:
+        values.update(_override_values(overrides, src, problems))
+    config = _config(values, problems)        # first: defaults and applicability depend on it
+    resolved = {sec.name: _section_values(sec, values, config, source, problems) for sec in SECTIONS}
+    if not problems:                          # cross-field rules, once every value is valid
+        for rule in RULES:
+            for key, msg in rule.check(resolved):
+                origin = values.get(key, (None, "file"))[1]
+                problems.append(_Problem(key, msg + _origin_text(origin)))
+    if problems:
+        raise _error(src, problems)
+    sections = {name: SECTION_CLASSES[name](**resolved[name]) for name in resolved}
+    return Spec(**sections, source=source, profile=profile)
 
-    # 1. sections and keys of the file itself
+
+def _file_values(raw: Mapping[str, Any], problems: list[_Problem]) -> dict[str, tuple[Any, str]]:
+    """The keys of the file's own sections (``[profiles]`` aside), each checked to exist."""
+    known = set(all_paths())
+    values: dict[str, tuple[Any, str]] = {}
     for name, table in raw.items():
         if name == PROFILES_KEY:
             continue
@@ -311,21 +324,25 @@ def _resolve(raw: Mapping[str, Any], *, source: Path, profile: str | None,
                 problems.append(_Problem(p, _unknown_path_message(p, "file")))
             else:
                 values[p] = (v, "file")
+    return values
 
-    # 2. profiles: every profile's keys are checked; the selected one is applied
-    profiles_raw = raw.get(PROFILES_KEY, {})
-    profiles: dict[str, dict[str, Any]] = {}
+
+def _profile_tables(profiles_raw: Any, problems: list[_Problem]) -> dict[str, dict[str, Any]]:
+    """Every profile's overrides, flattened to key paths; all profiles are checked, selected or
+    not (one that is not a table is a problem, and overrides nothing)."""
+    known = set(all_paths())
     if not isinstance(profiles_raw, Mapping):
         problems.append(_Problem(PROFILES_KEY, f"{PROFILES_KEY} = {_show(profiles_raw)} must be a table of "
                                                f"[{PROFILES_KEY}.NAME] tables, got {_type_name(profiles_raw)}"))
-        profiles_raw = {}
+        return {}
+    profiles: dict[str, dict[str, Any]] = {}
     for pname, ptable in profiles_raw.items():
         origin = f"[{PROFILES_KEY}.{pname}]"
+        profiles[pname] = flat = {}
         if not isinstance(ptable, Mapping):
             problems.append(_Problem(f"{PROFILES_KEY}.{pname}", f"{PROFILES_KEY}.{pname} = {_show(ptable)} must "
                                      f'be a table of "section.key" = value overrides, got {_type_name(ptable)}'))
             continue
-        flat: dict[str, Any] = {}
         for p, v in _flatten(ptable):
             if p not in known:
                 problems.append(_Problem(p, _unknown_path_message(p, origin)))
@@ -333,95 +350,86 @@ def _resolve(raw: Mapping[str, Any], *, source: Path, profile: str | None,
                 problems.append(_Problem(p, f"{p} is set twice in {origin}"))
             else:
                 flat[p] = v
-        profiles[pname] = flat
+    return profiles
 
-    if profile is not None:
-        if profile not in profiles_raw:
-            avail = sorted(profiles_raw)
-            s = _suggest(profile, avail)
-            hint = f"; did you mean '{s}'?" if s else ""
-            listing = (f"available profiles: {', '.join(avail)}" if avail
-                       else f"this spec defines no [{PROFILES_KEY}.NAME] tables")
-            msg = f"{src}: unknown profile '{profile}'{hint} ({listing})"
-            raise SpecError(msg, source=src, problems=[msg], keys=[None])
-        for p, v in profiles.get(profile, {}).items():
-            values[p] = (v, f"[{PROFILES_KEY}.{profile}]")
 
-    # 3. caller's overrides (e.g. from the command line)
-    if overrides:
-        if not isinstance(overrides, Mapping):
-            raise SpecError(f"{src}: overrides must be a mapping of 'section.key' to value, got "
-                            f"{type(overrides).__name__}", source=src)
-        for p, v in overrides.items():
-            p = str(p)
-            if p not in known:
-                problems.append(_Problem(p, _unknown_path_message(p, "override")))
-            else:
-                values[p] = (v, "override")
+def _selected_profile(profiles: dict[str, dict[str, Any]], profile: str, src: str) -> dict[str, tuple[Any, str]]:
+    """The selected profile's values; an unknown profile stops the load at once."""
+    if profile not in profiles:
+        avail = sorted(profiles)
+        s = _suggest(profile, avail)
+        hint = f"; did you mean '{s}'?" if s else ""
+        listing = (f"available profiles: {', '.join(avail)}" if avail
+                   else f"this spec defines no [{PROFILES_KEY}.NAME] tables")
+        msg = f"{src}: unknown profile '{profile}'{hint} ({listing})"
+        raise SpecError(msg, source=src, problems=[msg], keys=[None])
+    return {p: (v, f"[{PROFILES_KEY}.{profile}]") for p, v in profiles[profile].items()}
 
-    # 4. experiment.config first: defaults and applicability depend on it
-    config: str | None = None
+
+def _override_values(overrides: Any, src: str, problems: list[_Problem]) -> dict[str, tuple[Any, str]]:
+    if not isinstance(overrides, Mapping):
+        raise SpecError(f"{src}: overrides must be a mapping of 'section.key' to value, got "
+                        f"{type(overrides).__name__}", source=src)
+    known = set(all_paths())
+    values: dict[str, tuple[Any, str]] = {}
+    for p, v in overrides.items():
+        p = str(p)
+        if p not in known:
+            problems.append(_Problem(p, _unknown_path_message(p, "override")))
+        else:
+            values[p] = (v, "override")
+    return values
+
+
+def _config(values: Mapping[str, tuple[Any, str]], problems: list[_Problem]) -> str | None:
+    """``experiment.config`` checked (None when missing or bad: a problem then)."""
     cfg_path = "experiment.config"
     cfg_field = SECTION_BY_NAME["experiment"].field("config")
-    if cfg_path in values:
-        try:
-            v, origin = values[cfg_path]
-            config = _check_value(cfg_field, v, cfg_path, origin)
-        except _Bad as exc:
-            problems.append(_Problem(cfg_path, str(exc)))
-    else:
+    if cfg_path not in values:
         problems.append(_Problem(cfg_path, f"missing required key {cfg_path}: allowed {cfg_field.allowed_text()}"))
+        return None
+    try:
+        v, origin = values[cfg_path]
+        return _check_value(cfg_field, v, cfg_path, origin)
+    except _Bad as exc:
+        problems.append(_Problem(cfg_path, str(exc)))
+        return None
 
-    # 5. every key: check the given value or fill the default
-    resolved: dict[str, dict[str, Any]] = {}
-    for sec in SECTIONS:
-        out: dict[str, Any] = {}
-        for f in sec.fields:
-            p = f"{sec.name}.{f.name}"
-            if p == cfg_path:
-                out[f.name] = config
-                continue
-            applies = f.applies(config)
-            if p in values:
-                v, origin = values[p]
-                if not applies:
-                    problems.append(_Problem(p, f"{p} = {_show(v)}{_origin_text(origin)} is not used by "
-                                                f'experiment.config = "{config}": allowed only for '
-                                                f"{', '.join(f.applies_to or CONFIGS)}; remove it"))
-                    out[f.name] = None
-                    continue
-                try:
-                    out[f.name] = _check_value(f, v, p, origin)
-                except _Bad as exc:
-                    problems.append(_Problem(p, str(exc)))
-                    out[f.name] = None
-                continue
+
+def _section_values(sec: Section, values: Mapping[str, tuple[Any, str]], config: str | None, source: Path,
+                    problems: list[_Problem]) -> dict[str, Any]:
+    """Every key of section ``sec``: the given value checked, or its default (None where the
+    key does not apply to ``config``, or where it is bad: a problem then)."""
+    out: dict[str, Any] = {}
+    for f in sec.fields:
+        p = f"{sec.name}.{f.name}"
+        if p == "experiment.config":
+            out[f.name] = config
+            continue
+        applies = f.applies(config)
+        if p in values:
+            v, origin = values[p]
+            out[f.name] = None
             if not applies:
-                out[f.name] = None
+                problems.append(_Problem(p, f"{p} = {_show(v)}{_origin_text(origin)} is not used by "
+                                            f'experiment.config = "{config}": allowed only for '
+                                            f"{', '.join(f.applies_to or CONFIGS)}; remove it"))
                 continue
-            default = f.default_for(config)
-            if default is REQUIRED:
-                if config is not None:
-                    problems.append(_Problem(p, f"missing required key {p}: {f.doc} Allowed {f.allowed_text()}"))
-                out[f.name] = None
-            elif default is FILE_STEM:
-                out[f.name] = _default_name(source)
-            else:
-                out[f.name] = _freeze(default)
-        resolved[sec.name] = out
-
-    # 6. cross-field rules, once every single value is valid
-    if not problems:
-        for rule in RULES:
-            for key, msg in rule.check(resolved):
-                origin = values.get(key, (None, "file"))[1]
-                problems.append(_Problem(key, msg + _origin_text(origin)))
-
-    if problems:
-        raise _error(src, problems)
-
-    sections = {name: SECTION_CLASSES[name](**resolved[name]) for name in resolved}
-    return Spec(**sections, source=source, profile=profile)
+            try:
+                out[f.name] = _check_value(f, v, p, origin)
+            except _Bad as exc:
+                problems.append(_Problem(p, str(exc)))
+            continue
+        default = f.default_for(config) if applies else None
+        if default is REQUIRED:
+            if config is not None:
+                problems.append(_Problem(p, f"missing required key {p}: {f.doc} Allowed {f.allowed_text()}"))
+            out[f.name] = None
+        elif default is FILE_STEM:
+            out[f.name] = _default_name(source)
+        else:
+            out[f.name] = _freeze(default)
+    return out
 
 
 def _default_name(source: Path) -> str:

@@ -3,7 +3,7 @@
 Every key of every section is one :class:`Field` row below; the loader
 (:mod:`granflow.spec.loader`) takes type checks, ranges, defaults and did-you-mean
 candidates from these rows, and :mod:`granflow.spec.docs` renders them to ``docs/spec.md``.
-Keys that depend on more than one value are checked by the :data:`RULES` at the end.
+Keys that depend on more than one value are checked by the rules of :mod:`granflow.spec.rules`.
 
 Units are the paper's (Liu & Henann, Soft Matter 2018): lengths in the mean grain diameter
 d, densities in the grain-material area density rho_s, stresses in the wall pressure
@@ -18,250 +18,20 @@ parameters mu_s = 0.272, b = 1.168 (fit of eq. 1, section 2.2) and A = 0.90 (sec
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-from dataclasses import field as dc_field
-from dataclasses import fields as dc_fields
-from typing import Any, Callable, Mapping, Sequence
+from dataclasses import replace
 
-from granflow.scenes.registry import TABLE
-
-class _TableNames(Sequence):
-    """The names of the registered configurations that satisfy ``keep(configuration)``, read
-    live from the scene table (:mod:`granflow.scenes.registry`): a configuration registered
-    later is included."""
-
-    def __init__(self, keep=lambda c: True):
-        self._keep = keep
-
-    def _names(self) -> tuple[str, ...]:
-        return tuple(n for n, c in _table().items() if self._keep(c))
-
-    def __getitem__(self, i):
-        return self._names()[i]
-
-    def __len__(self) -> int:
-        return len(self._names())
-
-    def __contains__(self, name) -> bool:
-        return name in self._names()
-
-    def __repr__(self) -> str:
-        return repr(self._names())
-
-
-class _TableTraits(Mapping):
-    """One field of every registered configuration's :class:`SpecTraits`, by name (live);
-    ``key``: one of their ``defaults`` instead (the configurations that have one)."""
-
-    def __init__(self, field: str | None = None, key: str | None = None):
-        self._field, self._key = field, key
-
-    def _items(self) -> dict[str, Any]:
-        if self._key is not None:
-            return {n: c.spec.defaults[self._key] for n, c in _table().items()
-                    if self._key in c.spec.defaults}
-        return {n: getattr(c.spec, self._field) for n, c in _table().items()}
-
-    def __getitem__(self, name):
-        return self._items()[name]
-
-    def __iter__(self):
-        return iter(self._items())
-
-    def __len__(self) -> int:
-        return len(self._items())
-
-
-def _table() -> dict:
-    return TABLE
-
-
-def _takes(key: str) -> _TableNames:
-    """The configurations that take the configuration-dependent key ``key``."""
-    return _TableNames(lambda c: key in c.spec.keys)
-
-
-#: the DEM/NGF configurations (sections 2.2, 4.1, 4.2, 4.3; inclined plane: section 3, eq. 8),
-#: in the order of the scene table
-CONFIGS: Sequence[str] = _TableNames()
-
-#: boundary-driven configurations, swept in the wall speed (sections 2.2, 4.1, 4.2)
-WALL_SPEED_CONFIGS: Sequence[str] = _TableNames(lambda c: c.spec.mode == "wall_speed")
-#: gravity-driven configurations, classified flowing / arrested by E_kin (section 4.3): the
-#: chute (swept in the target mu_wall) and the inclined plane (swept in tan(theta))
-GRAVITY_CONFIGS: Sequence[str] = _TableNames(lambda c: c.spec.mode == "gravity")
-
-#: what ``geometry.sizes`` means in each configuration
-SIZE_MEANING: Mapping[str, str] = _TableTraits("size")
-
-#: the sweep mode each configuration uses
-SWEEP_MODE: Mapping[str, str] = _TableTraits("mode")
-
-
-class _Required:
-    """Marker: the key has no default and must be given (where it applies)."""
-
-    _instance = None
-
-    def __new__(cls):
-        if cls._instance is None:
-            cls._instance = super().__new__(cls)
-        return cls._instance
-
-    def __repr__(self) -> str:
-        return "REQUIRED"
-
-
-REQUIRED: Any = _Required()
-
-
-class _FileStem:
-    """Marker: the default is the stem of the spec file's name."""
-
-    def __repr__(self) -> str:
-        return "FILE_STEM"
-
-
-FILE_STEM: Any = _FileStem()
-
-
-@dataclass(frozen=True)
-class ByConfig:
-    """A default that depends on ``experiment.config``."""
-
-    values: Mapping[str, Any]
-
-    def for_config(self, config: str) -> Any:
-        return self.values[config]
-
-
-@dataclass(frozen=True)
-class Field:
-    """One key of a section: its type, default, unit, allowed values and meaning.
-
-    ``kind`` is one of ``float``, ``int``, ``bool``, ``str``, ``float_list`` and
-    ``float_or_list`` (a float, or a list with one float per ``geometry.sizes`` entry).
-    Ints are accepted where floats are expected; bools are never numbers.  ``min``/``max``
-    bound every number (for lists: every element), ``min_inclusive``/``max_inclusive``
-    say whether the bound itself is allowed.  ``applies_to`` restricts the key to some
-    configurations: elsewhere it must not be given and it resolves to ``None``.  ``resume``
-    says what a change of the key does to ``granflow run --resume`` (:data:`RESUME_SCOPES`;
-    set in :data:`RESUME_SCOPE`).
-    """
-
-    name: str
-    kind: str
-    default: Any = REQUIRED
-    unit: str = "-"
-    doc: str = ""
-    min: float | None = None
-    max: float | None = None
-    min_inclusive: bool = True
-    max_inclusive: bool = True
-    choices: tuple[str, ...] | None = None
-    min_len: int = 1
-    increasing: bool = False
-    odd: bool = False
-    pattern: str | None = None
-    applies_to: tuple[str, ...] | None = None
-    resume: str = "point"
-
-    def applies(self, config: str | None) -> bool:
-        return self.applies_to is None or config is None or config in self.applies_to
-
-    def default_for(self, config: str | None) -> Any:
-        if isinstance(self.default, ByConfig):
-            return None if config is None else self.default.for_config(config)
-        return self.default
-
-    def range_text(self, symbol: str | None = None) -> str:
-        """Human text of the allowed numeric range, e.g. ``0 < e <= 1``."""
-        s = symbol or self.name
-        lo = hi = ""
-        if self.min is not None:
-            lo = f"{_num(self.min)} {'<=' if self.min_inclusive else '<'} "
-        if self.max is not None:
-            hi = f" {'<=' if self.max_inclusive else '<'} {_num(self.max)}"
-        if not lo and not hi:
-            return f"any finite {s}"
-        return f"{lo}{s}{hi}"
-
-    def in_range(self, x: float) -> bool:
-        if isinstance(x, float) and not math.isfinite(x):
-            return False
-        if self.min is not None and (x < self.min or (x == self.min and not self.min_inclusive)):
-            return False
-        if self.max is not None and (x > self.max or (x == self.max and not self.max_inclusive)):
-            return False
-        return True
-
-    def allowed_text(self) -> str:
-        """Everything a value of this key must satisfy, in words (used in docs and errors)."""
-        parts: list[str] = []
-        if self.kind == "bool":
-            parts.append("true or false")
-        elif self.kind == "str":
-            if self.choices:
-                parts.append("one of " + ", ".join(f'"{c}"' for c in self.choices))
-            elif self.pattern:
-                parts.append(f"text matching {self.pattern}")
-            else:
-                parts.append("any text")
-        elif self.kind in ("float", "int"):
-            word = "an integer" if self.kind == "int" else "a number"
-            parts.append(f"{word}, {self.range_text()}")
-            if self.odd:
-                parts.append("odd")
-        elif self.kind == "float_list":
-            parts.append(f"a list of numbers, each {self.range_text('x')}")
-            parts.append(f"length >= {self.min_len}" if self.min_len else "may be empty")
-            if self.increasing:
-                parts.append("strictly increasing")
-        elif self.kind == "float_or_list":
-            parts.append(
-                f"a number or a list with one number per geometry.sizes entry, each {self.range_text('x')}"
-            )
-        return "; ".join(parts)
-
-    def type_text(self) -> str:
-        return {
-            "float": "float",
-            "int": "int",
-            "bool": "bool",
-            "str": "string",
-            "float_list": "list of float",
-            "float_or_list": "float or list of float",
-        }[self.kind]
-
-
-def _num(x: float) -> str:
-    """Compact number text for messages and docs: 100, 0.2, 1e8, 1e-4."""
-    if isinstance(x, int):
-        return str(x)
-    if x != 0 and (abs(x) >= 1e5 or abs(x) < 1e-3):
-        mant, exp = f"{x:.10e}".split("e")
-        mant = mant.rstrip("0").rstrip(".")
-        return f"{mant}e{int(exp)}"
-    return f"{x:.10g}"
-
-
-@dataclass(frozen=True)
-class Section:
-    """A ``[section]`` of the spec: its rows and the paper section it implements."""
-
-    name: str
-    doc: str
-    fields: tuple[Field, ...]
-
-    def field(self, key: str) -> Field:
-        for f in self.fields:
-            if f.name == key:
-                return f
-        raise KeyError(key)
-
-    def keys(self) -> list[str]:
-        return [f.name for f in self.fields]
+from granflow.spec.fields import (
+    CONFIGS,
+    FILE_STEM,
+    REQUIRED,
+    SIZE_MEANING,
+    SWEEP_MODE,
+    ByConfig,
+    Field,
+    Section,
+    TableTraits,
+    configs_taking,
+)
 
 
 SECTIONS: tuple[Section, ...] = (
@@ -308,18 +78,18 @@ SECTIONS: tuple[Section, ...] = (
                   min=0.0, max=1e5, min_inclusive=False, increasing=True),
             Field("length_over_d", "float", 60.0, "d", "Periodic length L/d along the flow (planar cells: x, "
                   "chute: z, inclined plane: along the slope); the paper uses 60 (sections 2.2, 4.1, 4.3).",
-                  min=4.0, max=1e5, applies_to=_takes("geometry.length_over_d")),
+                  min=4.0, max=1e5, applies_to=configs_taking("geometry.length_over_d")),
             Field("height_over_d", "float", 60.0, "d", "Initial wall gap H/d of planar shear with gravity "
                   "(section 4.1: 60). For planar_shear the gap is geometry.sizes.", min=4.0, max=1e5,
-                  applies_to=_takes("geometry.height_over_d")),
+                  applies_to=configs_taking("geometry.height_over_d")),
             Field("outer_radius_over_R", "float_or_list", 2.0, "R", "Outer radius R_o / R of the annulus "
                   "(servo-controlled, section 4.2): one number for all sizes or one per size; "
                   "the paper uses 4 for R/d = 11 and 2 otherwise.", min=1.0, max=100.0, min_inclusive=False,
-                  applies_to=_takes("geometry.outer_radius_over_R")),
+                  applies_to=configs_taking("geometry.outer_radius_over_R")),
             Field("wall_grain_diameter", "float", 1.0, "d", "Diameter of the glued wall grains; 1 for the planar "
                   "and chute walls (section 2.2), 2 for the annulus (section 4.2, footnote ¶).",
                   min=0.1, max=10.0),
-            Field("wall", "str", ByConfig(_TableTraits(key="geometry.wall")),
+            Field("wall", "str", ByConfig(TableTraits(key="geometry.wall")),
                   doc="Construction of the walls that drive or hold the flow (docs/walls.md). Planar "
                   "cells and chute (section 2.2: \"a thin layer of touching glued grains\"): layer = a row of "
                   "touching grains plus the packing's own grains within geometry.wall_layer_over_d of "
@@ -328,11 +98,11 @@ SECTIONS: tuple[Section, ...] = (
                   "grains of geometry.wall_grain_diameter (section 4.2, footnote; the default), layer = "
                   "that ring set back by geometry.wall_layer_over_d with the grains between it and R "
                   "frozen into it.", choices=("layer", "row", "ring"),
-                  applies_to=_takes("geometry.wall")),
+                  applies_to=configs_taking("geometry.wall")),
             Field("wall_layer_over_d", "float", 1.5, "d", "Thickness of the frozen layer of geometry.wall = "
                   "\"layer\" (grains counted at the packing's density; the flowing grains keep their "
                   "number).", min=0.25, max=5.0,
-                  applies_to=_takes("geometry.wall_layer_over_d")),
+                  applies_to=configs_taking("geometry.wall_layer_over_d")),
         ),
     ),
     Section(
@@ -357,35 +127,35 @@ SECTIONS: tuple[Section, ...] = (
                   "v_tilde = (v_wall / ell) sqrt(m / P_wall) (section 4.1) with ell -> R for annular "
                   "(section 4.2) and ell -> H for planar_shear, where v_tilde is then the nominal inertial "
                   "number I of a slip-free linear profile.", min=0.0, max=1.0, min_inclusive=False,
-                  increasing=True, applies_to=_takes("sweep.v_tilde")),
+                  increasing=True, applies_to=configs_taking("sweep.v_tilde")),
             Field("mu_wall", "float_list", REQUIRED, "-", "Target wall stress ratios "
                   "mu_wall = phi rho_s G W / (2 P_wall) of the chute; G is set from these and the measured "
                   "phi (section 4.3).", min=0.0, max=2.0, min_inclusive=False, increasing=True,
-                  applies_to=_takes("sweep.mu_wall")),
+                  applies_to=configs_taking("sweep.mu_wall")),
             Field("tan_theta", "float_list", REQUIRED, "-", "Inclined plane: the tilts tan(theta) (the "
                   "stress ratio of the whole layer, section 3); gravity is G cos(theta) (tan(theta), -1) with "
                   "phi rho_s G cos(theta) H = P_wall at the base (docs/inclined.md). Below 1 (45 degrees): "
                   "dense steady flows exist only up to tan(theta) ~ 0.5.", min=0.0, max=1.0,
-                  min_inclusive=False, max_inclusive=False, increasing=True, applies_to=_takes("sweep.tan_theta")),
+                  min_inclusive=False, max_inclusive=False, increasing=True, applies_to=configs_taking("sweep.tan_theta")),
             Field("refine_bounds", "bool", True, doc="Bisect between flowing and arrested targets (mu_wall, "
                   "tan_theta) to refine the upper and lower flow-threshold bounds (section 4.3).",
-                  applies_to=_takes("sweep.refine_bounds")),
+                  applies_to=configs_taking("sweep.refine_bounds")),
             Field("bound_packings", "int", 1, doc="Packings per deciding target: after the bisection, "
                   "the targets that decide each bound (the largest arrested target and the next one "
                   "up; the two around the flow crossing) run again from this many - 1 further "
                   "prepared packings (experiment.seed + 1, + 2, ...), and each bound is the mean over "
                   "the packings with the spread between them in its error bar (near a bound arrest is "
                   "a waiting-time process: one run is one draw; granflow.runner.thresholds.chute_bounds).",
-                  min=1, max=16, applies_to=_takes("sweep.bound_packings")),
+                  min=1, max=16, applies_to=configs_taking("sweep.bound_packings")),
             Field("adaptive", "bool", False, doc="Find the plateau instead of running every listed speed: "
                   "per size, walk down sweep.v_tilde from the fastest value, each point warm-started from "
                   "the previous one's end state (run.warm_steady_fraction of its steady phase), and stop "
                   "once the slowest points are on a plateau resolved to sweep.target_error "
                   "(granflow.runner.stopping.plateau_found); if the slowest listed speed is reached first, "
-                  "the threshold is flagged as not reached. Use with run.adaptive.", applies_to=_takes("sweep.adaptive")),
+                  "the threshold is flagged as not reached. Use with run.adaptive.", applies_to=configs_taking("sweep.adaptive")),
             Field("target_error", "float", 0.01, doc="With sweep.adaptive: the threshold's target error "
                   "(the plateau's error bar, and how far the slowest points may still differ).",
-                  min=0.0, max=1.0, min_inclusive=False, applies_to=_takes("sweep.target_error")),
+                  min=0.0, max=1.0, min_inclusive=False, applies_to=configs_taking("sweep.target_error")),
         ),
     ),
     Section(
@@ -398,28 +168,28 @@ SECTIONS: tuple[Section, ...] = (
                   "(granflow.dem.limits, docs/accuracy.md).", min=0.0, max=0.11,
                   min_inclusive=False),
             Field("steady_displacement_over_d", "float",
-                  ByConfig(_TableTraits(key="run.steady_displacement_over_d")), "d",
+                  ByConfig(TableTraits(key="run.steady_displacement_over_d")), "d",
                   "Wall displacement before averaging starts: 400 H (section 2.2), 5500 d (4.1), 48 d (4.2).",
-                  min=0.0, max=1e9, applies_to=_takes("run.steady_displacement_over_d")),
+                  min=0.0, max=1e9, applies_to=configs_taking("run.steady_displacement_over_d")),
             Field("average_displacement_over_d", "float",
-                  ByConfig(_TableTraits(key="run.average_displacement_over_d")), "d",
+                  ByConfig(TableTraits(key="run.average_displacement_over_d")), "d",
                   "Wall displacement over which snapshots are averaged: 250 H (section 2.2), 5500 d (4.1), "
-                  "48 d (4.2).", min=0.0, max=1e9, min_inclusive=False, applies_to=_takes("run.average_displacement_over_d")),
+                  "48 d (4.2).", min=0.0, max=1e9, min_inclusive=False, applies_to=configs_taking("run.average_displacement_over_d")),
             Field("steady_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute, inclined plane: time to reach "
-                  "steady state after G (the tilt) is lowered to its target (section 4.3: 19470).", min=0.0, max=1e9, applies_to=_takes("run.steady_time")),
+                  "steady state after G (the tilt) is lowered to its target (section 4.3: 19470).", min=0.0, max=1e9, applies_to=configs_taking("run.steady_time")),
             Field("average_time", "float", 19470.0, "sqrt(m/P_wall)", "Chute, inclined plane: time over which "
-                  "E_kin(t) is sampled (section 4.3: 19470).", min=0.0, max=1e9, min_inclusive=False, applies_to=_takes("run.average_time")),
-            Field("snapshots", "int", ByConfig(_TableTraits(key="run.snapshots")), doc="Snapshots, evenly spaced over the averaging window: "
+                  "E_kin(t) is sampled (section 4.3: 19470).", min=0.0, max=1e9, min_inclusive=False, applies_to=configs_taking("run.average_time")),
+            Field("snapshots", "int", ByConfig(TableTraits(key="run.snapshots")), doc="Snapshots, evenly spaced over the averaging window: "
                   "1000 (sections 2.2, 4.2), 2000 (4.1), 5000 (4.3 and the inclined plane).", min=1, max=10**7),
             Field("ekin_flow", "float", 1e-2, "P_wall d^2", "Chute, inclined plane upper bound: flow is continuous while the mean "
                   "kinetic energy per grain exceeds this (section 4.3: 1e-2).", min=0.0, max=1e3,
-                  min_inclusive=False, applies_to=_takes("run.ekin_flow")),
+                  min_inclusive=False, applies_to=configs_taking("run.ekin_flow")),
             Field("ekin_arrest", "float", 1e-7, "P_wall d^2", "Chute, inclined plane lower bound: flow has ceased when the "
                   "median-filtered mean kinetic energy per grain falls below this (section 4.3: 1e-7; tied to "
-                  "k_n / P = 1e4, footnote ††).", min=0.0, max=1e3, min_inclusive=False, applies_to=_takes("run.ekin_arrest")),
+                  "k_n / P = 1e4, footnote ††).", min=0.0, max=1e3, min_inclusive=False, applies_to=configs_taking("run.ekin_arrest")),
             Field("median_filter_width", "int", 51, "snapshots", "Width of the median filter applied to E_kin(t) "
                   "before averaging (section 4.3; the paper does not give the width, 51 is granflow's choice).",
-                  min=1, max=10**6, odd=True, applies_to=_takes("run.median_filter_width")),
+                  min=1, max=10**6, odd=True, applies_to=configs_taking("run.median_filter_width")),
             Field("warm_start", "bool", False, doc="Warm-start continuation: at each size the sweep points run "
                   "in one chain from the most to the least fluid value (fastest wall speed, largest chute "
                   "mu_wall), each starting from its neighbour's final state instead of the prepared "
@@ -486,24 +256,24 @@ SECTIONS: tuple[Section, ...] = (
             Field("mu_applied", "float_list", [], "-", "Applied wall stress ratios tau_applied / P_wall of "
                   "the ramp steps (the down ramp visits them from the largest, the up ramp from the "
                   "smallest).", min=0.0, max=2.0, min_inclusive=False, min_len=0, increasing=True,
-                  applies_to=_takes("stress.mu_applied")),
+                  applies_to=configs_taking("stress.mu_applied")),
             Field("ramps", "str", "both", doc="Which ramps to run at each size.", choices=("both", "down", "up"),
-                  applies_to=_takes("stress.ramps")),
+                  applies_to=configs_taking("stress.ramps")),
             Field("hold_time", "float", 1000.0, "sqrt(m/P_wall)", "Time each ramp step is held; the second "
-                  "half is the measurement window.", min=0.0, max=1e9, min_inclusive=False, applies_to=_takes("stress.hold_time")),
+                  "half is the measurement window.", min=0.0, max=1e9, min_inclusive=False, applies_to=configs_taking("stress.hold_time")),
             Field("flow_displacement_over_d", "float", 1.0, "d", "A step counts as flowing when the wall "
                   "still moves at this distance per half hold (along the drive; arc length at R for the "
-                  "ring) in the last quarter of its hold, i.e. travels more than half of it there.", min=0.0, max=1e6, min_inclusive=False, applies_to=_takes("stress.flow_displacement_over_d")),
+                  "ring) in the last quarter of its hold, i.e. travels more than half of it there.", min=0.0, max=1e6, min_inclusive=False, applies_to=configs_taking("stress.flow_displacement_over_d")),
             Field("start_v_tilde", "float", 0.0, "-", "Wall speed v_tilde of the flowing start of the down "
                   "ramp (grains and wall set moving, then the load takes over); 0 = the largest "
                   "sweep.v_tilde (a start too slow to fluidize the packing stops at once: "
-                  "docs/stress.md).", min=0.0, max=1.0, applies_to=_takes("stress.start_v_tilde")),
+                  "docs/stress.md).", min=0.0, max=1.0, applies_to=configs_taking("stress.start_v_tilde")),
             Field("wall_inertia_factor", "float", 1.0, doc="Mass (moment of inertia) of the load-driven "
-                  "wall over that of its glued grains.", min=1e-3, max=1e6, applies_to=_takes("stress.wall_inertia_factor")),
+                  "wall over that of its glued grains.", min=1e-3, max=1e6, applies_to=configs_taking("stress.wall_inertia_factor")),
             Field("servo_factor", "float", 0.1, doc="Servo damping in the measurement half of each hold, "
                   "times loading.g_p_over_sqrt_mkn (the first half always uses 0.1): the paper's g_p lets "
                   "the packing dilate or compact only ~1e-3 d per time unit, too slow for a ramp "
-                  "(docs/stress.md).", min=1e-3, max=10.0, applies_to=_takes("stress.servo_factor")),
+                  "(docs/stress.md).", min=1e-3, max=10.0, applies_to=configs_taking("stress.servo_factor")),
         ),
     ),
     Section(
@@ -619,8 +389,6 @@ RESUME_SCOPE: dict[str, str] = {
 
 
 def _apply_resume_scopes(sections: tuple[Section, ...]) -> tuple[Section, ...]:
-    from dataclasses import replace
-
     known = {f"{s.name}.{f.name}" for s in sections for f in s.fields}
     unknown = set(RESUME_SCOPE) - known
     bad = {v for v in RESUME_SCOPE.values() if v not in RESUME_SCOPES}
@@ -643,324 +411,3 @@ def all_paths() -> list[str]:
 def lookup(path: str) -> Field:
     section, key = path.split(".", 1)
     return SECTION_BY_NAME[section].field(key)
-
-
-# ---------------------------------------------------------------------------------------------
-# Cross-field rules.  Each gets the resolved values ({section: {key: value}}) and returns a
-# list of (key path, message) problems; the loader adds the file name and where the value came
-# from.  Rules run only when every single key is valid.
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Rule:
-    """A check that involves several keys; ``doc`` is rendered into docs/spec.md."""
-
-    doc: str
-    check: Callable[[dict[str, dict[str, Any]]], list[tuple[str, str]]]
-
-
-def _fmt(x: Any) -> str:
-    from granflow.spec.toml_writer import format_value
-
-    return format_value(x)
-
-
-def _rule_mode(v):
-    config, mode = v["experiment"]["config"], v["sweep"]["mode"]
-    if mode != SWEEP_MODE[config]:
-        return [("sweep.mode", f'sweep.mode = "{mode}" does not fit experiment.config = "{config}": '
-                 f'allowed "{SWEEP_MODE[config]}" ("wall_speed" for {", ".join(WALL_SPEED_CONFIGS)}; '
-                 f'"gravity" for {", ".join(GRAVITY_CONFIGS)})')]
-    return []
-
-
-def _rule_outer_radius(v):
-    ratio, sizes = v["geometry"]["outer_radius_over_R"], v["geometry"]["sizes"]
-    if isinstance(ratio, tuple) and len(ratio) != len(sizes):
-        return [("geometry.outer_radius_over_R",
-                 f"geometry.outer_radius_over_R = {_fmt(ratio)} has {len(ratio)} entries but geometry.sizes "
-                 f"= {_fmt(sizes)} has {len(sizes)}: allowed one number, or one entry per size")]
-    return []
-
-
-def _rule_locus(v):
-    n = v["ngf"]
-    if n["locus_size_min"] >= n["locus_size_max"]:
-        return [("ngf.locus_size_min", f"ngf.locus_size_min = {_fmt(n['locus_size_min'])} is not below "
-                 f"ngf.locus_size_max = {_fmt(n['locus_size_max'])}: allowed locus_size_min < locus_size_max")]
-    return []
-
-
-def _rule_ekin(v):
-    r = v["run"]
-    if r["ekin_arrest"] is not None and r["ekin_arrest"] >= r["ekin_flow"]:
-        return [("run.ekin_arrest", f"run.ekin_arrest = {_fmt(r['ekin_arrest'])} is not below run.ekin_flow = "
-                 f"{_fmt(r['ekin_flow'])}: allowed ekin_arrest < ekin_flow")]
-    return []
-
-
-def _rule_wall(v):
-    g = v["geometry"]
-    cfg = v["experiment"]["config"]
-    w = g.get("wall")
-    if w is None:
-        return []
-    allowed = _table()[cfg].spec.walls
-    if w not in allowed:
-        return [("geometry.wall", f"geometry.wall = \"{w}\" is not a wall of {cfg}: allowed "
-                 + " or ".join(f'"{a}"' for a in allowed))]
-    return []
-
-
-def _rule_median(v):
-    r = v["run"]
-    w = r["median_filter_width"]
-    if w is not None and w > r["snapshots"]:
-        return [("run.median_filter_width", f"run.median_filter_width = {w} exceeds run.snapshots = "
-                 f"{r['snapshots']}: allowed median_filter_width <= snapshots")]
-    return []
-
-
-class _Rules(Sequence):
-    """The cross-field rules: the general ones and, live from the scene table, each registered
-    configuration's own (:attr:`SpecTraits.rules`), which run for the configurations that
-    declare them."""
-
-    GENERAL_FIRST = (
-        Rule('sweep.mode must be "wall_speed" for the configurations swept in the wall speed '
-             '(planar_shear, planar_gravity, annular) and "gravity" for the gravity-driven ones '
-             "(chute, inclined).", _rule_mode),
-        Rule("geometry.outer_radius_over_R, when a list, has exactly one entry per geometry.sizes "
-             "entry.", _rule_outer_radius),
-    )
-    GENERAL_LAST = (
-        Rule("ngf.locus_size_min < ngf.locus_size_max.", _rule_locus),
-        Rule("chute, inclined: run.ekin_arrest < run.ekin_flow.", _rule_ekin),
-        Rule("chute, inclined: run.median_filter_width <= run.snapshots.", _rule_median),
-        Rule("geometry.wall: one of the configuration's wall constructions (\"layer\" or \"row\" for "
-             "the planar cells and the chute, \"ring\" or \"layer\" for the annulus).", _rule_wall),
-    )
-
-    def _rules(self) -> tuple[Rule, ...]:
-        own: dict = {}
-        for c in _table().values():
-            for doc, check in c.spec.rules:
-                own.setdefault((doc, check), None)
-        return (self.GENERAL_FIRST + tuple(Rule(doc, _configuration_rule(doc, check))
-                                           for doc, check in own) + self.GENERAL_LAST)
-
-    def __getitem__(self, i):
-        return self._rules()[i]
-
-    def __len__(self) -> int:
-        return len(self._rules())
-
-
-def _configuration_rule(doc: str, check):
-    """A configuration's rule ``(doc, check)`` as a :class:`Rule`: checked for the
-    configurations that declare it."""
-    def run(v):
-        c = _table().get(v["experiment"]["config"])
-        if c is None or (doc, check) not in c.spec.rules:
-            return []
-        return check(v, _fmt)
-    return run
-
-
-RULES: Sequence[Rule] = _Rules()
-
-
-# ---------------------------------------------------------------------------------------------
-# Typed, frozen result.  The field lists are checked against SECTIONS at import time, so the
-# table above stays the single source of truth.
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Experiment:
-    """``[experiment]``: configuration and bookkeeping."""
-
-    name: str
-    config: str
-    description: str
-    seed: int
-
-
-@dataclass(frozen=True)
-class Material:
-    """``[material]``: grains and contact law (section 2.1)."""
-
-    kn_over_P: float
-    kt_over_kn: float
-    e: float
-    mu_surf: float
-    polydispersity: float
-    precision: str
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """``[geometry]``: DEM cell (sections 2.2, 4.1-4.3).  ``None`` = not used by this config."""
-
-    sizes: tuple[float, ...]
-    length_over_d: float | None
-    height_over_d: float | None
-    outer_radius_over_R: float | tuple[float, ...] | None
-    wall_grain_diameter: float
-    wall: str | None = None
-    wall_layer_over_d: float | None = None
-
-    def outer_radius_ratios(self) -> tuple[float, ...]:
-        """R_o / R for each entry of ``sizes`` (annular only; section 4.2)."""
-        if self.outer_radius_over_R is None:
-            raise ValueError("outer_radius_over_R is only defined for the annular configuration")
-        if isinstance(self.outer_radius_over_R, tuple):
-            return self.outer_radius_over_R
-        return (self.outer_radius_over_R,) * len(self.sizes)
-
-
-@dataclass(frozen=True)
-class Loading:
-    """``[loading]``: wall pressure and servo (section 2.2)."""
-
-    P_wall: float
-    g_p_over_sqrt_mkn: float
-
-
-@dataclass(frozen=True)
-class Sweep:
-    """``[sweep]``: wall speeds (sections 2.2, 4.1, 4.2), chute mu_wall targets (section 4.3) or
-    inclined-plane tilts tan(theta) (section 3)."""
-
-    mode: str
-    v_tilde: tuple[float, ...] | None
-    mu_wall: tuple[float, ...] | None
-    tan_theta: tuple[float, ...] | None
-    refine_bounds: bool | None
-    bound_packings: int | None = None
-    adaptive: bool | None = None
-    target_error: float | None = None
-
-
-@dataclass(frozen=True)
-class Run:
-    """``[run]``: time step and run lengths (sections 2.1, 2.2, 4.1-4.3)."""
-
-    dt_over_tau_c: float
-    steady_displacement_over_d: float | None
-    average_displacement_over_d: float | None
-    steady_time: float | None
-    average_time: float | None
-    snapshots: int
-    ekin_flow: float | None
-    ekin_arrest: float | None
-    median_filter_width: int | None
-    warm_start: bool
-    warm_steady_fraction: float
-    adaptive: bool
-    target_error: float
-    adaptive_min_fraction: float
-    adaptive_fresh_min_fraction: float
-    threads: int
-    neighbour_skin: float
-    backend: str
-    loop: str
-
-
-@dataclass(frozen=True)
-class Stress:
-    """``[stress]``: stress-controlled ramps (beyond the paper)."""
-
-    mu_applied: tuple[float, ...] | None
-    ramps: str | None
-    hold_time: float | None
-    flow_displacement_over_d: float | None
-    start_v_tilde: float | None
-    wall_inertia_factor: float | None
-    servo_factor: float | None
-
-
-@dataclass(frozen=True)
-class NGF:
-    """``[ngf]``: NGF parameters and numerics (sections 3, 4)."""
-
-    mu_s: float
-    b: float
-    A: float
-    flowcurve_mu_wall: tuple[float, ...]
-    grid_spacing: float
-    locus_points: int
-    locus_size_min: float
-    locus_size_max: float
-
-
-@dataclass(frozen=True)
-class Output:
-    """``[output]``: output location and contents."""
-
-    dir: str
-    figures: bool
-    snapshot_stresses: bool
-    snapshot_contacts: bool
-    dump_every: int
-
-
-SECTION_CLASSES: dict[str, type] = {
-    "experiment": Experiment,
-    "material": Material,
-    "geometry": Geometry,
-    "loading": Loading,
-    "sweep": Sweep,
-    "run": Run,
-    "stress": Stress,
-    "ngf": NGF,
-    "output": Output,
-}
-
-
-def _check_classes() -> None:
-    for sec in SECTIONS:
-        names = [f.name for f in dc_fields(SECTION_CLASSES[sec.name])]
-        if names != sec.keys():  # pragma: no cover - guards edits of this file
-            raise AssertionError(f"dataclass for [{sec.name}] has fields {names}, schema has {sec.keys()}")
-    if list(SECTION_CLASSES) != [s.name for s in SECTIONS]:  # pragma: no cover
-        raise AssertionError("SECTION_CLASSES out of order with SECTIONS")
-
-
-_check_classes()
-
-
-@dataclass(frozen=True)
-class Spec:
-    """A validated experiment: one frozen dataclass per section, plus provenance.
-
-    ``source`` (the spec file) and ``profile`` (the applied ``[profiles.NAME]``, or None) do
-    not take part in equality, so a spec equals its :func:`~granflow.spec.format_spec` round trip.
-    """
-
-    experiment: Experiment
-    material: Material
-    geometry: Geometry
-    loading: Loading
-    sweep: Sweep
-    run: Run
-    ngf: NGF
-    output: Output
-    stress: Stress
-    source: Any = dc_field(default=None, compare=False)
-    profile: str | None = dc_field(default=None, compare=False)
-
-    def to_dict(self) -> dict[str, dict[str, Any]]:
-        """Plain nested dicts ``{section: {key: value}}`` (lists, not tuples; None = not used)."""
-        out: dict[str, dict[str, Any]] = {}
-        for sec in SECTIONS:
-            obj = getattr(self, sec.name)
-            out[sec.name] = {f.name: _plain(getattr(obj, f.name)) for f in sec.fields}
-        return out
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, tuple):
-        return [_plain(y) for y in x]
-    return x
