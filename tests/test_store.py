@@ -1,8 +1,7 @@
-"""Tests of the run store (granflow.store): RLE codec, layout, checkpoints, resume, concurrency."""
+"""Tests of the run store (granflow.store): RLE, layout, checkpoints, resume, concurrency."""
 
 from __future__ import annotations
 
-import importlib.metadata
 import multiprocessing as mp
 import os
 import signal
@@ -20,20 +19,14 @@ from hypothesis import strategies as st
 
 from granflow.store import RunStore, StoreMismatchError, describe, rle_decode, rle_encode
 from granflow.store import runstore
-from granflow.store.rle import RLECodec, expand_runs, rle_decode_bytes, rle_encode_bytes
+from granflow.store.rle import expand_runs
 
 INT_DTYPES = ["bool", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", ">i4", ">u8"]
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _new(tmp_path, name="run.zarr", spec=None, format=None):
-    """A new store; ``format=1``: in the layout of stores written before format 2."""
-    saved = runstore.FORMAT_VERSION
-    runstore.FORMAT_VERSION = format or saved
-    try:
-        return RunStore.create(tmp_path / name, spec or {"scene": "test", "n": 1}, {"versions": {"x": "1"}})
-    finally:
-        runstore.FORMAT_VERSION = saved
+def _new(tmp_path, name="run.zarr", spec=None):
+    return RunStore.create(tmp_path / name, spec or {"scene": "test", "n": 1}, {"versions": {"x": "1"}})
 
 
 # ------------------------------------------------------------------------------ RLE
@@ -58,34 +51,16 @@ def test_rle_roundtrip_property(runs, dtype, ncols):
     assert np.all(values[1:] != values[:-1])  # maximal runs
     back = rle_decode(values, lengths, a.shape)
     assert back.dtype == a.dtype and np.array_equal(back, a)
-    back = rle_decode_bytes(rle_encode_bytes(a), a.dtype, a.shape)
-    assert back.dtype == a.dtype and np.array_equal(back, a)
-
-
-@pytest.mark.parametrize("dtype", INT_DTYPES)
-def test_rle_codec_in_zarr(tmp_path, dtype):
-    rng = np.random.default_rng(1)
-    a = np.repeat(rng.integers(0, 2 if dtype == "bool" else 100, 40), rng.integers(1, 30, 40))
-    a = np.resize(a, (20, 30)).astype(dtype)
-    z = zarr.create_array(tmp_path / "a.zarr", shape=a.shape, dtype=a.dtype, chunks=(7, 8),  # partial edge chunks
-                          serializer=RLECodec(), compressors=None)
-    z[:] = a
-    assert zarr.open_array(tmp_path / "a.zarr").metadata.codecs[0].to_dict() == {"name": "granflow.rle"}
-    b = zarr.open_array(tmp_path / "a.zarr")[:]
-    assert np.array_equal(b, a) and b.dtype == a.dtype.newbyteorder("=")  # v3 dtypes carry no byte order
 
 
 def test_rle_rejects_floats(tmp_path):
     with pytest.raises(TypeError):
         rle_encode(np.zeros(3))
-    with pytest.raises(TypeError):
-        zarr.create_array(tmp_path / "f.zarr", shape=(3,), dtype="f8", serializer=RLECodec(), compressors=None)
 
 
 def test_rle_shrinks_kind_array(tmp_path):
     kind = np.repeat(np.array([0, 1, 2], dtype=np.int8), [300, 3500, 200])  # 4000 grains, 3 runs
     assert len(rle_encode(kind)[0]) == 3
-    assert kind.nbytes / len(rle_encode_bytes(kind)) > 100
     run = _new(tmp_path)
     run.point("p").write_grains(np.full(4000, 0.5), kind, wall=kind != 1)
     snaps = tmp_path / "run.zarr/points/p/snapshots"
@@ -94,33 +69,6 @@ def test_rle_shrinks_kind_array(tmp_path):
     assert kind.nbytes / stored > 100
     values, lengths = (zarr.open_array(d)[:] for d in pair)
     assert np.array_equal(np.repeat(values, lengths), kind)
-
-
-def test_rle_codec_of_format1_stores(tmp_path):
-    """Stores written before format 2 hold categorical arrays in the granflow.rle codec."""
-    kind = np.repeat(np.array([0, 1, 2], dtype=np.int8), [300, 3500, 200])
-    run = _new(tmp_path, format=1)
-    run.point("p").write_grains(np.full(4000, 0.5), kind, wall=kind != 1)
-    chunks = tmp_path / "run.zarr/points/p/snapshots/kind/c"
-    stored = sum(f.stat().st_size for f in chunks.rglob("*") if f.is_file())
-    assert kind.nbytes / stored > 100
-    assert np.array_equal(zarr.open_array(chunks.parent)[:], kind)
-    assert np.array_equal(run.point("p").snapshots_group()["wall"][:], kind != 1)
-
-
-def test_rle_codec_via_entry_point_without_import(tmp_path):
-    eps = importlib.metadata.entry_points(group="zarr.codecs")
-    if not any(e.name == "granflow.rle" for e in eps):
-        pytest.skip("zarr.codecs entry point not installed (pip install -e . to refresh the metadata)")
-    kind = np.repeat(np.array([3, 1, 4], dtype=np.int16), [5, 7, 9])
-    run = _new(tmp_path, format=1)   # (format 2 stores no array in the codec)
-    run.point("p").write_grains(np.ones(21), kind)
-    code = ("import zarr, sys; a = zarr.open_array(sys.argv[1]); "
-            "print(','.join(map(str, a[:])))")
-    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run.zarr/points/p/snapshots/kind")],
-                         capture_output=True, text=True, cwd=tmp_path, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == ",".join(map(str, kind))
 
 
 # ----------------------------------------------------------------------- layout/xarray
@@ -227,6 +175,32 @@ def test_checkpoint_roundtrip_bitwise(tmp_path):
     assert pt.checkpoint_info()["step"] == 123456789
 
 
+@pytest.mark.parametrize("drop", ["digests", "lengths"])
+def test_a_checkpoint_of_another_layout_is_refused(tmp_path, drop):
+    """A checkpoint without a key every checkpoint is written with is not restored: it is
+    named with what it lacks and the layout read, and the one before it is taken."""
+    import json
+
+    from granflow.store import StoreDamaged
+
+    pt = _new(tmp_path).point("p")
+    pt.write_checkpoint({"x": np.arange(3.0)}, {"step": 1})
+    newest = pt.write_checkpoint({"x": np.arange(4.0)}, {"step": 2})
+    meta = tmp_path / f"run.zarr/points/p/checkpoints/{newest}/zarr.json"
+    doc = json.loads(meta.read_text())
+    del doc["attributes"][drop]
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(StoreDamaged) as exc:
+        pt.read_checkpoint(newest)
+    text = str(exc.value)
+    assert f"points/p/checkpoints/{newest}/zarr.json" in text and f"without {drop})" in text
+    assert "it reads checkpoints with entries, extra, lengths, step, digests" in text
+    skipped = []
+    state, extra = pt.latest_good_checkpoint(lambda *a: skipped.append(a))
+    assert extra == {"step": 1} and np.array_equal(state["x"], np.arange(3.0))
+    assert [name for name, _, _ in skipped] == [newest]
+
+
 @pytest.mark.parametrize("stage", ["arrays-written", "before-pointer", "after-pointer"])
 def test_checkpoint_crash_keeps_a_complete_one(tmp_path, monkeypatch, stage):
     pt = _new(tmp_path).point("p")
@@ -323,11 +297,10 @@ def test_resume_truncates_to_checkpoint_without_duplicates(tmp_path):
     assert pt.n_samples("flow") == 5 and pt.n_snapshots == 2
 
 
-@pytest.mark.parametrize("fmt", [2, 1])
-def test_per_frame_categorical_resume_and_damage(tmp_path, fmt):
-    """Per-frame int/bool arrays (flags): run-length encoded (format 2: the plain pair and
-    the per-frame run ends), truncated with the frames on resume, damage named."""
-    run = _new(tmp_path, format=fmt)
+def test_per_frame_categorical_resume_and_damage(tmp_path):
+    """Per-frame int/bool arrays (flags): run-length encoded (the plain pair and the
+    per-frame run ends), truncated with the frames on resume, damage named."""
+    run = _new(tmp_path)
     pt = run.point("p")
     rng = np.random.default_rng(3)
     flags = [np.repeat(rng.integers(0, 3, 5).astype(np.int16), rng.integers(4, 9, 5))[:20].reshape(10, 2)
@@ -339,10 +312,9 @@ def test_per_frame_categorical_resume_and_damage(tmp_path, fmt):
     pt.write_checkpoint({"i": 5}, {"snapshots": 5})
     for k in range(5, 7):             # after the checkpoint, then killed ...
         pt.append_snapshot(frame(k))
-    if fmt == 2:                      # ... and one append cut after its runs were written
-        snaps = run.path / "points/p/snapshots"
-        zarr.open_array(snaps / "flag_run_values", mode="r+").resize((500,))
-        assert {"flag_run_values", "flag_run_lengths", "flag_run_end"} <= {d.name for d in snaps.iterdir()}
+    snaps = run.path / "points/p/snapshots"   # ... and one append cut after its runs were written
+    zarr.open_array(snaps / "flag_run_values", mode="r+").resize((500,))
+    assert {"flag_run_values", "flag_run_lengths", "flag_run_end"} <= {d.name for d in snaps.iterdir()}
     pt = RunStore.open(run.path, "a").point("p")
     pt.resume()
     assert pt.n_snapshots == 5
@@ -353,15 +325,14 @@ def test_per_frame_categorical_resume_and_damage(tmp_path, fmt):
         assert np.array_equal(got["flag"], flags[k]) and got["flag"].dtype == np.int16
         assert np.array_equal(got["hit"], flags[k][:, 0] > 0) and np.array_equal(got["kind"], np.zeros(10))
     assert run.problems() == []
-    if fmt == 2:
-        ends = zarr.open_array(snaps / "flag_run_end")[:]
-        values = zarr.open_array(snaps / "flag_run_values")[: ends[-1]]
-        lengths = zarr.open_array(snaps / "flag_run_lengths")[: ends[-1]]
-        assert np.array_equal(np.repeat(values[ends[2]:ends[3]], lengths[ends[2]:ends[3]]), flags[3].ravel())
-        for f in (snaps / "flag_run_lengths" / "c").rglob("*"):
-            if f.is_file():
-                f.unlink()
-        assert [w for w, _ in run.problems()] == ["points/p/snapshots/flag_run_lengths"]
+    ends = zarr.open_array(snaps / "flag_run_end")[:]
+    values = zarr.open_array(snaps / "flag_run_values")[: ends[-1]]
+    lengths = zarr.open_array(snaps / "flag_run_lengths")[: ends[-1]]
+    assert np.array_equal(np.repeat(values[ends[2]:ends[3]], lengths[ends[2]:ends[3]]), flags[3].ravel())
+    for f in (snaps / "flag_run_lengths" / "c").rglob("*"):
+        if f.is_file():
+            f.unlink()
+    assert [w for w, _ in run.problems()] == ["points/p/snapshots/flag_run_lengths"]
 
 
 def test_resume_without_checkpoint_starts_empty(tmp_path):
@@ -442,13 +413,6 @@ def test_describe(tmp_path):
     short = describe(run.path)
     assert len(short.splitlines()) < 25 and "s0-0.017" in short and "done (39): p1, s0-0.002" in short
     assert "s0-0.017: done" in describe(run.path, arrays=True)
-    old = _new(tmp_path, "old.zarr", format=1)          # stores of format 1: the RLE codec
-    old.point("p").write_grains(np.full(4000, 0.5), np.repeat(np.array([0, 1, 2], np.int8), [100, 3800, 100]))
-    old.point("p").append_series("flow", {"t": 0.0, "E": 1.0})
-    text = describe(old.path, arrays=True)
-    for needle in ("(format 1)", "granflow.rle", "snapshots/kind", "series/flow/E", "flow (1)"):
-        assert needle in text, needle
-    assert float(text.split("categorical (rle):")[1].split("(")[1].split("x")[0]) > 100
 
 
 # --------------------------------------------------------------------- concurrency

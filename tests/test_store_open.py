@@ -1,7 +1,7 @@
 """A run store anyone can open (issue 17, item 6): a real store written by a tiny run opens
 with zarr and xarray alone -- in a process that cannot import granflow and whose zarr knows
 no granflow codec -- with consolidated metadata, coordinates, units, and its run-length
-encoded snapshots readable from their plain pairs; stores of format 1 keep working."""
+encoded snapshots readable from their plain pairs; a store of another format is refused."""
 
 from __future__ import annotations
 
@@ -48,14 +48,6 @@ WITHOUT_GRANFLOW = textwrap.dedent('''
     import numpy as np, xarray as xr, zarr
 
     store, pid, mode = sys.argv[1:4]
-    if mode == "codec":      # (the check that this process really lacks granflow's codec)
-        try:
-            zarr.open_array(f"{store}/points/{pid}/snapshots/kind")[:]
-        except Exception as exc:
-            print(json.dumps({"error": type(exc).__name__}))
-        else:
-            print(json.dumps({"error": None}))
-        sys.exit(0)
     warnings.simplefilter("error")      # a plain open_zarr must not warn
     out = {}
     for g in ("series", "fields", "snapshots"):
@@ -78,20 +70,15 @@ WITHOUT_GRANFLOW = textwrap.dedent('''
 ''')
 
 
-def _tiny_run(folder: Path, fmt: int | None = None):
+def _tiny_run(folder: Path):
     from granflow.runner.sweep import plan, run_task
     from granflow.spec import load_spec
-    from granflow.store import RunStore, runstore
+    from granflow.store import RunStore
 
     folder.mkdir(parents=True)
     spec = load_spec(SHEAR, overrides=TINY)
     store = folder / "store.zarr"
-    saved = runstore.FORMAT_VERSION
-    runstore.FORMAT_VERSION = fmt or saved       # fmt=1: a store as granflow wrote them before
-    try:
-        RunStore.create(str(store), spec.to_dict(), {})
-    finally:
-        runstore.FORMAT_VERSION = saved
+    RunStore.create(str(store), spec.to_dict(), {})
     (task,) = plan(spec, {"path": str(SHEAR), "profile": None, "overrides": TINY}, str(store))
     run_task(task)
     return store, task["id"]
@@ -100,7 +87,7 @@ def _tiny_run(folder: Path, fmt: int | None = None):
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
     base = tmp_path_factory.mktemp("open")
-    return {"new": _tiny_run(base / "new"), "old": _tiny_run(base / "old", fmt=1)}
+    return {"new": _tiny_run(base / "new")}
 
 
 def _without_granflow(store, pid, mode="read"):
@@ -136,26 +123,26 @@ def test_store_opens_with_zarr_and_xarray_alone(stores):
     assert f"points/{pid}/series" in got["groups"]
 
 
-def test_format1_store_still_reads(stores):
-    """A store written in the old layout (series/<name>, the granflow.rle codec) is read by
-    granflow as before; without granflow its codec is unknown, as it always was."""
-    from granflow.api import StoredPoint
-    from granflow.store import RunStore, describe
+@pytest.mark.parametrize("found", [{"format": 1}, {"format": 2}, {"format": 3, "chunks": "all"}])
+def test_a_store_of_another_format_is_refused(tmp_path, found):
+    """Only the layout written is read: another one is refused in one line that names the
+    file, the format found and the one read, also by the command line (no traceback)."""
+    from granflow.store import RunStore
 
-    old, pid = stores["old"]
-    new, _ = stores["new"]
-    run = RunStore.open(old)
-    assert run.format == 1
-    pt, ref = run.point(pid), RunStore.open(new).point(pid)
-    assert pt.series_names() == ref.series_names() == ["series"]
-    for k in ("series",):
-        a, b = pt.read_series(k), ref.read_series(k)
-        assert all(np.array_equal(a[c], b[c]) for c in a)
-    assert np.array_equal(pt.read_snapshot(2)["kind"], ref.read_snapshot(2)["kind"])
-    assert np.array_equal(pt.read_field("line"), ref.read_field("line"))
-    assert StoredPoint(run, pid).profiles.equals(StoredPoint(RunStore.open(new), pid).profiles)
-    assert run.problems() == [] and "granflow.rle" in describe(old, arrays=True)
-    assert _without_granflow(old, pid, "codec")["error"] is not None
+    run = RunStore.create(tmp_path / "r.zarr", {"experiment": {"config": "annular"}})
+    meta = run.path / "zarr.json"
+    doc = json.loads(meta.read_text())
+    doc["attributes"]["granflow_store"] = found
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(ValueError) as exc:
+        RunStore.open(run.path)
+    text = str(exc.value)
+    assert str(meta) in text and json.dumps(found) in text
+    assert '{"format": 2, "chunks": "all"}' in text
+    cli = subprocess.run([sys.executable, "-m", "granflow.cli", "info", str(run.path)],
+                         capture_output=True, text=True, timeout=120)
+    assert cli.returncode == 2 and "Traceback" not in cli.stderr
+    assert cli.stderr.strip().splitlines() == [f"granflow: error: {text}"]
 
 
 def test_plain_open_does_not_warn_and_finished_point_keeps_one_checkpoint(tmp_path):

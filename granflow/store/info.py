@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 import zarr
 
-from granflow.store.rle import CODEC_NAME
 from granflow.store.runstore import RLE_SUFFIXES, RunStore
 
 __all__ = ["describe", "array_stats"]
@@ -65,8 +64,6 @@ def _stored_bytes(directory: Path) -> int:
 
 def _kind(path: str, arr: zarr.Array) -> str:
     parts = path.split("/")
-    if any(c.to_dict()["name"] == CODEC_NAME for c in arr.metadata.codecs):
-        return "categorical (rle)"
     if len(parts) >= 4 and parts[2] == "snapshots" and parts[3].endswith(RLE_SUFFIXES):
         return "categorical (rle)"
     if len(parts) >= 3 and parts[0] == "points":

@@ -36,10 +36,8 @@ attributes, at every checkpoint and when a point is done: a point that is runnin
 rows newer than it (``consolidated=False`` reads the files themselves, as granflow always does).
 The checkpoints are not in it.
 
-Format 1 (stores written before): series under ``<point_id>/series/<name>`` over a dim
-``sample``, the profile coordinate ``line``, categorical arrays in the ``granflow.rle``
-codec (granflow.store.rle, a zarr codec entry point), no consolidated metadata, no
-units.  Such stores are read, and resumed, in their own layout.
+A store of another format (``granflow_store`` other than the one above) is refused on
+opening, naming the file and both formats.
 
 A finished point keeps its last checkpoint only (:meth:`PointStore.mark_done`); a running
 one keeps KEEP_CHECKPOINTS.
@@ -63,7 +61,7 @@ into place, so each file is always either its old or its new version. On top of 
   or deleted, a full disk) is skipped for the previous one (latest_good_checkpoint).
 
 Damage.  Every chunk of every array is written, even one that holds only the fill value
-(zarr's ``array.write_empty_chunks``, set on import; stores created so are marked
+(zarr's ``array.write_empty_chunks``, set on import; the store's format says so:
 ``granflow_store.chunks = "all"``), so a chunk file that is missing is damage, not
 "never written".  :meth:`RunStore.problems` and :meth:`PointStore.problems` read every
 committed row back and name each array (or group metadata) that cannot be read;
@@ -104,7 +102,7 @@ from zarr.codecs import BloscCodec
 
 from granflow.store.digests import point_digests
 from granflow.store.names import array_attrs
-from granflow.store.rle import RLECodec, expand_runs, rle_encode
+from granflow.store.rle import expand_runs, rle_encode
 
 # Write every chunk, also one equal to the fill value: then a chunk file that is missing
 # means damage (zarr would otherwise read it back silently as NaN / 0).
@@ -113,15 +111,18 @@ zarr.config.set({"array.write_empty_chunks": True})
 __all__ = ["PointStore", "RunStore", "StoreDamaged", "StoreMismatchError", "software_meta"]
 
 FORMAT_KEY = "granflow_store"
-FORMAT_VERSION = 2  # the layout written; 1: series under series/<name>, the granflow.rle codec
-READ_FORMATS = (1, 2)  # the layouts read (and resumed: a store keeps the layout it has)
-#: group names of a point that are not series (format 2 keeps series beside them)
+FORMAT_VERSION = 2
+#: the root's FORMAT_KEY attribute: the one layout written and read (every chunk written)
+STORE_FORMAT = {"format": FORMAT_VERSION, "chunks": "all"}
+#: group names of a point that are not series (the series stand beside them)
 RESERVED = ("fields", "snapshots", "checkpoints")
 RLE_SUFFIXES = ("_run_values", "_run_lengths", "_run_end")  # the plain pair of a categorical
 RUN_CHUNK = 4096  # runs per chunk of a categorical array's run arrays
 SNAPSHOT_CHUNK = 16  # frames per chunk of the snapshot arrays
 SERIES_CHUNK = 4096  # samples per chunk of a series column
 KEEP_CHECKPOINTS = 2  # complete checkpoints kept per point (the newest and its predecessor)
+#: what a complete checkpoint's attributes hold besides ``complete`` (the one layout read)
+CHECKPOINT_KEYS = ("entries", "extra", "lengths", "step", "digests")
 _GRAIN_DIMS = ("i", "j", "k", "l")  # names of trailing per-grain component dims
 
 # Test hook: called with a stage name at the steps of write_checkpoint, so a test can
@@ -180,23 +181,21 @@ def _children(directory: Path) -> list[str]:
         return []
 
 
-def _array_problem(base: Path, path: str, arr: zarr.Array, rows: int | None,
-                   all_chunks: bool) -> str | None:
+def _array_problem(base: Path, path: str, arr: zarr.Array, rows: int | None) -> str | None:
     """What is wrong with array ``arr`` (at ``path`` under the store folder ``base``) in its
-    first ``rows`` rows (None: all of it), or None.  ``all_chunks``: every chunk was written,
-    so a missing chunk file is damage."""
+    first ``rows`` rows (None: all of it), or None.  Every chunk was written, so a missing
+    chunk file is damage."""
     shape = tuple(arr.shape)
     if rows is not None and shape:
         if rows > shape[0]:
             return f"{rows} rows are committed but the array holds {shape[0]}"
         shape = (int(rows),) + shape[1:]
     chunks = tuple(arr.chunks)
-    if all_chunks:
-        grid = [range(-(-s // c)) for s, c in zip(shape, chunks)]
-        for idx in itertools.product(*grid):
-            key = arr.metadata.encode_chunk_key(idx)
-            if not (base / path / key).is_file():
-                return f"chunk {key} is missing"
+    grid = [range(-(-s // c)) for s, c in zip(shape, chunks)]
+    for idx in itertools.product(*grid):
+        key = arr.metadata.encode_chunk_key(idx)
+        if not (base / path / key).is_file():
+            return f"chunk {key} is missing"
     try:
         if not shape:
             arr[...]
@@ -257,7 +256,7 @@ def _open_group(store, **kw: Any) -> zarr.Group:
 
 
 def _is_runs(g: zarr.Group, key: str, keys: set[str] | None = None) -> bool:
-    """Is snapshot ``key`` stored as its run arrays (a categorical array, format 2)?"""
+    """Is snapshot ``key`` stored as its run arrays (a categorical array)?"""
     keys = set(g.array_keys()) if keys is None else keys
     return f"{key}_run_values" in keys and key not in keys and "rle" in g[f"{key}_run_values"].attrs
 
@@ -266,10 +265,9 @@ def _float_codec() -> BloscCodec:
     return BloscCodec(cname="zstd", clevel=5, shuffle="shuffle")
 
 
-def _codecs_for(dtype: np.dtype, categorical: bool) -> dict[str, Any]:
-    """create_array keyword arguments choosing the codec chain for a dtype."""
-    if categorical and dtype.kind in "biu":
-        return {"serializer": RLECodec(), "compressors": None, "filters": None}
+def _codecs() -> dict[str, Any]:
+    """create_array keyword arguments choosing the codec chain of every array but the run
+    pairs of categorical arrays (zstd through blosc, also for ints)."""
     return {"compressors": [_float_codec()], "filters": None}
 
 
@@ -307,13 +305,15 @@ class RunStore:
         self._store = zarr.storage.LocalStore(self.path, read_only=(mode == "r"))
         attrs = self._root().attrs.asdict()
         fmt = attrs.get(FORMAT_KEY)
-        if not isinstance(fmt, dict) or fmt.get("format") not in READ_FORMATS:
-            raise ValueError(f"{self.path} is a zarr store but not a granflow run store (format "
-                             f"{', '.join(map(str, READ_FORMATS))})")
-        #: the layout: 2 (docs/store.md), 1 (older stores: series/<name>, the RLE codec)
-        self.format = int(fmt["format"])
-        #: every chunk was written (stores of this version): a missing chunk file is damage
-        self.all_chunks = fmt.get("chunks") == "all"
+        if fmt != STORE_FORMAT:
+            meta = self.path / "zarr.json"
+            if not isinstance(fmt, dict):
+                raise ValueError(f"{self.path} is a zarr store but not a granflow run store "
+                                 f"({meta} has no {FORMAT_KEY} attribute)")
+            raise ValueError(f"{meta}: {FORMAT_KEY} = {json.dumps(fmt)} is a run store format "
+                             f"this granflow does not read; it reads {json.dumps(STORE_FORMAT)} only")
+        #: the layout (docs/store.md)
+        self.format = FORMAT_VERSION
 
     # -- creation / opening
     @classmethod
@@ -344,7 +344,7 @@ class RunStore:
                 return store
             else:
                 raise FileExistsError(f"{path} exists; pass exist_ok=True to resume it or overwrite=True to replace it")
-        attrs = {FORMAT_KEY: {"format": FORMAT_VERSION, "chunks": "all"}, "spec": spec, "meta": _jsonable(dict(meta or {})),
+        attrs = {FORMAT_KEY: dict(STORE_FORMAT), "spec": spec, "meta": _jsonable(dict(meta or {})),
                  "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")}
         root = _open_group(zarr.storage.LocalStore(path), mode="w-", zarr_format=3, attributes=attrs)
         root.create_group("points")
@@ -535,7 +535,7 @@ class RunStore:
             arr = zarr.open_array(store=self._store, path=path, mode="r", zarr_format=3)
         except Exception as exc:
             return f"metadata unreadable ({_why(exc)})"
-        return _array_problem(self.path, path, arr, None, self.all_chunks)
+        return _array_problem(self.path, path, arr, None)
 
     def __repr__(self) -> str:
         return f"RunStore({str(self.path)!r}, mode={self.mode!r})"
@@ -650,18 +650,14 @@ class PointStore:
 
     # -- time series
     def _series_sub(self, name: str) -> str:
-        """The group of series ``name`` under the point: ``<name>`` (format 2), beside the
-        fields and snapshots; ``series/<name>`` in format-1 stores."""
+        """The group of series ``name`` under the point: ``<name>``, beside the fields and
+        snapshots."""
         _check_name(name, "series name")
-        if self.run.format < 2:
-            return f"series/{name}"
         if name in RESERVED:
             raise ValueError(f"{name!r} is not a series name: the point's {name} group has it")
         return name
 
     def series_names(self) -> list[str]:
-        if self.run.format < 2:
-            return sorted(self._group("series").group_keys()) if self.has_group("series") else []
         return [k for k in _children(self.run.path / self.path) if k not in RESERVED]
 
     def series_group(self, name: str) -> zarr.Group:
@@ -671,17 +667,15 @@ class PointStore:
     def write_series(self, name: str, data: Mapping[str, Any], dim: str | None = None) -> None:
         """(Re)write series ``name`` from equal-length 1-D columns along dimension ``dim``
         (default: ``t`` when a column is the time ``t``, so it is the series' index
-        coordinate, else ``sample``; format-1 stores: ``sample``).  The columns ``t`` and
+        coordinate, else ``sample``).  The columns ``t`` and
         ``step`` are coordinates of the others (their ``coordinates`` attribute)."""
         cols = {_check_name(k, "column"): _as_array(v, f"series {name}.{k}") for k, v in data.items()}
         lengths = {v.shape for v in cols.values()}
         if not cols or len(lengths) != 1 or len(next(iter(lengths))) != 1:
             raise ValueError(f"series {name!r}: columns must be 1-D arrays of one length, got {lengths}")
         if dim is None:
-            dim = "t" if "t" in cols and self.run.format >= 2 else "sample"
+            dim = "t" if "t" in cols else "sample"
         sub = self._series_sub(name)
-        if self.run.format < 2:
-            self._group("series", create=True)
         g = _open_group(self._store, path=f"{self.path}/{sub}", mode="w",
                         zarr_format=3, attributes={"dim": dim, "columns": list(cols), "n": 0})
         n = next(iter(lengths))[0]
@@ -691,8 +685,7 @@ class PointStore:
             if coords and k not in ("t", "step"):
                 attrs["coordinates"] = coords
             a = g.create_array(k, shape=(n,), dtype=v.dtype, chunks=(SERIES_CHUNK,), fill_value=_fill(v.dtype),
-                               dimension_names=(dim,), attributes=attrs,
-                               **_codecs_for(v.dtype, categorical=False))
+                               dimension_names=(dim,), attributes=attrs, **_codecs())
             a[:] = v
         g.update_attributes({"n": n})
 
@@ -773,25 +766,24 @@ class PointStore:
                 continue
             g.create_array(k, shape=c.shape, dtype=c.dtype, chunks=(max(1, c.size),), fill_value=_fill(c.dtype),
                            dimension_names=(k,), overwrite=True, attributes=array_attrs(k),
-                           **_codecs_for(c.dtype, False))[:] = c
+                           **_codecs())[:] = c
         g.update_attributes({"coords": sorted(known | set(coords))})
         chunks = tuple(max(1, s) for s in a.shape)
         z = g.create_array(name, shape=a.shape, dtype=a.dtype, chunks=chunks, fill_value=_fill(a.dtype),
                            dimension_names=dims, overwrite=True, attributes=array_attrs(name),
-                           **_codecs_for(a.dtype, False))
+                           **_codecs())
         z[...] = a
 
     def profile_dim(self) -> str | None:
-        """The fields' profile coordinate: ``z`` or ``r`` (``line`` in format-1 stores), or
-        None when there is none."""
+        """The fields' profile coordinate, ``z`` or ``r``, or None when there is none."""
         if not self.has_group("fields"):
             return None
         coords = self._group("fields").attrs.get("coords", [])
-        return next((c for c in ("z", "r", "line") if c in coords), None)
+        return next((c for c in ("z", "r") if c in coords), None)
 
     def read_field(self, name: str) -> np.ndarray:
-        """Field (or coordinate) ``name``; ``line`` is the profile coordinate (``z`` or
-        ``r``) in any store."""
+        """Field (or coordinate) ``name``; ``line`` names the profile coordinate (``z`` or
+        ``r``, :meth:`profile_dim`)."""
         g = self._group("fields")
         _check_name(name, "field name")
         if name == "line" and name not in g.array_keys():
@@ -831,8 +823,8 @@ class PointStore:
         return dict(sorted(out.items()))
 
     def _categorical(self, v: np.ndarray) -> bool:
-        """Written as run values and lengths (format 2; format 1 uses the RLE codec)."""
-        return self.run.format >= 2 and v.ndim > 0 and v.dtype.kind in "biu"
+        """Written as run values and lengths (an int or bool array)."""
+        return v.ndim > 0 and v.dtype.kind in "biu"
 
     def _create_runs(self, g: zarr.Group, k: str, v: np.ndarray, dims: tuple[str, ...], per_frame: bool,
                      shape: tuple[int, ...]) -> None:
@@ -840,7 +832,7 @@ class PointStore:
         categorical array, and per frame ``<k>_run_end`` (docs/store.md)."""
         if per_frame:  # (filled frame by frame; lengths of at most one frame's elements)
             values, lengths = v.reshape(-1)[:0], np.zeros(0, np.uint32)
-            chunk, codecs = (RUN_CHUNK,), _codecs_for(v.dtype, False)
+            chunk, codecs = (RUN_CHUNK,), _codecs()
         else:          # (a few runs: the smallest unsigned type, no compressor)
             values, lengths = rle_encode(v)
             top = int(lengths.max()) if lengths.size else 0
@@ -860,7 +852,7 @@ class PointStore:
             g.create_array(f"{k}_run_end", shape=(0,), dtype=np.int64, chunks=(SNAPSHOT_CHUNK,), fill_value=0,
                            dimension_names=("frame",), overwrite=True,
                            attributes={"long_name": f"number of runs of {k} up to this frame", "units": "1"},
-                           **_codecs_for(np.dtype(np.int64), False))
+                           **_codecs())
 
     def _append_runs(self, g: zarr.Group, k: str, n: int, v: np.ndarray) -> None:
         """Frame ``n`` of the categorical ``k``: its runs after those of the committed frames
@@ -900,7 +892,7 @@ class PointStore:
                 continue
             g.create_array(k, shape=v.shape, dtype=v.dtype, chunks=(max(1, v.size),), fill_value=_fill(v.dtype),
                            dimension_names=("grain",), overwrite=True, attributes=array_attrs(k),
-                           **_codecs_for(v.dtype, categorical=(k != "radius")))[:] = v
+                           **_codecs())[:] = v
 
     def append_snapshot(self, frame: Mapping[str, Any]) -> int:
         """Append one frame; returns the new number of snapshots.
@@ -946,7 +938,7 @@ class PointStore:
                     attrs["coordinates"] = coords
                 g.create_array(k, shape=(0,) + v.shape, dtype=v.dtype, chunks=(SNAPSHOT_CHUNK,) + v.shape,
                                fill_value=_fill(v.dtype), dimension_names=dims, attributes=attrs,
-                               **_codecs_for(v.dtype, categorical=v.ndim > 0))  # step: not categorical
+                               **_codecs())
             per_frame = list(vals)
         for f in frames:
             if set(per_frame) != set(f):
@@ -1062,7 +1054,7 @@ class PointStore:
         for k, a in arrays.items():
             z = g.create_array(k, shape=a.shape, dtype=a.dtype, chunks=tuple(max(1, s) for s in a.shape) or "auto",
                                fill_value=_fill(a.dtype), attributes=array_attrs(k, "checkpoint"),
-                               **_codecs_for(a.dtype, categorical=False))
+                               **_codecs())
             z[...] = a
         _stage("arrays-written")
         g.update_attributes({"complete": True, "entries": entries, "extra": extra,
@@ -1114,8 +1106,9 @@ class PointStore:
 
     def checkpoint_problem(self, name: str) -> tuple[str, str] | None:
         """``(path, what is wrong)`` if checkpoint ``name`` cannot be restored as written:
-        metadata that does not parse, an array missing or unreadable, or one whose content no
-        longer matches the digest recorded when it was written; else None."""
+        metadata that does not parse or is not of the layout written (:data:`CHECKPOINT_KEYS`),
+        an array missing or unreadable, or one whose content no longer matches the digest
+        recorded when it was written; else None."""
         base = f"{self.path}/checkpoints/{name}"
         try:
             info = self.checkpoint_info(name)
@@ -1123,9 +1116,13 @@ class PointStore:
             return f"{base}/zarr.json", f"unreadable ({_why(exc)})"
         if not info.get("complete"):
             return base, "incomplete (its write was interrupted)"
+        missing = [k for k in CHECKPOINT_KEYS if k not in info]
+        if missing:
+            return (f"{base}/zarr.json", f"a checkpoint layout this granflow does not read (without "
+                    f"{', '.join(missing)}); it reads checkpoints with {', '.join(CHECKPOINT_KEYS)}")
         g = self._group(f"checkpoints/{name}")
-        digests = info.get("digests") or {}
-        for k in info.get("entries", {}):
+        digests = info["digests"]
+        for k in info["entries"]:
             try:
                 a = np.asarray(g[k][...])
             except Exception as exc:
@@ -1133,7 +1130,7 @@ class PointStore:
                     type(exc).__name__ in ("ArrayNotFoundError", "NodeNotFoundError",
                                            "PathNotFoundError") else f"unreadable ({_why(exc)})"
                 return f"{base}/{k}", what
-            if k in digests and _digest(a) != digests[k]:
+            if _digest(a) != digests.get(k):
                 return f"{base}/{k}", "its content does not match the digest written with it"
         return None
 
@@ -1170,7 +1167,7 @@ class PointStore:
         for name in names:
             bad = self.checkpoint_problem(name)
             if bad is None:
-                bad = self.rows_problem(self.checkpoint_info(name).get("lengths") or {})
+                bad = self.rows_problem(self.checkpoint_info(name)["lengths"])
             if bad is None:
                 if name != names[0] or self._pointer() != name:
                     self._set_latest(name)
@@ -1214,7 +1211,6 @@ class PointStore:
         committed ones, None: none)."""
         out: list[tuple[str, str]] = []
         base = self.run.path
-        allc = self.run.all_chunks
 
         def group(sub):
             path = f"{self.path}/{sub}" if sub else self.path
@@ -1233,7 +1229,7 @@ class PointStore:
             except Exception as exc:
                 out.append((path, f"metadata unreadable ({_why(exc)})"))
                 return
-            bad = _array_problem(base, path, arr, rows, allc)
+            bad = _array_problem(base, path, arr, rows)
             if bad is not None:
                 out.append((path, bad))
 
@@ -1242,9 +1238,7 @@ class PointStore:
         lengths = lengths or {}
         if series:
             want = lengths.get("series")
-            names = (_children(base / self.path / "series") if self.run.format < 2 else
-                     [k for k in _children(base / self.path) if k not in RESERVED])
-            for name in names:
+            for name in self.series_names():
                 if want is not None and name not in want:
                     continue
                 sub = self._series_sub(name)
@@ -1272,7 +1266,7 @@ class PointStore:
                         per_frame = g[k].metadata.dimension_names[0] == "frame"
                         rows = n if per_frame else None
                         rle = (g[f"{k.rsplit('_run_', 1)[0]}_run_values"].attrs.get("rle")
-                               if self.run.format >= 2 and k.endswith(("_run_values", "_run_lengths"))
+                               if k.endswith(("_run_values", "_run_lengths"))
                                else None)
                         if rle:   # a categorical's runs: as many rows as the committed frames have
                             per_frame = bool(rle["per_frame"])
