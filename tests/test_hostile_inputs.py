@@ -19,7 +19,7 @@ import pytest
 import granflow.api as gf
 from granflow.runner.advice import BYTES_PER_GRAIN, memory_refusal, physical_memory
 from granflow.scenes import cache
-from granflow.store import RunStore, runstore
+from granflow.store import RunStore, checkpoints
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,11 +110,11 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_previous_one(tmp_path, monkey
         if stage == "arrays-written":
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(runstore, "_crash_hook", full)
+    monkeypatch.setattr(checkpoints, "_crash_hook", full)
     with pytest.raises(OSError) as err:
         pt.write_checkpoint({"a": np.ones(10), "seq": 1}, {"seq": 1})
     assert err.value.errno == errno.ENOSPC
-    monkeypatch.setattr(runstore, "_crash_hook", None)
+    monkeypatch.setattr(checkpoints, "_crash_hook", None)
     state, extra = RunStore.open(tmp_path / "run.zarr").point("p").read_checkpoint()
     assert extra["seq"] == 0 and np.all(state["a"] == 0)
     pt.write_checkpoint({"a": np.full(10, 2.0), "seq": 2}, {"seq": 2})   # space again

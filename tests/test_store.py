@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from granflow.store import RunStore, StoreMismatchError, describe, rle_decode, rle_encode
-from granflow.store import runstore
+from granflow.store import checkpoints
 from granflow.store.rle import expand_runs
 
 INT_DTYPES = ["bool", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64", ">i4", ">u8"]
@@ -210,10 +210,10 @@ def test_checkpoint_crash_keeps_a_complete_one(tmp_path, monkeypatch, stage):
         if s == stage:
             raise KeyboardInterrupt(f"simulated kill at {s}")
 
-    monkeypatch.setattr(runstore, "_crash_hook", crash)
+    monkeypatch.setattr(checkpoints, "_crash_hook", crash)
     with pytest.raises(KeyboardInterrupt):
         pt.write_checkpoint({"a": np.ones(10), "seq": 1}, {"seq": 1})
-    monkeypatch.setattr(runstore, "_crash_hook", None)
+    monkeypatch.setattr(checkpoints, "_crash_hook", None)
     state, extra = RunStore.open(tmp_path / "run.zarr").point("p").read_checkpoint()
     expect = 1 if stage == "after-pointer" else 0  # the pointer switch is the commit
     assert extra["seq"] == state["seq"] == expect and np.all(state["a"] == expect)
@@ -222,7 +222,7 @@ def test_checkpoint_crash_keeps_a_complete_one(tmp_path, monkeypatch, stage):
     pt.write_checkpoint({"a": np.full(10, 2.0), "seq": 2}, {"seq": 2})
     assert pt.read_checkpoint()[1]["seq"] == 2
     names = pt._checkpoint_names()
-    assert len(names) == runstore.KEEP_CHECKPOINTS == 2
+    assert len(names) == checkpoints.KEEP_CHECKPOINTS == 2
     assert names[-1] == pt.checkpoint_info()["name"]
     assert all(pt.checkpoint_info(n)["complete"] for n in names)
 

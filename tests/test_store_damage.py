@@ -11,8 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from granflow.store import RunStore
-from granflow.store.runstore import StoreDamaged
+from granflow.store import RunStore, StoreDamaged
 
 
 def _store(tmp_path) -> RunStore:

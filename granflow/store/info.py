@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 import zarr
 
-from granflow.store.runstore import RLE_SUFFIXES, RunStore
+from granflow.store.runstore import RunStore
+from granflow.store.snapshots import RLE_SUFFIXES
 
 __all__ = ["describe", "array_stats"]
 
