@@ -9,9 +9,9 @@ every stored time is in d sqrt(rho_s/P_wall).  ``units`` "1" means dimensionless
 count, a flag, a category); "unknown" an array granflow's runner does not write (a test's,
 a script's), whose meaning the store cannot know.
 
-The store itself knows nothing physical but these names (used by
-:mod:`granflow.store.runstore` when it writes an array's attributes) and the name of the
-profile coordinate (z across a channel, r in the annulus: the writer names it).
+The store itself knows nothing physical but these names (the attributes its writers,
+:mod:`granflow.store.series` and its siblings, give an array) and the name of the profile
+coordinate (z across a channel, r in the annulus: the writer names it).
 """
 
 from __future__ import annotations
