@@ -158,7 +158,6 @@ SLOW_TESTS = {
     "test_store": {"test_concurrent_writers_to_different_points",
                    "test_frames_appended_in_batches_read_back_as_one_at_a_time"},
     "test_store_open": {"test_store_opens_with_zarr_and_xarray_alone",
-                        "test_format1_store_still_reads",
                         "test_store_opens_in_an_environment_with_only_zarr_and_xarray"},
 }
 
