@@ -127,13 +127,10 @@ class StoredPoint:
         import xarray as xr
 
         names = [n for n in self._pt.field_names() if n not in ("box", "periodic")]
-        stored = self._pt.profile_dim()             # z or r (``line`` in format-1 stores)
-        if stored not in ("z", "r"):
-            from granflow.scenes import configuration
-
-            cfg = (self.result or {}).get("config")
-            stored = "r" if cfg is not None and configuration(cfg).polar else "z"
-        dim = stored
+        dim = self._pt.profile_dim()                # z or r
+        if dim is None:
+            raise LookupError(f"point {self.id!r} has no profiles stored (it has not finished "
+                              f"its averaging window)")
         coord = self._pt.read_field("line")
         return xr.Dataset({n: _var(dim, n, self._pt.read_field(n)) for n in names},
                           coords={dim: _var(dim, dim, coord)})
