@@ -465,7 +465,7 @@ def _cmd_accuracy(args) -> int:
 
 
 def _cmd_fit(args) -> int:
-    from granflow.runner.fit import fit_runs, format_fit, write_fit
+    from granflow.analysis.fit import fit_runs, format_fit, write_fit
 
     if args.out:
         _check_out(args.out)

@@ -1,5 +1,5 @@
 """Adaptive protocols on real (tiny) points: a point ends when its answer is known, a sweep
-when its plateau is; both resumable, both say why they stopped (granflow.runner.stopping)."""
+when its plateau is; both resumable, both say why they stopped (granflow.analysis.stopping)."""
 
 import json
 from pathlib import Path
@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 import granflow.api as gf
-from granflow.runner.dem_point import PRESSURE_TOLERANCE, PointRun
-from granflow.runner.stopping import MIN_ROWS
+from granflow.analysis.reduce import measured
+from granflow.analysis.steadiness import PRESSURE_TOLERANCE
+from granflow.analysis.stopping import MIN_ROWS
+from granflow.runner.dem_point import PointRun
 from granflow.runner.sweep import point_plan, warm_plan
 from granflow.scenes import build_scene
 
@@ -168,7 +170,7 @@ def test_warm_chute_bisection_plans_each_target_from_the_nearest_flowing_one():
     """With run.warm_start a bisection target continues from the nearest flowing target above
     it (its final state kept for the next round); without, every target starts afresh."""
     from granflow.runner import dem_job
-    from granflow.runner.thresholds import refine_targets
+    from granflow.analysis.thresholds import refine_targets
 
     def result(v, ek):
         return {"id": f"s0-{v:g}", "index": 0, "value": v, "ekin": ek, "ekin_filtered": ek,
@@ -204,7 +206,7 @@ def test_a_warm_chain_confirms_an_arrest_from_the_flowing_start(monkeypatch):
     confirmations enter the bounds; both runs stay in the results (their cost)."""
     from granflow.runner import sweep
     from granflow.runner.dem_job import point_flags
-    from granflow.runner.thresholds import chute_bounds
+    from granflow.analysis.thresholds import chute_bounds
 
     arrest, flow = 1e-7, 1e-2
     # E_kin of each run: 0.46 arrests warm but flows from the flowing start; 0.40 arrests both
@@ -233,7 +235,7 @@ def test_a_warm_chain_confirms_an_arrest_from_the_flowing_start(monkeypatch):
     assert by["s0-0.46-flowing-start"]["confirms"] == "s0-0.46"
     assert "0.34 were not run" in by["s0-0.4-flowing-start"]["chain_stopped"]
     assert not any("_final_engine" in r for r in res)
-    used = sweep.measured(res)
+    used = measured(res)
     assert sorted(r["id"] for r in used) == ["s0-0.4-flowing-start", "s0-0.46-flowing-start",
                                              "s0-0.52"]
 
@@ -259,7 +261,7 @@ def test_warm_bisection_targets_that_arrest_are_run_again_from_the_flowing_start
     without the warm start; the bounds then use that run, and the next round continues from it
     where it flowed."""
     from granflow.runner import dem_job
-    from granflow.runner.thresholds import refine_targets
+    from granflow.analysis.thresholds import refine_targets
 
     def result(pid, v, ek, warm_from=None):
         r = {"id": pid, "index": 0, "value": v, "ekin": ek, "ekin_filtered": ek, "mu_wall": v}

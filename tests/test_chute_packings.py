@@ -16,8 +16,9 @@ import pytest
 
 import granflow.api as gf
 from granflow.runner import dem_job
-from granflow.runner.sweep import packing_task, run_costs, task_spec
-from granflow.runner.thresholds import bounds, chute_bounds, deciding_targets
+from granflow.analysis.reduce import run_costs
+from granflow.analysis.thresholds import bounds, chute_bounds, deciding_targets
+from granflow.runner.sweep import listed_points, packing_task, task_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 CHUTE = ROOT / "experiments" / "chute.toml"
@@ -127,7 +128,7 @@ def test_fixed_grain_steps_counts_the_listed_points_an_adaptive_run_skipped():
     listed = dem_job.plan_tasks(spec, {}, None)
     ids = sorted(t["id"] for t in dem_job.stored_tasks(listed))
     ran = [{"id": ids[0], "grain_steps": 100.0, "fixed_grain_steps": 400.0, "seconds": 1.0}]
-    cost = run_costs(spec, ran)
+    cost = run_costs(ran, listed_points(spec))
     skipped = [t for t in dem_job.stored_tasks(listed) if t["id"] != ids[0]]
     assert cost["points_not_run"] == [t["id"] for t in skipped]
     assert cost["fixed_grain_steps"] == pytest.approx(400.0 + sum(t["cost"] for t in skipped))

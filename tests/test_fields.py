@@ -196,7 +196,7 @@ def test_fluidity_agrees_with_the_ngf_solution_of_the_measured_mu_field(shear_po
     """The measured fluidity g = gamma_dot / mu (eq. 2: the shear rate of the velocity
     profile over the stress ratio of the stress profile, 2 d bins) against the steady NGF
     solution, eqs. (2)-(3) with the paper's mu_s, b, A, of the same point's measured mu-field
-    and pressure field (granflow.runner.ngf_cell.measured_fields: the shape of mu(z) and
+    and pressure field (granflow.analysis.ngf_cell.measured_fields: the shape of mu(z) and
     P(z) on 2 d bins, Neumann at both wall surfaces) at the point's measured mu_wall; both in
     the solver's unit g~ = g sqrt(m / P_meas).  Nothing of the DEM's kinematics enters the NGF
     side, so this fails if the shear rate, the stress ratio, their bins or the units are off,
@@ -209,8 +209,8 @@ def test_fluidity_agrees_with_the_ngf_solution_of_the_measured_mu_field(shear_po
     moves it by 10-20 % at I ~ 0.1; measured: means 0.88 and 0.97, bins 0.77-1.16."""
     from granflow.ngf.fields import NEUMANN, Problem
     from granflow.ngf.steady import solve_steady
-    from granflow.runner.fields_job import wall_surfaces
-    from granflow.runner.ngf_cell import measured_field_problem, measured_fields
+    from granflow.scenes.base import wall_surfaces
+    from granflow.analysis.ngf_cell import measured_field_problem, measured_fields
 
     def ones(x):
         return np.ones_like(np.asarray(x, float))
@@ -275,7 +275,7 @@ def test_annulus_fields_decay_from_the_inner_wall_and_balance_the_wall_torque():
     of the fields carries the torque the grains put on the inner ring (r^2 tau constant,
     eq. 13's mu(r) ~ (R/r)^2); the NGF solution matched to the same v_tilde is attached and
     also decays."""
-    from granflow.runner.fields_job import run_fields
+    from granflow.analysis.fields import run_fields
 
     ann = SHEAR.parent / "annular.toml"
     ov = {"geometry.sizes": [11.0], "geometry.outer_radius_over_R": [2.0],
@@ -323,7 +323,7 @@ def test_snapshot_contacts_of_a_resumed_point_equal_an_uninterrupted_one(tmp_pat
 def test_ngf_fluidity_is_matched_to_the_dem_wall_speed():
     """Planar shear with gravity: the NGF solution attached to a DEM point has the point's
     v_tilde: integral of g mu(z) (eqs. 2, 9) over the cell, over ell, is v_tilde."""
-    from granflow.runner.fields_job import ngf_fluidity
+    from granflow.analysis.fields import ngf_fluidity
 
     path = SHEAR.parent / "planar_gravity.toml"
     spec = load_spec(path, overrides={"geometry.sizes": [11.75], "geometry.height_over_d": 20.0})

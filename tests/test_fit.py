@@ -1,4 +1,4 @@
-"""``granflow fit`` (granflow.runner.fit, granflow.plots.fit) on synthetic run folders.
+"""``granflow fit`` (granflow.analysis.fit, granflow.plots.fit) on synthetic run folders.
 
 The synthetic results.json files are built from the NGF model itself (mu = mu_s + b I and the
 analytic thresholds of granflow.ngf.thresholds) plus Gaussian noise of known sigma, so the
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from granflow.ngf.thresholds import threshold_locus
-from granflow.runner import fit as F
+from granflow.analysis import fit as F
 
 ROOT = Path(__file__).resolve().parents[1]
 MU_S0, B0, A0 = 0.27, 1.2, 0.8
@@ -387,8 +387,7 @@ def _usable(cfg: str, t: dict) -> bool:
 def _chi2(points: list[dict], A: float, mu_s: float) -> float:
     """chi^2 of threshold points against the NGF thresholds, computed here from the NGF
     functions (a point's cell as simulated, else the paper's root), not by the fit's model."""
-    from granflow.runner.ngf_cell import cell_problem_as_simulated
-    from granflow.runner.ngf_job import cell_threshold
+    from granflow.analysis.ngf_cell import cell_problem_as_simulated, cell_threshold
 
     s = 0.0
     for p in points:

@@ -137,7 +137,7 @@ def test_steady_start_skips_a_transient_only():
 
 def test_steady_window_tells_a_transient_from_a_spike():
     """The averaging window is unsteady only when MSER's cut into it changes its mean."""
-    from granflow.runner.dem_point import steady_window
+    from granflow.analysis.steadiness import steady_window
 
     rng = np.random.default_rng(7)
     flat = rng.normal(0.3, 0.05, 90)

@@ -238,7 +238,8 @@ def test_runner_plan_bounds_ngf_and_report(scene, arrest_spec, arrested, tmp_pat
     results.json-style dict, report and figures."""
     from granflow.runner.dem_job import attach_ngf, figures, report
     from granflow.runner.ngf_job import run_ngf
-    from granflow.runner.sweep import estimate_grains, estimate_steps, point_plan, reduce_results
+    from granflow.analysis.reduce import reduce_results
+    from granflow.runner.sweep import estimate_grains, estimate_steps, listed_points, point_plan
 
     spec, ref = arrest_spec
     assert estimate_grains(spec, 0) == scene.packing.n_total
@@ -250,7 +251,7 @@ def test_runner_plan_bounds_ngf_and_report(scene, arrest_spec, arrested, tmp_pat
     # the flowing point of the reduced sweep: 0.36 from its Bagnold start (as in the test above)
     fl = _point(scene, 0.36, 100.0, 100.0, 50).result()
     results = [dict(fl, id="s0-0.36", index=0), arrested[0]]
-    dem = reduce_results(spec, results)
+    dem = reduce_results(spec, results, listed_points(spec))
     (t,) = dem["thresholds"]
     assert t["mu_wall_lower"] == 0.2
     assert 0.2 < t["mu_wall_upper"] <= 0.36

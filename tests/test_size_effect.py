@@ -6,9 +6,9 @@ tau_c), six points, ~8e9 grain-steps, a few minutes on two cores -- the one test
 far above the ~1e8 grain-steps of the others, because a size gap resolved to ~0.01 needs it.
 
 Checked against the NGF model of the cell as simulated (eq. 6 on the finite cell, A = 0.90,
-:mod:`granflow.runner.ngf_cell`):
+:mod:`granflow.analysis.ngf_cell`):
 
-* each size's plateau (granflow.runner.thresholds.plateau) is reached and agrees with the
+* each size's plateau (granflow.analysis.thresholds.plateau) is reached and agrees with the
   cell's NGF threshold within max(0.025, 3 error bars): the block error bar (~0.006 here)
   is one trajectory's, and the quick plateau at ell/d = 11.75 moved by 0.018 between two runs
   of the same protocol (0.346 +- 0.006 on 2026-12-17, 0.364 +- 0.006 on 2026-12-25, both

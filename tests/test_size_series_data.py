@@ -19,8 +19,7 @@ from pathlib import Path
 import pytest
 
 from granflow.ngf.thresholds import threshold
-from granflow.runner.ngf_cell import cell_problem_as_simulated
-from granflow.runner.ngf_job import cell_threshold
+from granflow.analysis.ngf_cell import cell_problem_as_simulated, cell_threshold
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "data" / "size_series"

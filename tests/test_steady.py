@@ -1,11 +1,11 @@
-"""A steady flag that means steady (granflow.runner.dem_point.steadiness): the wall pressure
+"""A steady flag that means steady (granflow.analysis.steadiness.steadiness): the wall pressure
 and the gap must be stationary over the averaging window as well as mu_wall, and a point whose
 measured pressure is off its target says so."""
 
 import numpy as np
 
 from granflow.runner.dem_job import point_flags, with_pressure_column
-from granflow.runner.dem_point import PRESSURE_TOLERANCE, steadiness
+from granflow.analysis.steadiness import PRESSURE_TOLERANCE, steadiness
 
 
 def _series(n=120, seed=3, **drift):

@@ -1,10 +1,10 @@
-"""Adaptive stopping rules on synthetic series whose answer is known (granflow.runner.stopping)."""
+"""Adaptive stopping rules on synthetic series whose answer is known (granflow.analysis.stopping)."""
 
 import numpy as np
 import pytest
 
-from granflow.runner.stopping import (below_level, error_reached, is_steady, near_level,
-                                      plateau_found)
+from granflow.analysis.stopping import (below_level, error_reached, is_steady, near_level,
+                                        plateau_found)
 
 
 def _ar1(rng, n, tau=5.0, sigma=0.01, mean=0.35):
@@ -36,7 +36,7 @@ def test_a_relaxing_series_is_not_steady_until_it_has_relaxed():
     """A transient of 20 noise amplitudes (a fresh packing sheared: mu_wall overshoots by
     ~0.1-0.2) is still seen after 1.3 relaxation times; what is left of it once the rule
     says steady is within the block error of the window (the averaging window's own check,
-    granflow.runner.dem_point.steady_window, covers the rest)."""
+    granflow.analysis.steadiness.steady_window, covers the rest)."""
     t = np.arange(1500)
     early, late, drift = [], [], []
     for s in SEEDS:

@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from granflow.runner.ramp import RampRun, hold_plan, ramp_bounds, stress_summary
+from granflow.analysis.reduce import stress_summary
+from granflow.analysis.thresholds import ramp_bounds
+from granflow.runner.ramp import RampRun, hold_plan
 from granflow.spec import SpecError, load_spec
 
 ROOT = Path(__file__).resolve().parents[1]

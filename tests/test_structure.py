@@ -2,6 +2,8 @@
 functions count as imports):
 
 * no import cycle between files;
+* the analysis (granflow/analysis/: what turns measured series into answers) sits below the
+  runner: it imports neither granflow.runner nor granflow.cli;
 * no branch on a configuration's name outside the scene table (granflow/scenes/) and the NGF
   model (granflow/ngf/): the runner, the plots, the CLI and the spec look a configuration up
   in the table (granflow.scenes.registry) instead of comparing ``config == "chute"``;
@@ -134,6 +136,31 @@ def test_the_package_check_finds_a_cycle():
 
 def test_the_cycle_check_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def _upward_imports(graph: dict[str, set[str]], package: str,
+                    above: tuple[str, ...]) -> list[str]:
+    """``module -> target`` for each import of a module of ``package`` into one of ``above``
+    (a package or module name and everything below it)."""
+    def under(m, p):
+        return m == p or m.startswith(p + ".")
+    return sorted(f"{m} -> {t}" for m, targets in graph.items() if under(m, package)
+                  for t in targets if any(under(t, a) for a in above))
+
+
+def test_the_analysis_imports_neither_the_runner_nor_the_cli():
+    graph = _import_graph()
+    assert "granflow.analysis.reduce" in graph and graph["granflow.runner.dem_job"] & {
+        m for m in graph if m.startswith("granflow.analysis.")}     # (the walk found both)
+    assert _upward_imports(graph, "granflow.analysis", ("granflow.runner", "granflow.cli")) == []
+
+
+def test_the_upward_import_check_finds_one():
+    g = {"granflow.analysis.reduce": {"granflow.runner.sweep", "granflow.scenes"},
+         "granflow.analysis.fit": {"granflow.cli"}, "granflow.analysisx": {"granflow.cli"},
+         "granflow.runner.sweep": {"granflow.analysis.reduce"}}
+    assert _upward_imports(g, "granflow.analysis", ("granflow.runner", "granflow.cli")) == [
+        "granflow.analysis.fit -> granflow.cli", "granflow.analysis.reduce -> granflow.runner.sweep"]
 
 
 def _is_name(node, config_names) -> bool:

@@ -1,4 +1,4 @@
-"""Threshold extraction (granflow.runner.thresholds) on synthetic data whose answer is known.
+"""Threshold extraction (granflow.analysis.thresholds) on synthetic data whose answer is known.
 
 Boundary-driven plateaus: flow curves made with the NGF steady solver in the paper's planar
 cell (ell/d = 11.75, H = 60 d) and in the annulus (R/d = 11, R_o = 4R), plus Gaussian noise of
@@ -14,11 +14,11 @@ import math
 import numpy as np
 import pytest
 
+from granflow.analysis.ngf_cell import cell_threshold
+from granflow.analysis.thresholds import (boundary_thresholds, bounds, ekin_measures, plateau,
+                                          target_state)
 from granflow.ngf.fields import cell_problem
 from granflow.ngf.steady import flow_curve
-from granflow.runner.ngf_job import cell_threshold
-from granflow.runner.thresholds import (boundary_thresholds, bounds, ekin_measures, plateau,
-                                        target_state)
 
 MU_S, B, A = 0.272, 1.168, 0.90
 

@@ -315,7 +315,7 @@ def figures(data: Path = DATA, out: Path = FIGURES) -> list[Path]:
 
 # ----------------------------------------------------------------------------- one A
 def fit_points(data: Path = DATA) -> list[dict]:
-    """The reached thresholds of the committed data as granflow.runner.fit.fit_A points
+    """The reached thresholds of the committed data as granflow.analysis.fit.fit_A points
     (each with its cell as simulated; a chute width with both bounds: the band's middle and
     half-width, as granflow fit takes it)."""
     pts = []
@@ -341,9 +341,9 @@ def fit_points(data: Path = DATA) -> list[dict]:
 
 def fit(data: Path = DATA, mu_s: float = 0.272) -> list[str]:
     """One A over every reached threshold of the data, and each configuration's own
-    (granflow.runner.fit.fit_A, mu_s fixed): lines as docs/validation.md quotes them."""
+    (granflow.analysis.fit.fit_A, mu_s fixed): lines as docs/validation.md quotes them."""
     sys.path.insert(0, str(ROOT))
-    from granflow.runner.fit import fit_A
+    from granflow.analysis.fit import fit_A
 
     pts = fit_points(data)
     groups = [("all", pts)] + [(c, [p for p in pts if p["config"] == c]) for c in FIGS]

@@ -44,7 +44,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
 def _one(job: dict) -> dict:
     os.environ.setdefault("GRANFLOW_THREADS", "1")
     import granflow.api as gf
-    from granflow.runner.ngf_cell import cell_predictions
+    from granflow.analysis.ngf_cell import cell_predictions
 
     over = {**job["base"], **job["overrides"]}
     spec = gf.load(job["spec"], profile=job["profile"], overrides=over)

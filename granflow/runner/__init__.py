@@ -1,12 +1,14 @@
 """Experiment runner: a spec in, a run folder out (run store, results.json, CSV, figures).
 
 * :mod:`~granflow.runner.dem_job`   -- ``granflow run``: the DEM sweep, reduce, figures, report
-* :mod:`~granflow.runner.sweep`     -- plan (points and their costs), one task, reduce
+* :mod:`~granflow.runner.sweep`     -- plan (points and their costs), one task, chains
 * :mod:`~granflow.runner.dem_point` -- one point: steady phase, averaging phase, checkpoints
-* :mod:`~granflow.runner.thresholds` -- plateau (boundary-driven) and chute bounds
 * :mod:`~granflow.runner.executors` -- in-process, local worker processes, a Dask cluster
 * :mod:`~granflow.runner.progress`  -- progress line with ETA, summary table
 * :mod:`~granflow.runner.ngf_job`   -- the NGF overlays of a spec (sections 3-4)
+
+The runner orchestrates: what the points measured is turned into answers by
+:mod:`granflow.analysis`, below it.
 """
 
 from granflow.runner.executors import SchedulerUnreachable, TaskError, run_tasks

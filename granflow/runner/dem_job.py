@@ -22,24 +22,24 @@ from pathlib import Path
 
 import numpy as np
 
+from granflow.analysis.reduce import measured, reduce_results
+from granflow.analysis.steadiness import PRESSURE_TOLERANCE
+from granflow.analysis.thresholds import chute_bounds, deciding_targets, refine_targets
 from granflow.plots import dem as P
 from granflow.plots.stress import plot_stress_ramps
 from granflow.provenance import provenance
-from granflow.runner.dem_point import PRESSURE_TOLERANCE, SECONDS_PER_GRAIN_STEP
+from granflow.runner.dem_point import SECONDS_PER_GRAIN_STEP
 from granflow.runner.executors import run_tasks
 from granflow.runner.output import RunFolderTaken, taken_message
-from granflow.runner.fields_job import figures as fields_figures
 from granflow.runner.progress import Progress
-from granflow.runner.ramp import plan_ramps, stress_summary
+from granflow.runner.ramp import plan_ramps
 from granflow.runner.resume import check_resume, repair_store, stored_tasks
 from granflow.runner.runlog import LOG_NAME, write_header
 from granflow.runner.summary import point_table, report_table, size_name
 from granflow.runner.sweep import (arrested, chain_tasks, confirm_task, cost_summary,
-                                   warm_estimates,
-                                   duration_words, flatten_results, measured, packing_task,
-                                   plan, point_id,
-                                   reduce_results, run_task, supersede)
-from granflow.runner.thresholds import chute_bounds, deciding_targets, refine_targets
+                                   duration_words, flatten_results, listed_points,
+                                   packing_task, plan, point_id, run_task, supersede,
+                                   warm_estimates)
 from granflow.scenes import configuration
 from granflow.spec import format_spec, load_spec
 from granflow.store import RunStore
@@ -158,12 +158,10 @@ def run_dem(spec, spec_ref: dict, out_dir: Path, *, resume: bool = False, worker
             int(spec.sweep.bound_packings or 1) > 1:
         results = _more_packings(spec, point_tasks, results, run_tasks, scheduler, workers, say,
                                  checkpoint_seconds)
-    reduced = reduce_results(spec, results)
+    reduced = reduce_results(spec, results, listed_points(spec), ramps)
     say(prog.table([_row(spec, r) for r in results],
                    ["point", "size", "value", "mu_wall", "+-", "steps", "s"]))
     if ramps:
-        reduced["ramps"] = ramps
-        reduced["stress"] = stress_summary(spec, ramps, reduced)
         say(prog.table([_ramp_row(r) for r in ramps],
                        ["ramp", "size", "steps held", "flowing at", "threshold", "s"]))
     return reduced, results
@@ -375,9 +373,9 @@ def _refine_chute(spec, spec_ref, store_path, tasks, results, run_tasks, schedul
 def _more_packings(spec, tasks, results, run_tasks, scheduler, workers, say,
                    checkpoint_seconds):
     """``sweep.bound_packings``: run each size's deciding targets
-    (:func:`granflow.runner.thresholds.deciding_targets`) again from packings 1 .. n-1
+    (:func:`granflow.analysis.thresholds.deciding_targets`) again from packings 1 .. n-1
     (:func:`granflow.runner.sweep.packing_task`), all in parallel; the bounds then pool the
-    packings (:func:`granflow.runner.thresholds.chute_bounds`)."""
+    packings (:func:`granflow.analysis.thresholds.chute_bounds`)."""
     n = int(spec.sweep.bound_packings)
     new = []
     for i, b in enumerate(chute_bounds(spec, measured(results))):
@@ -440,6 +438,20 @@ def figures(spec, dem: dict, ngf: dict | None) -> list:
                                                    spec.run.ekin_arrest, config=cfg)))
     figs += conf.figures(spec, dem)
     return figs
+
+
+def fields_figures(spec, dem: dict) -> list:
+    """(filename, draw(path)) pairs of the fields figures (granflow.plots.fields)."""
+    fl = dem.get("fields")
+    if not fl or not fl.get("points"):
+        return []
+    from granflow.plots import fields as F
+
+    cfg = spec.experiment.config
+    return [("fields_g.png", lambda p: F.plot_fluidity(cfg, fl, p)),
+            ("fields_F_phi.png", lambda p: F.plot_F_phi(fl, p, config=cfg)),
+            ("fields_mu_I.png", lambda p: F.plot_local_mu_I(fl, p, spec.ngf.mu_s, spec.ngf.b,
+                                                            config=cfg))]
 
 
 def report(spec, dem: dict, seconds: float, figures: list[str] | None = None) -> str:
@@ -512,7 +524,7 @@ def pressure_cell(p: dict) -> str:
 def with_pressure_column(table: list[str], dem: dict) -> list[str]:
     """report.md's point table (granflow.runner.summary.point_table) with a column for the
     measured wall pressure P_meas against its target P_wall (the relative deviation, **off**
-    beyond dem_point.PRESSURE_TOLERANCE) and which steady checks failed (mu_wall, P_meas,
+    beyond analysis.steadiness.PRESSURE_TOLERANCE) and which steady checks failed (mu_wall, P_meas,
     gap)."""
 
     by_id = {p.get("id"): p for p in dem.get("points") or []}

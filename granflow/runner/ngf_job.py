@@ -11,31 +11,10 @@ import time
 import numpy as np
 from scipy.optimize import brentq
 
-from granflow.ngf.steady import flow_curve, lambda_cell, solve_steady
+from granflow.analysis.ngf_cell import MU_MAX, auto_mu_walls, cell_threshold
+from granflow.ngf.steady import flow_curve, solve_steady
 from granflow.ngf.thresholds import threshold_locus
 from granflow.scenes import configuration
-
-#: the Bingham form (1) is used up to mu = 0.5 (section 3, comment 1)
-MU_MAX = 0.5
-
-
-def cell_threshold(problem, mu_s: float, A: float, grid_spacing: float) -> float:
-    """mu_wall at which the top eigenvalue of the discrete cell operator crosses zero."""
-    f = lambda mw: lambda_cell(problem, mw, mu_s=mu_s, A=A, grid_spacing=grid_spacing)
-    hi = mu_s * 1.01
-    while f(hi) <= 0:
-        hi = mu_s + 2.0 * (hi - mu_s)
-        if hi > 1e6:
-            raise RuntimeError("no finite-cell threshold")
-    return brentq(f, mu_s, hi, xtol=1e-14, rtol=1e-13)
-
-
-def auto_mu_walls(mu_c: float, n: int = 24) -> list[float]:
-    """Two points below the cell threshold, then mu_c + geometric steps up to MU_MAX."""
-    top = max(MU_MAX, mu_c + 0.05)
-    deltas = np.geomspace(1e-5, top - mu_c, n)
-    below = [mu_c * (1 - 0.02), mu_c * (1 - 1e-4)]
-    return below + [float(mu_c + d) for d in deltas]
 
 
 def _profile(problem, target: float, mu_c: float, kw: dict):

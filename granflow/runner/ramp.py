@@ -38,6 +38,7 @@ import numpy as np
 
 from granflow import units
 
+from granflow.analysis.thresholds import ramp_bounds
 from granflow.measure import block_error
 from granflow.runner.dem_point import STARTUP_GP_FACTOR
 from granflow.runner.output import jsonable
@@ -208,15 +209,6 @@ class RampRun:
                 "seconds": round(self.wall_seconds, 3)}
 
 
-def ramp_bounds(direction: str, records: list[dict]):
-    """(lo, hi) of a ramp's threshold: lo the highest non-flowing value, hi the lowest flowing
-    one (None where the ramp saw no such step)."""
-    flow = [r["mu_applied"] for r in records if r["flowing"]]
-    still = [r["mu_applied"] for r in records if not r["flowing"]]
-    # (monotone by construction: a ramp stops at its first change of state)
-    return (max(still) if still else None), (min(flow) if flow else None)
-
-
 # ---------------------------------------------------------------------- planning
 def ramp_directions(spec) -> tuple[str, ...]:
     r = spec.stress.ramps
@@ -278,45 +270,3 @@ def run_ramp_task(task: dict) -> dict:
 
         point.mark_done(jsonable(res))
     return res
-
-
-# ---------------------------------------------------------------------- reduce
-def stress_summary(spec, ramps: list[dict], reduced: dict) -> list[dict]:
-    """Per size: cessation (down) and start-up (up) bounds, their hysteresis and the
-    rate-controlled plateau of the same size (thresholds; planar shear: the mu_s of a
-    straight-line fit of mu(I), eq. (1))."""
-    plateau = {}
-    for t in reduced.get("thresholds", []) or []:
-        if t.get("mu_wall") is not None:
-            plateau[float(t["size"])] = (t["mu_wall"], t.get("mu_wall_err"))
-    if reduced.get("mu_I") and len(reduced["mu_I"]) >= 2:
-        I = np.array([p["I"] for p in reduced["mu_I"]])
-        mu = np.array([p["mu"] for p in reduced["mu_I"]])
-        err = None
-        if len(I) > 3:
-            fit, cov = np.polyfit(I, mu, 1, cov=True)
-            err = float(np.sqrt(cov[1, 1]))
-        else:
-            fit = np.polyfit(I, mu, 1)
-        for p in reduced["mu_I"]:
-            plateau.setdefault(float(p["size"]), (float(fit[1]), err))
-    out = []
-    for i, size in enumerate(spec.geometry.sizes):
-        row = {"size": float(size)}
-        for r in ramps:
-            if r["index"] != i:
-                continue
-            key = "cessation" if r["direction"] == "down" else "startup"
-            row[key] = [r["bound_lo"], r["bound_hi"]]
-            row["mu_" + ("stop" if key == "cessation" else "start")] = r["mu_threshold"]
-        if row.get("mu_stop") is not None and row.get("mu_start") is not None:
-            row["hysteresis"] = row["mu_start"] - row["mu_stop"]
-            # the two brackets' half widths, added
-            row["hysteresis_err"] = 0.5 * (row["cessation"][1] - row["cessation"][0]
-                                           + row["startup"][1] - row["startup"][0])
-        p = plateau.get(float(size))
-        if p is not None:
-            row["rate_plateau"], row["rate_plateau_err"] = p
-        out.append(row)
-    return out
-

@@ -1,4 +1,4 @@
-"""The DEM side of ``granflow run``: plan the sweep, run its points, reduce them to results.
+"""The DEM side of ``granflow run``: plan the sweep, run its points and chains.
 
 Plan: every size of ``geometry.sizes`` times every sweep value (``sweep.v_tilde`` for the
 boundary-driven configurations, ``sweep.mu_wall`` for the chute, ``sweep.tan_theta`` for the
@@ -13,8 +13,8 @@ checkpoint every ``checkpoint_seconds`` of wall time, and finally writes its ser
 time-averaged profiles and result into its group of the store and marks it done.  A task
 whose point is already done returns the stored result (nothing is recomputed).
 
-Reduce (:func:`reduce_results`): mu(I) points (planar shear, Fig. 1b), flow curves per size
-(Figs. 2b, 3b), thresholds (:mod:`granflow.runner.thresholds`) and profiles.
+The points' results are reduced to the run's answers by
+:func:`granflow.analysis.reduce.reduce_results` (:func:`granflow.runner.dem_job.run_dem`).
 """
 
 from __future__ import annotations
@@ -23,17 +23,15 @@ import math
 
 import numpy as np
 
+from granflow.analysis.stopping import plateau_found
+from granflow.analysis.thresholds import packing_of
 from granflow.runner.dem_point import PointRun, plan_steps, warm_floor
-from granflow.runner.fields_job import run_fields
-from granflow.runner.ngf_cell import attach_cell, cell_predictions
 from granflow.runner.output import jsonable
 from granflow.runner.ramp import run_ramp_task
 from granflow.runner.resume import dependency_record, same_record
 from granflow.runner.runlog import append, point_done_line
-from granflow.runner.stopping import plateau_found
 from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded, check_lock,  # noqa: F401
                                   drive_task, flatten_state, load_task_spec, unflatten_state)
-from granflow.runner.thresholds import boundary_thresholds, chute_bounds, packing_of
 from granflow.scenes import build_scene, configuration
 from granflow.store import RunStore
 from granflow.store.runstore import SNAPSHOT_CHUNK
@@ -289,6 +287,14 @@ def warm_estimates(spec, tasks: list[dict]) -> list[dict]:
     return out
 
 
+def listed_points(spec) -> list[dict]:
+    """The points the plan lists, with the estimates their cost is counted at (a warm-start
+    chain's: :func:`warm_estimates`); what :func:`granflow.analysis.reduce.run_costs`
+    compares the points run with."""
+    listed = plan(spec, {}, None)
+    return warm_estimates(spec, listed) if spec.run.warm_start else listed
+
+
 def chain_tasks(tasks: list[dict], adaptive: float | None = None,
                 arrest: float | None = None) -> list[dict]:
     """Warm-start continuation (``run.warm_start``): one chain task per size, its points from
@@ -296,7 +302,7 @@ def chain_tasks(tasks: list[dict], adaptive: float | None = None,
     previous one's final state.  Chains of different sizes run in parallel.
 
     ``adaptive`` (``sweep.adaptive``: the target error): the chain stops as soon as its
-    points resolve the plateau (:func:`granflow.runner.stopping.plateau_found`); its cost is
+    points resolve the plateau (:func:`granflow.analysis.stopping.plateau_found`); its cost is
     then at most the listed one.  ``arrest`` (the gravity-driven configurations:
     ``run.ekin_arrest``): the chain stops at its first arrested point -- a static packing
     under less gravity stays static, so the lower targets would only repeat the answer; a
@@ -424,94 +430,3 @@ def flatten_results(results: list) -> tuple[list[dict], list[dict]]:
         else:
             points.append(r)
     return points, ramps
-
-
-# ---------------------------------------------------------------------- reduce
-def reduce_results(spec, results: list[dict]) -> dict:
-    """mu(I), flow curves, thresholds and profiles from the points' results."""
-
-    cfg = spec.experiment.config
-    conf = configuration(cfg)
-    out: dict = {"points": [{k: v for k, v in r.items() if k not in ("profiles", "fields")}
-                            for r in results]}
-    # what the answer cost (the points' own engine time; a resumed point counts its
-    # checkpointed time too)
-    out["cost"] = run_costs(spec, results)
-    results = measured(results)        # (a superseded run counts in the cost only)
-    if conf.mu_I:
-        out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
-                        "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],
-                        "mu_bulk": r["mu_bulk"], "P": r["P_meas"]} for r in results]
-    if not conf.gravity_driven:
-        curves = []
-        for i, size in enumerate(spec.geometry.sizes):
-            pts = sorted((r for r in results if r["index"] == i), key=lambda r: r["v_tilde"])
-            curves.append({"size": float(size), "v_tilde": [r["v_tilde"] for r in pts],
-                           "mu_wall": [r["mu_wall"] for r in pts],
-                           "mu_wall_err": [r["mu_wall_err"] for r in pts]})
-        out["flow_curves"] = curves
-        if conf.thresholds == "plateau":
-            out["thresholds"] = boundary_thresholds(curves)
-            for t, i in zip(out["thresholds"], range(len(spec.geometry.sizes))):
-                stops = {r.get("sweep_stopped") for r in results if r["index"] == i} - {None}
-                if stops:
-                    t["sweep_stopped"] = stops.pop()
-    else:
-        out["thresholds"] = chute_bounds(spec, results)
-    if conf.thresholds is not None:
-        out["profiles"] = steady_profiles(cfg, spec, results)
-    attach_cell(out, cell_predictions(spec, results))
-
-    out["fields"] = run_fields(spec, results)
-    return out
-
-
-def run_costs(spec, results: list[dict]) -> dict:
-    """What the answer cost: the points' grain-steps and engine seconds (a resumed point
-    counts its checkpointed time too), and ``fixed_grain_steps``, what the fixed protocol --
-    the same cells, windows, targets and packings with the adaptive stops off -- spends on
-    them: each run point's own (its cap, :attr:`PointRun.total_steps`) plus the plan's
-    estimate for every listed point an adaptive sweep or an arrested chain did not run
-    (``points_not_run``)."""
-
-    def gs(r):
-        return float(r.get("grain_steps") or r.get("steps", 0) * r.get("n_total", 0))
-
-    listed = plan(spec, {}, None)
-    if spec.run.warm_start:
-        listed = warm_estimates(spec, listed)
-    ran = {r.get("id") for r in results}
-    skipped = [t for t in listed if t["id"] not in ran]
-    fixed = sum(float(r.get("fixed_grain_steps", gs(r))) for r in results) \
-        + sum(float(t["cost"]) for t in skipped)
-    done = sum(gs(r) for r in results)
-    return {"grain_steps": done, "fixed_grain_steps": float(fixed),
-            "fixed_over_actual": float(fixed / done) if done > 0 else None,
-            "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
-            "points": len(results), "points_not_run": [t["id"] for t in skipped]}
-
-
-def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
-    """Per size, the normalised steady profile of its slowest point (a gravity-driven cell:
-    the slowest still-flowing target) for Figs. 2d, 3d: v/v_wall and mu/mu_wall against the
-    coordinate of the NGF solution, with the anticipated mu-field (9), (13) or (17): the
-    configuration's :meth:`steady_profile`."""
-    conf = configuration(cfg)
-    out = []
-    for i, size in enumerate(spec.geometry.sizes):
-        pts = [r for r in results if r["index"] == i and "profiles" in r]
-        if conf.gravity_driven:
-            pts = [r for r in pts if r["ekin"] >= float(spec.run.ekin_flow)]
-        if not pts:
-            continue
-        r = min(pts, key=lambda r: r["value"])
-        prof = conf.steady_profile(r, float(size))
-        if prof is None:
-            continue
-        mw = r["mu_wall"]
-        out.append({"size": float(size), "value": r["value"], "point": r.get("id"),
-                    "v_tilde": r.get("v_tilde"), "x": np.asarray(prof["x"]).tolist(),
-                    "v": np.asarray(prof["v"]).tolist(),
-                    "mu_ratio": (np.asarray(prof["mu"]) / mw).tolist(),
-                    "mu_anticipated": np.asarray(prof["anticipated"]).tolist()})
-    return out

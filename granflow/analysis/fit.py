@@ -11,7 +11,7 @@ are fitted to the ``results.json`` of ``granflow run`` folders:
 * A -- ``scipy.optimize.least_squares`` of the pulls (mu_wall_i - T_c(size_i; mu_s, A)) / err_i
   over all thresholds of all configurations at once, T_c the NGF threshold of the cell as
   simulated where the run recorded it (``ngf_cell``: the eigenproblem of eq. 6 on the finite
-  cell, :mod:`granflow.runner.ngf_cell`), else the paper's analytic root
+  cell, :mod:`granflow.analysis.ngf_cell`), else the paper's analytic root
   (:func:`granflow.ngf.thresholds.threshold_locus`), A in (0.05, 5).  The 95% interval is the
   Jacobian's (+-1.96 / sqrt(J^T J)); with mu_s fixed it is checked against the profile
   likelihood, the two roots of chi^2(A) = chi^2_min + 3.84.  When chi^2/dof > 1 (the thresholds
@@ -27,7 +27,7 @@ else the runs' spec (ngf.mu_s), else the paper's 0.272.
 Points with missing, NaN, infinite or non-positive errors are skipped with a note; chute widths
 with only one bound (``mu_wall_lower`` or ``mu_wall_upper`` null) are skipped too (and shown as
 bounds in the figure); a chute point's value and error are the bracket's midpoint and
-half-width, as written by :func:`granflow.runner.thresholds.chute_bounds`.
+half-width, as written by :func:`granflow.analysis.thresholds.chute_bounds`.
 
     result = fit_runs(["runs/planar_shear-quick", "runs/annular-quick"])
     print(format_fit(result)); write_fit(result, "runs/fit")   # fit.json, fit.png
@@ -45,8 +45,7 @@ import numpy as np
 
 from granflow.ngf.fields import CONFIGS as THRESHOLD_CONFIGS
 from granflow.ngf.thresholds import A_NL, B, MU_S, threshold_locus
-from granflow.runner.ngf_cell import cell_problem_as_simulated
-from granflow.runner.ngf_job import cell_threshold
+from granflow.analysis.ngf_cell import cell_problem_as_simulated, cell_threshold
 from granflow.scenes import configuration
 
 #: grid spacing (d) of the cell eigenproblems of the fit (the spec's default ngf.grid_spacing)
@@ -315,7 +314,7 @@ class _Model:
     def predict_many(self, As, mu_s: float) -> np.ndarray:
         """T at every point for each A in ``As`` (rows), mu_s fixed.  A point that carries its
         simulated cell (``cell``: results.json "ngf_cell", written by
-        :mod:`granflow.runner.ngf_cell`) is compared with that cell's threshold (the
+        :mod:`granflow.analysis.ngf_cell`) is compared with that cell's threshold (the
         eigenproblem of eq. 6 on the finite cell), the others with the paper's root."""
         As = [float(a) for a in np.atleast_1d(As)]
         mu_s = float(mu_s)

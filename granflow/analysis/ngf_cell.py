@@ -29,15 +29,37 @@ import math
 
 import numpy as np
 
+from scipy.optimize import brentq
+
 from granflow.ngf.fields import Problem
-from granflow.ngf.steady import flow_curve, solve_steady
-from granflow.runner.ngf_job import auto_mu_walls, cell_threshold
+from granflow.ngf.steady import flow_curve, lambda_cell, solve_steady
 from granflow.scenes import by_ngf_config, configuration
 
 #: width (d) of the bins of the measured mu-field
 BIN = 2.0
 #: bins with a smaller packing fraction than this are not used (wall layers, dilute edges)
 PHI_MIN = 0.5
+#: the Bingham form (1) is used up to mu = 0.5 (section 3, comment 1)
+MU_MAX = 0.5
+
+
+def cell_threshold(problem, mu_s: float, A: float, grid_spacing: float) -> float:
+    """mu_wall at which the top eigenvalue of the discrete cell operator crosses zero."""
+    f = lambda mw: lambda_cell(problem, mw, mu_s=mu_s, A=A, grid_spacing=grid_spacing)
+    hi = mu_s * 1.01
+    while f(hi) <= 0:
+        hi = mu_s + 2.0 * (hi - mu_s)
+        if hi > 1e6:
+            raise RuntimeError("no finite-cell threshold")
+    return brentq(f, mu_s, hi, xtol=1e-14, rtol=1e-13)
+
+
+def auto_mu_walls(mu_c: float, n: int = 24) -> list[float]:
+    """Two points below the cell threshold, then mu_c + geometric steps up to MU_MAX."""
+    top = max(MU_MAX, mu_c + 0.05)
+    deltas = np.geomspace(1e-5, top - mu_c, n)
+    below = [mu_c * (1 - 0.02), mu_c * (1 - 1e-4)]
+    return below + [float(mu_c + d) for d in deltas]
 
 
 def cell_dimensions(config: str, size: float, points: list[dict]) -> dict:
@@ -137,10 +159,6 @@ def field_threshold(problem: Problem, mu_s: float, A: float, grid_spacing: float
     """The mu_wall at which eq. (6) has a zero top growth rate for ``problem``'s mu shape,
     which (measured) may exceed 1 away from the wall: bracketed from mu_s / max(shape),
     where mu <= mu_s everywhere and the growth rate is negative."""
-    from scipy.optimize import brentq
-
-    from granflow.ngf.steady import lambda_cell
-
     x = np.linspace(problem.x0, problem.x1, 2001)
     s_max = float(np.max(problem.shape(x)))
     if not s_max > 0:
@@ -160,8 +178,6 @@ def field_threshold(problem: Problem, mu_s: float, A: float, grid_spacing: float
 
 def _mu_wall_at_speed(problem: Problem, v_target: float, mu_c: float, kw: dict) -> float | None:
     """The NGF mu_wall whose steady v_tilde equals ``v_target`` in ``problem``."""
-    from scipy.optimize import brentq
-
     def speed(mw):
         s = solve_steady(problem, mw, **kw)
         return (s.v_tilde if s.flowing else 0.0) - v_target
@@ -228,7 +244,7 @@ def _profile_at(config: str, spec, pts: list[dict], problem: Problem, mu_c: floa
                 points: dict, kw: dict) -> dict | None:
     """The cell's NGF velocity profile at the speed (chute: the mu_wall) of the point whose
     DEM profile the profiles figure shows (the slowest flowing one, as
-    :func:`granflow.runner.sweep.steady_profiles` picks it), in that figure's coordinate and
+    :func:`granflow.analysis.reduce.steady_profiles` picks it), in that figure's coordinate and
     normalisation: v / v_wall (chute: v / v_max)."""
     conf = configuration(config)
     if conf.gravity_driven:

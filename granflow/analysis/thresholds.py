@@ -15,6 +15,9 @@ energy per grain <E_kin> and its median-filtered mean (section 4.3, :func:`ekin_
 the upper bound is where <E_kin> crosses ``ekin_flow`` (interpolated in log E between the
 bracketing targets), the lower bound the largest target whose filtered <E_kin> is below
 ``ekin_arrest`` (:func:`bounds`).  :func:`refine_targets` proposes the bisection points.
+
+Stress-controlled ramps (docs/stress.md): a ramp's threshold lies between its highest
+non-flowing and its lowest flowing held step (:func:`ramp_bounds`).
 """
 
 from __future__ import annotations
@@ -369,3 +372,13 @@ def refine_targets(bound: dict, flow: float, arrest: float, tol: float = 0.005) 
         if (ek[k] < flow <= ek[k + 1]) or (ekf[k] < arrest <= ekf[k + 1]):
             new.append(round(0.5 * (mu[k] + mu[k + 1]), 6))
     return sorted(set(new))
+
+
+# ---------------------------------------------------------------------- stress ramps
+def ramp_bounds(direction: str, records: list[dict]):
+    """(lo, hi) of a ramp's threshold: lo the highest non-flowing value, hi the lowest flowing
+    one (None where the ramp saw no such step)."""
+    flow = [r["mu_applied"] for r in records if r["flowing"]]
+    still = [r["mu_applied"] for r in records if not r["flowing"]]
+    # (monotone by construction: a ramp stops at its first change of state)
+    return (max(still) if still else None), (min(flow) if flow else None)

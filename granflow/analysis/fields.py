@@ -1,5 +1,5 @@
-"""The NGF fields of the DEM points: per point (PointRun.result), per run (results.json
-"fields"), and their figures.
+"""The NGF fields of the DEM points: per point (PointRun.result) and per run (results.json
+"fields"); their figures are the runner's (:func:`granflow.runner.dem_job.fields_figures`).
 
 * :func:`point_fields` -- a point's coarse-binned fields (:func:`granflow.measure.fields.
   local_fields`) and its scalars: coordination number, sliding fraction, delta_v, local I and
@@ -9,8 +9,7 @@
   g~ = g sqrt(m/P_wall) against the steady NGF solution, eqs. (2)-(3), at the same wall speed
   (the chute: at the measured mu_wall; planar shear: the homogeneous solution g = g_loc, eq. 4,
   at I = v_tilde), the local fluidity (4) of the measured mu and P, and one linear F(phi)
-  fitted over the run with its kinematic estimate (delta_v / d) F(phi) (section 3);
-* :func:`figures` -- fields_g.png, fields_F_phi.png, fields_mu_I.png.
+  fitted over the run with its kinematic estimate (delta_v / d) F(phi) (section 3).
 """
 
 from __future__ import annotations
@@ -23,9 +22,8 @@ from scipy.optimize import brentq
 from granflow import units
 from granflow.measure.fields import F_of_phi, fit_F, g_local, local_fields
 from granflow.ngf.steady import solve_steady
-from granflow.runner.ngf_job import cell_threshold
+from granflow.analysis.ngf_cell import cell_threshold
 from granflow.scenes import configuration
-from granflow.scenes.base import wall_surfaces  # noqa: F401 (re-exported: results' walls)
 
 #: width (d) of the coarse bins of the fields
 BIN_WIDTH = 2.0
@@ -138,16 +136,3 @@ def run_fields(spec, results: list[dict]) -> dict:
     return {"points": out_pts, "F_phi": fit, "bin_width": BIN_WIDTH,
             "g_unit": "sqrt(P_wall/m)"}
 
-
-def figures(spec, dem: dict) -> list:
-    """(filename, draw(path)) pairs of the fields figures (granflow.plots.fields)."""
-    fl = dem.get("fields")
-    if not fl or not fl.get("points"):
-        return []
-    from granflow.plots import fields as P
-
-    cfg = spec.experiment.config
-    return [("fields_g.png", lambda p: P.plot_fluidity(cfg, fl, p)),
-            ("fields_F_phi.png", lambda p: P.plot_F_phi(fl, p, config=cfg)),
-            ("fields_mu_I.png", lambda p: P.plot_local_mu_I(fl, p, spec.ngf.mu_s, spec.ngf.b,
-                                                            config=cfg))]

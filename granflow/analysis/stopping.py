@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 from granflow.measure.stats import block_error, steady_start
-from granflow.runner.thresholds import plateau
+from granflow.analysis.thresholds import plateau
 
 #: fewest rows of a window before any adaptive decision (block averaging needs 8 blocks)
 MIN_ROWS = 32
@@ -124,7 +124,7 @@ def near_level(x, level: float, factor: float = NEAR_FLOW_FACTOR, *, sigmas: flo
 
 def plateau_found(v_tilde, mu_wall, mu_err, target_error: float, *, min_points: int = 3):
     """(done, Plateau): an adaptive sweep may stop once ``min_points`` points are in and the
-    plateau of the slow points is reached (:func:`granflow.runner.thresholds.plateau`: the two
+    plateau of the slow points is reached (:func:`granflow.analysis.thresholds.plateau`: the two
     slowest points agree, the slowest is on the extrapolated plateau, both within
     max(2 sigma, target_error)) with an error bar within ``target_error``."""
     v = np.asarray(v_tilde, float)
