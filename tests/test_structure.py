@@ -160,7 +160,8 @@ def test_the_upward_import_check_finds_one():
          "granflow.analysis.fit": {"granflow.cli"}, "granflow.analysisx": {"granflow.cli"},
          "granflow.runner.sweep": {"granflow.analysis.reduce"}}
     assert _upward_imports(g, "granflow.analysis", ("granflow.runner", "granflow.cli")) == [
-        "granflow.analysis.fit -> granflow.cli", "granflow.analysis.reduce -> granflow.runner.sweep"]
+        "granflow.analysis.fit -> granflow.cli",
+        "granflow.analysis.reduce -> granflow.runner.sweep"]
 
 
 def _is_name(node, config_names) -> bool:

@@ -3,6 +3,11 @@
 * :mod:`~granflow.runner.dem_job`   -- ``granflow run``: the DEM sweep, reduce, figures, report
 * :mod:`~granflow.runner.sweep`     -- plan (points and their costs), one task, chains
 * :mod:`~granflow.runner.dem_point` -- one point: steady phase, averaging phase, checkpoints
+* :mod:`~granflow.runner.ramp`      -- one stress-controlled ramp (docs/stress.md)
+* :mod:`~granflow.runner.simulation` -- a point or ramp (a ``Run``) as a simulation with
+  writers attached: the one loop (restore, advance, checkpoint, stop, finish)
+* :mod:`~granflow.runner.store_writer` -- the writer of a point's run-store group
+* :mod:`~granflow.runner.runlog`    -- run.log, its rows written by ``RowObserver`` (a writer)
 * :mod:`~granflow.runner.executors` -- in-process, local worker processes, a Dask cluster
 * :mod:`~granflow.runner.progress`  -- progress line with ETA, summary table
 * :mod:`~granflow.runner.ngf_job`   -- the NGF overlays of a spec (sections 3-4)

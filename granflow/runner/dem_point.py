@@ -95,7 +95,10 @@ def warm_floor(pl: dict) -> dict:
 
 
 class PointRun:
-    """Run one point of a scene; ``plan`` from :func:`plan_steps`."""
+    """Run one point of a scene; ``plan`` from :func:`plan_steps`.  A
+    :class:`granflow.runner.simulation.Run`: each chunk is one sampling interval (or one of the
+    chute's prelude); ``on_snapshot(run, snap)`` is called with each averaging snapshot (the
+    simulation's writers get it)."""
 
     #: what run.log reads of a run: its kind and its series' columns
     is_ramp = False

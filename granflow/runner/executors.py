@@ -123,7 +123,7 @@ def _raise_stopped(signum, frame):
     raise Stopped(signum)
 
 
-_raise_stopped.granflow_stops = True   # drive_task keeps this handler (it checkpoints through it)
+_raise_stopped.granflow_stops = True   # the Simulation keeps it (it checkpoints through it)
 
 
 @contextlib.contextmanager

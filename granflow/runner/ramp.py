@@ -24,9 +24,9 @@ stopping a flow needs the packing to dilate or compact, which the paper's g_p al
 ~P L / g_p ~ 1e-3 d per time unit, so with it a ramp measures the servo's lag rather than the
 grains (a dilated packing keeps flowing, a static one only creeps; docs/stress.md).
 
-A :class:`RampRun` has the interface of :class:`granflow.runner.dem_point.PointRun` that the
-task loop uses (advance, finished, fraction, state, restore, result, series), so a ramp is
-checkpointed and resumed bitwise like any point.
+A :class:`RampRun` is a :class:`granflow.runner.simulation.Run` as
+:class:`granflow.runner.dem_point.PointRun` is (advance, finished, fraction, state, restore,
+result, series), so a ramp is checkpointed and resumed bitwise like any point.
 """
 
 from __future__ import annotations
@@ -41,12 +41,12 @@ from granflow import units
 from granflow.analysis.thresholds import ramp_bounds
 from granflow.measure import block_error
 from granflow.runner.dem_point import STARTUP_GP_FACTOR
-from granflow.runner.output import jsonable
-from granflow.runner.resume import dependency_record, same_record
-from granflow.runner.task import check_lock, drive_task, load_task_spec
+from granflow.runner.runlog import RowObserver
+from granflow.runner.simulation import Simulation
+from granflow.runner.store_writer import StoreWriter, open_point
+from granflow.runner.task import load_task_spec
 from granflow.scenes import build_scene, configuration
 from granflow.scenes.base import spec_dt
-from granflow.store import RunStore
 
 
 #: samples (rows of the series) per held step
@@ -65,12 +65,15 @@ def hold_plan(scene, stress) -> dict:
 
 
 class RampRun:
-    """One ramp (``direction`` "down" or "up") of one size."""
+    """One ramp (``direction`` "down" or "up") of one size: a
+    :class:`granflow.runner.simulation.Run`, each chunk one sampling interval of a hold."""
 
     #: what run.log reads of a run: its kind, its series' columns, a held step's record
     is_ramp = True
     series_names = SERIES
     record_names = RECORD
+    #: (a ramp takes no snapshots: the loop's callback is never called)
+    on_snapshot = None
 
     def __init__(self, scene, values, direction: str, *, hold: dict, flow_displacement: float,
                  inertia_factor: float = 1.0, start_value: float = 0.0,
@@ -250,23 +253,10 @@ def run_ramp_task(task: dict) -> dict:
     """Run (or resume, or read back) one ramp; returns its result dict."""
 
     spec = load_task_spec(task["spec_ref"])
-    point = None
-    if task.get("store"):
-        check_lock(task)
-        point = RunStore.open(task["store"], mode="a").point(
-            task["id"], attrs={"index": task["index"], "direction": task["direction"]},
-            depends=dependency_record(spec.to_dict(), task), same=same_record)
-        if point.is_done:
-            return point.result
+    point = open_point(task, spec, {"index": task["index"], "direction": task["direction"]})
+    if point is not None and point.is_done:
+        return point.result
     rr = ramp_for(build_scene(spec, task["index"]), spec, task["direction"])
-    start = drive_task(rr, task, point)
-    res = rr.result()
-    res["id"] = task["id"]
-    res["index"] = task["index"]
-    res.update(start)
-    if point is not None:
-        check_lock(task)
-        point.write_series("series", rr.series())
-
-        point.mark_done(jsonable(res))
-    return res
+    writers = [RowObserver(task), StoreWriter(point, task) if point is not None else None]
+    return Simulation(rr, task, writers,
+                      identity={"id": task["id"], "index": task["index"]}).run_to_end()

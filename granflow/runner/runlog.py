@@ -26,10 +26,10 @@ layer's surface), ``rebuilds`` the neighbour-list rebuilds in the interval and
 ``grain-steps/s`` the engine's speed over it (all grains, walls included, per wall-clock
 second; the first interval includes compilation).
 
-The observer only reads the engine after each row is taken (it wraps the runner's
-``_sample``, calling the original first), so the points' trajectories are bitwise those of an
-unlogged run.  It also writes the live OVITO dumps of ``output.dump_every``
-(:class:`granflow.interop.live.LiveDump`).
+The observer is a writer attached to the point's run
+(:class:`granflow.runner.simulation.Simulation`): it only reads the engine after each
+sampling interval, so the points' trajectories are bitwise those of an unlogged run.  It also
+writes the live OVITO dumps of ``output.dump_every`` (:class:`granflow.interop.live.LiveDump`).
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 
 from granflow import units
+from granflow.runner.simulation import Writer
 
 try:  # (POSIX; elsewhere the lines are written unlocked, each in one write)
     import fcntl
@@ -125,32 +126,45 @@ def write_header(path, *, spec_text: str, provenance: dict, cost: str, tasks: li
     return path
 
 
-class RowObserver:
-    """Watches one running point or ramp (``pr``: a PointRun or RampRun) row by row: the
-    thermo lines of the log (``task["log"]``) and the live dump (``task["dump_every"]``,
-    into ``<run folder>/dumps/<id>.lammpstrj``).  :meth:`attach` after the point's restore
-    (``resumed_step``: the step of the checkpoint it continues from, None for a fresh start)."""
+class RowObserver(Writer):
+    """Watches one running point or ramp row by row: the thermo lines of the log
+    (``task["log"]``) and the live dump (``task["dump_every"]``, into
+    ``<run folder>/dumps/<id>.lammpstrj``).  Attached to the task's simulation, it starts
+    once the run is restored (:meth:`start`) and writes a line after every row (:meth:`chunk`).
+    """
 
-    def __init__(self, pr, task: dict, resumed_step: int | None = None):
-        self.pr = pr
+    def __init__(self, task: dict):
         self.id = str(task["id"])
         self.log = task.get("log")
         self.dump = None
-        every = int(task.get("dump_every") or 0)
-        if every > 0 and task.get("store"):
+        self.dump_every = int(task.get("dump_every") or 0)
+        self.store = task.get("store")
+        self.pr = None
+
+    def start(self, sim) -> None:
+        """Start observing ``sim.run`` (a PointRun or RampRun): the start (or resume) line,
+        the live dump from the step of the checkpoint it continues from."""
+        pr = self.pr = sim.run
+        self.resumed_step = int(pr.eng.step) if sim.start["resumed_from"] else None
+        if self.dump_every > 0 and self.store:
             from granflow.interop.live import LiveDump
 
-            folder = Path(task["store"]).parent / "dumps"
-            self.dump = LiveDump(folder / f"{self.id}.lammpstrj", every,
-                                 resume_step=resumed_step)
-        self.resumed_step = resumed_step
+            folder = Path(self.store).parent / "dumps"
+            self.dump = LiveDump(folder / f"{self.id}.lammpstrj", self.dump_every,
+                                 resume_step=self.resumed_step)
         self.is_ramp = bool(pr.is_ramp)
         self.names = pr.series_names
         self.n_total = int(pr.scene.packing.n_total)
         self._said_average = False
         self._records = len(getattr(pr, "records", []))
+        # a ramp's steps judged before the current row (the hold that ended with the
+        # previous row is said before the next row's line)
+        self._judged = self._records
+        self._rows = len(pr.rows)
         self._holding = None
         self._mark()
+        if self.active:
+            self._head()
 
     @property
     def active(self) -> bool:
@@ -180,39 +194,38 @@ class RowObserver:
     def say(self, text: str) -> None:
         self._append("\n".join(f"# {self.id}: {t}" for t in text.splitlines()))
 
-    # ------------------------------------------------------------------ hooks
-    def attach(self) -> "RowObserver":
-        """Start observing: the start (or resume) line, then a line after every row."""
-        if not self.active:
-            return self
+    def _head(self) -> None:
+        if not self.log:
+            return
         pr = self.pr
         sc = pr.scene
-        if self.log:
-            if self.is_ramp:
-                what = (f"stress ramp {pr.direction}, mu_applied "
-                        f"{', '.join(f'{v:g}' for v in pr.values)}, {pr.hold_steps} steps per "
-                        f"hold")
-            else:
-                what = (f"value {pr.value:g}, {pr.total_steps} steps planned "
-                        f"({pr.plan.get('n_prelude', 0)} prelude, {pr.plan['n_steady']} steady, "
-                        f"{pr.plan['n_average']} averaging)")
-            every = pr.every if self.is_ramp else pr.plan["every"]
-            how = (f"resumed from the checkpoint at step {self.resumed_step} (rows after it are "
-                   f"computed again); " if self.resumed_step else "start: ")
-            head = (f"{how}{sc.config}, size {sc.size:g}, {what}; {self.n_total} grains "
-                    f"({int(sc.n_free)} free), dt {float(sc.dt):.4g}, a row every {every} steps")
-            if self.dump is not None:
-                head += f"; dump every {self.dump.every} rows: {self.dump.path}"
-            self._append(f"# {self.id}: {head}\n{header_line()}")
-        original = pr._sample
+        if self.is_ramp:
+            what = (f"stress ramp {pr.direction}, mu_applied "
+                    f"{', '.join(f'{v:g}' for v in pr.values)}, {pr.hold_steps} steps per "
+                    f"hold")
+        else:
+            what = (f"value {pr.value:g}, {pr.total_steps} steps planned "
+                    f"({pr.plan.get('n_prelude', 0)} prelude, {pr.plan['n_steady']} steady, "
+                    f"{pr.plan['n_average']} averaging)")
+        every = pr.every if self.is_ramp else pr.plan["every"]
+        how = (f"resumed from the checkpoint at step {self.resumed_step} (rows after it are "
+               f"computed again); " if self.resumed_step else "start: ")
+        head = (f"{how}{sc.config}, size {sc.size:g}, {what}; {self.n_total} grains "
+                f"({int(sc.n_free)} free), dt {float(sc.dt):.4g}, a row every {every} steps")
+        if self.dump is not None:
+            head += f"; dump every {self.dump.every} rows: {self.dump.path}"
+        self._append(f"# {self.id}: {head}\n{header_line()}")
 
-        def sample(*args, **kw):
-            original(*args, **kw)
-            self.row(kw.get("averaging", args[0] if args else False))
-
-        pr._sample = sample        # (an instance attribute: the class is untouched)
-        self._mark()
-        return self
+    # ------------------------------------------------------------------ hooks
+    def chunk(self, sim) -> None:
+        """After a sampling interval: a line for the row it appended (a prelude interval
+        appends none)."""
+        pr = self.pr
+        if self.active and len(pr.rows) > self._rows:
+            # (the run's averaging flag after the interval is the one its row was taken with)
+            self.row(bool(getattr(pr, "averaging", False)))
+        self._rows = len(pr.rows)
+        self._judged = len(getattr(pr, "records", []))
 
     def row(self, averaging: bool = False) -> None:
         pr, eng = self.pr, self.pr.eng
@@ -233,7 +246,7 @@ class RowObserver:
         reb = int(getattr(eng, "n_rebuilds", 0))
         rate = self.n_total * (step - self._step) / (now - self._t) if now > self._t else math.nan
         if self.log:
-            lines = self._held_lines()      # (the hold that ended with the previous row)
+            lines = self._held_lines(self._judged)   # (the hold that ended with the previous row)
             if not self.is_ramp and averaging and not self._said_average:
                 reused = getattr(pr, "reused_rows", 0)
                 lines.append(f"# {self.id}: averaging from step {pr.steady_end} "
@@ -255,32 +268,44 @@ class RowObserver:
                 self.dump = None
         self._t, self._step, self._rebuilds, self._travel = now, step, reb, travel
 
-    def _held_lines(self) -> list[str]:
-        """A ramp's steps judged since the last look (RampRun.records), one line each."""
+    def _held_lines(self, upto: int | None = None) -> list[str]:
+        """A ramp's steps judged since the last look (RampRun.records, up to ``upto``), one
+        line each."""
         pr = self.pr
-        if not self.is_ramp or len(pr.records) <= self._records:
+        if not self.is_ramp:
+            return []
+        upto = len(pr.records) if upto is None else upto
+        if upto <= self._records:
             return []
         out = []
-        for rec in pr.records[self._records:]:
+        for rec in pr.records[self._records:upto]:
             d = dict(zip(pr.record_names, rec))
             out.append(f"# {self.id}: mu_applied = {d['mu_applied']:g} "
                        f"{'flows' if d['flowing'] else 'does not flow'} (wall v_tilde "
                        f"{d['v_tilde']:.3g}, travel {d['travel']:.3g} d in the second half, "
                        f"mu_meas {d['mu_meas']:.4f}, P_meas {d['P_meas']:.4f})")
-        self._records = len(pr.records)
+        self._records = upto
         return out
 
-    def interrupted(self) -> None:
-        self.say(f"interrupted at step {self.pr.eng.step}; checkpoint written (--resume "
-                 f"continues)")
+    def interrupted(self, sim) -> None:
+        if self.pr is not None:
+            self.say(f"interrupted at step {self.pr.eng.step}; checkpoint written (--resume "
+                     f"continues)")
 
-    def finished(self) -> None:
+    def failed(self, sim, exc: BaseException) -> None:
+        if self.pr is not None:
+            self.say(f"failed at step {self.pr.eng.step}: {type(exc).__name__}: {exc}")
+
+    def finish(self, sim, result: dict) -> None:
+        """The end of the run; a point's result in one line (:func:`point_done_line`)."""
         if self.log:
             held = self._held_lines()
             if held:
                 self._append("\n".join(held))
         self.say(f"finished at step {self.pr.eng.step} ({self.pr.wall_seconds:.1f} s of "
                  f"wall time in this point)")
+        if self.log and not self.is_ramp:
+            self.say(point_done_line(result))
 
 
 def point_done_line(res: dict) -> str:

@@ -7,11 +7,13 @@ inclined plane) is one task, with its cost
 profile and overrides, the size index and the value, the store path -- so it can run in this
 process, in a worker process or on a Dask worker (:mod:`granflow.runner.executors`).
 
-Each task (:func:`run_task`) builds its scene (the packing comes from the cache), restores the
-point's last checkpoint from the run store if there is one, advances the point with a
-checkpoint every ``checkpoint_seconds`` of wall time, and finally writes its series,
-time-averaged profiles and result into its group of the store and marks it done.  A task
-whose point is already done returns the stored result (nothing is recomputed).
+Each task (:func:`run_task`) builds its point's run (:func:`point_run`: the scene, the packing
+from the cache) and runs it as a :class:`granflow.runner.simulation.Simulation` with its
+writers attached: the store's group (:class:`granflow.runner.store_writer.PointStoreWriter`:
+the last checkpoint restored, one every ``checkpoint_seconds`` of wall time, then the series,
+time-averaged profiles and result, and the done mark) and run.log's rows
+(:class:`granflow.runner.runlog.RowObserver`).  A task whose point is already done returns
+the stored result (nothing is recomputed).
 
 The points' results are reduced to the run's answers by
 :func:`granflow.analysis.reduce.reduce_results` (:func:`granflow.runner.dem_job.run_dem`).
@@ -21,21 +23,17 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from granflow.analysis.stopping import plateau_found
 from granflow.analysis.thresholds import packing_of
 from granflow.runner.dem_point import PointRun, plan_steps, warm_floor
-from granflow.runner.output import jsonable
 from granflow.runner.ramp import run_ramp_task
-from granflow.runner.resume import dependency_record, same_record
-from granflow.runner.runlog import append, point_done_line
-from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded, check_lock,  # noqa: F401
-                                  drive_task, flatten_state, load_task_spec, unflatten_state)
+from granflow.runner.runlog import RowObserver
+from granflow.runner.simulation import Simulation
+from granflow.runner.store_writer import PointStoreWriter, open_point
+from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded,  # noqa: F401
+                                  load_task_spec, unflatten_state)
 from granflow.scenes import build_scene, configuration
 from granflow.store import RunStore
-from granflow.store.runstore import SNAPSHOT_CHUNK
-from granflow.store.contacts import append_contacts, sync_contacts
 
 
 def sweep_values(spec) -> list[float]:
@@ -150,117 +148,51 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     if kind == "ramp":
         return run_ramp_task(task)
     spec = task_spec(task)
-    store = None
-    point = None
-    if task.get("store"):
-        check_lock(task)
-        store = RunStore.open(task["store"], mode="a")
-        point = store.point(task["id"], attrs={"index": task["index"], "value": task["value"]},
-                            depends=dependency_record(spec.to_dict(), task), same=same_record)
-        if point.is_done:
-            return point.result
+    point = open_point(task, spec, {"index": task["index"], "value": task["value"]})
+    if point is not None and point.is_done:
+        return point.result
     keep_final = keep_final or bool(task.get("keep_final"))
     warm_from = None
     if warm is None and task.get("warm_from"):
         warm = final_engine_state({"store": task.get("store"), "id": task["warm_from"]}, {})
         warm_from = task["warm_from"] if warm is not None else None
+    pr = point_run(spec, task, warm)
+    writers = [RowObserver(task)]
+    if point is not None:
+        writers.append(PointStoreWriter(point, task, spec.output, keep_final=keep_final))
+    res = Simulation(pr, task, writers,
+                     identity=point_identity(task, spec, warm, warm_from)).run_to_end()
+    if point is None and keep_final:
+        res["_final_engine"] = pr.eng.state()
+    return res
+
+
+def point_run(spec, task: dict, warm: dict | None) -> PointRun:
+    """The run of a point task: its scene (the packing from the cache) at its value, from
+    ``warm`` (an engine state) if given, with the warm-started plan (:func:`warm_plan`)."""
     scene = build_scene(spec, task["index"])
     pl = point_plan(scene, task["value"], spec)
     if warm is not None:
         pl = warm_plan(pl, float(spec.run.warm_steady_fraction))
-    counters = {"snapshots": 0}
-    # frames wait here and go to the store a chunk at a time (RunStore.append_snapshots),
-    # and before every checkpoint, so a checkpoint's count is what the store holds
-    buffer: list[dict] = []
-
-    def flush():
-        if buffer:
-            point.append_snapshots(buffer)
-            buffer.clear()
-
-    def extra():
-        flush()
-        return {"snapshots": counters["snapshots"]}
-
-    def on_snapshot(pr, snap):
-        if point is not None:
-            # every grain, wall grains included (they move: servo, rotation), for rendering
-            st = pr.eng.snapshot(("x", "v"))
-            frame = {"x": st["x"], "v": st["v"], "t": np.float64(st["t"])}
-            if spec.output.snapshot_stresses:
-                # per-grain Appendix A stresses (zero for wall grains, which carry none)
-                st = np.zeros((frame["x"].shape[0], 2, 2))
-                st[: snap["stress"].shape[0]] = snap["stress"]
-                frame["stress"] = st
-            if spec.output.snapshot_contacts:
-                frame["contacts_end"] = np.int64(append_contacts(point, snap["contacts"]))
-            buffer.append(frame)
-            if len(buffer) >= SNAPSHOT_CHUNK:
-                flush()
-        counters["snapshots"] += 1
-
-    pr = PointRun(scene, task["value"], pl, on_snapshot=on_snapshot)
+    pr = PointRun(scene, task["value"], pl)
     if warm is not None:
         pr.eng.restore(warm)
         scene.set_value(pr.eng, task["value"])
         pr.eng.wall_sums(reset=True)
+    return pr
 
-    def setup():
-        sync_contacts(point)
-        pk = scene.packing
-        point.write_grains(pk.radius, pk.kind)
-        b = np.asarray(pr.eng.bounds, dtype=float)
-        point.write_field("box", b, dims=("axis", "bound"))
-        point.write_field("periodic", np.asarray(pr.eng.effects.periodic, dtype=np.int8),
-                          dims=("axis",))
 
-    def on_restore(extra):
-        counters["snapshots"] = int(extra["snapshots"])
-        point.truncate(n_snapshots=counters["snapshots"])
-        setup()
-
-    def fresh():
-        if point.n_snapshots:
-            point.truncate(n_snapshots=0)
-        setup()
-
-    start = drive_task(pr, task, point, extra=extra, on_restore=on_restore, on_fresh=fresh)
-    res = pr.result()
-    res["id"] = task["id"]
-    res["index"] = task["index"]
+def point_identity(task: dict, spec, warm, warm_from: str | None) -> dict:
+    """What a point's result says of its task: id, size index, the packing it ran from (a
+    rerun from another seed), whether it was warm-started and from which point."""
+    out = {"id": task["id"], "index": task["index"]}
     if task.get("packing"):
-        res["packing"] = int(task["packing"])
-        res["seed"] = int(spec.experiment.seed)
-    res["warm_start"] = warm is not None
+        out["packing"] = int(task["packing"])
+        out["seed"] = int(spec.experiment.seed)
+    out["warm_start"] = warm is not None
     if warm_from is not None:
-        res["warm_from"] = warm_from
-    res.update(start)
-    if task.get("log"):
-        try:
-            append(task["log"], f"# {task['id']}: {point_done_line(res)}")
-        except OSError:       # (the log is a report: a point never fails on it)
-            pass
-    if point is not None:
-        check_lock(task)
-        flush()
-        series = pr.series()
-        point.write_series("series", series)
-        prof = pr.sampler.averages()
-        coord = prof.pop("coord")
-        frames = prof.pop("frames")
-        pos = "r" if scene.polar else "z"        # the profile position, named so
-        for name, arr in prof.items():
-            point.write_field(name, np.asarray(arr), dims=(pos,), coords={pos: coord})
-        res["profile_frames"] = frames
-
-        if keep_final:
-            point.write_checkpoint(flatten_state(pr.state()), {"snapshots": counters["snapshots"],
-                                                          "step": int(pr.eng.step),
-                                                          "final": True})
-        point.mark_done(jsonable(res))
-    elif keep_final:
-        res["_final_engine"] = pr.eng.state()
-    return res
+        out["warm_from"] = warm_from
+    return out
 
 
 # ---------------------------------------------------------------------- warm-start chains
