@@ -410,20 +410,15 @@ def _profile_interval(model: _Model, A_hat: float, sigma: float, mu_s: float,
     return {"ci95": out, "open": open_, "n_eval": int(grid.size)}
 
 
-def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
-          fit_mu_s: bool = False, A0: float = A_NL, profile: bool = True) -> dict:
-    """Least-squares fit of A (and mu_s when ``fit_mu_s``) to threshold points.
+#: step in mu_s of the Jacobian's mu_s column (and of dA/dmu_s)
+H_MU = 1e-6
 
-    ``points``: dicts with config, size, mu_wall, err (> 0).  ``mu_s`` is the fixed value (or the
-    start of the joint fit); ``mu_s_err`` its standard error, propagated into A when fixed.
-    """
+
+def _least_squares(model: "_Model", mu_s: float, fit_mu_s: bool, A0: float):
+    """(solution, its Jacobian function) of the bounded least squares of the pulls in A (and
+    mu_s when ``fit_mu_s``, started from ``mu_s``)."""
     from scipy.optimize import least_squares
 
-    npar = 2 if fit_mu_s else 1
-    if len(points) < npar:
-        raise ValueError(f"threshold fit of {'A and mu_s' if fit_mu_s else 'A'} needs >= {npar} "
-                         f"points, got {len(points)}")
-    model = _Model(points)
     A0 = float(np.clip(A0, A_BOUNDS[0] * 1.01, A_BOUNDS[1] / 1.01))
     if fit_mu_s:
         lo, hi = [A_BOUNDS[0], MU_S_BOUNDS[0]], [A_BOUNDS[1], MU_S_BOUNDS[1]]
@@ -431,7 +426,6 @@ def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
     else:
         lo, hi, x0 = [A_BOUNDS[0]], [A_BOUNDS[1]], [A0]
     mu_of = (lambda p: p[1]) if fit_mu_s else (lambda p: mu_s)  # noqa: E731
-    h_mu = 1e-6
 
     def fun(p):
         # the A-step of the Jacobian comes in the same batched call, for free
@@ -443,11 +437,27 @@ def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
         f = model.pulls(A, m) if f is None else f
         cols = [(model.pulls(A * (1 + DIFF_STEP), m) - f) / (A * DIFF_STEP)]
         if fit_mu_s:
-            cols.append((model.pulls(A, m + h_mu) - f) / h_mu)
+            cols.append((model.pulls(A, m + H_MU) - f) / H_MU)
         return np.stack(cols, axis=1)
 
     sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf",
                         xtol=1e-8, ftol=1e-10, gtol=1e-10, max_nfev=100)
+    return sol, jac
+
+
+def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
+          fit_mu_s: bool = False, A0: float = A_NL, profile: bool = True) -> dict:
+    """Least-squares fit of A (and mu_s when ``fit_mu_s``) to threshold points.
+
+    ``points``: dicts with config, size, mu_wall, err (> 0).  ``mu_s`` is the fixed value (or the
+    start of the joint fit); ``mu_s_err`` its standard error, propagated into A when fixed.
+    """
+    npar = 2 if fit_mu_s else 1
+    if len(points) < npar:
+        raise ValueError(f"threshold fit of {'A and mu_s' if fit_mu_s else 'A'} needs >= {npar} "
+                         f"points, got {len(points)}")
+    model = _Model(points)
+    sol, jac = _least_squares(model, mu_s, fit_mu_s, A0)
     A_hat = float(sol.x[0])
     mu_hat = float(sol.x[1]) if fit_mu_s else float(mu_s)
     J = jac(sol.x)
@@ -473,22 +483,8 @@ def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
         out["cov"] = cov.tolist()
         out["profile"] = None   # would need mu_s re-minimised at each A: not done
     else:
-        out["mu_s"] = {"value": mu_hat, "err": mu_s_err}
-        sigma = out["A"]["err"]
-        if profile and math.isfinite(sigma) and sigma > 0 and not at_bound:
-            out["profile"] = _profile_interval(model, A_hat, sigma, mu_hat, chi2)
-        else:
-            out["profile"] = None
-        # sensitivity of A to mu_s: dA/dmu_s = -(J_A . J_mu) / (J_A . J_A)
-        J_mu = (model.pulls(A_hat, mu_hat + h_mu) - model.pulls(A_hat, mu_hat)) / h_mu
-        JA = J[:, 0]
-        dA = float(-(JA @ J_mu) / (JA @ JA)) if JA @ JA > 0 else math.nan
-        out["dA_dmu_s"] = dA
-        if mu_s_err is not None and math.isfinite(dA):
-            s_sys = abs(dA) * mu_s_err
-            s_tot = math.hypot(sigma, s_sys)
-            out["A_err_from_mu_s"] = s_sys
-            out["A_total"] = _interval(A_hat, s_tot)
+        out.update(_mu_s_fixed(model, J[:, 0], A_hat, mu_hat, mu_s_err, out["A"]["err"], chi2,
+                               profile and not at_bound))
     out["nfev"] = int(sol.nfev)
     out["chi2_paper"] = model.chi2(PAPER["A"], PAPER["mu_s"])
     out["chi2_dof_paper"] = _chi2_dof(out["chi2_paper"], len(points))
@@ -497,6 +493,27 @@ def fit_A(points: list[dict], *, mu_s: float, mu_s_err: float | None = None,
     out["points"] = [dict(p, model=float(m), pull=float((p["mu_wall"] - m) / p["err"]))
                      for p, m in zip(points, model_vals)]
     out["threshold_calls"] = model.ncalls
+    return out
+
+
+def _mu_s_fixed(model: "_Model", JA, A_hat: float, mu_hat: float, mu_s_err: float | None,
+                sigma: float, chi2: float, profile: bool) -> dict:
+    """What a fit of A alone adds: mu_s as given, the profile-likelihood interval (with
+    ``profile``), and A's sensitivity to mu_s, dA/dmu_s = -(J_A . J_mu) / (J_A . J_A), with
+    the error of mu_s propagated into A."""
+    out: dict = {"mu_s": {"value": mu_hat, "err": mu_s_err}}
+    if profile and math.isfinite(sigma) and sigma > 0:
+        out["profile"] = _profile_interval(model, A_hat, sigma, mu_hat, chi2)
+    else:
+        out["profile"] = None
+    J_mu = (model.pulls(A_hat, mu_hat + H_MU) - model.pulls(A_hat, mu_hat)) / H_MU
+    dA = float(-(JA @ J_mu) / (JA @ JA)) if JA @ JA > 0 else math.nan
+    out["dA_dmu_s"] = dA
+    if mu_s_err is not None and math.isfinite(dA):
+        s_sys = abs(dA) * mu_s_err
+        s_tot = math.hypot(sigma, s_sys)
+        out["A_err_from_mu_s"] = s_sys
+        out["A_total"] = _interval(A_hat, s_tot)
     return out
 
 

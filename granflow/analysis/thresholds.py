@@ -71,8 +71,6 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
     rough).  A significantly negative slope (mu_wall falling as the wall slows) is not a
     flow curve's plateau and is reported as such.
     """
-    from scipy.stats import chi2 as chi2_dist
-
     v = np.asarray(v_tilde, float)
     m = np.asarray(mu_wall, float)
     e = np.asarray(mu_err, float)
@@ -94,30 +92,57 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
                        f"one point within a decade of the slowest (v_tilde = {v[0]:.3g}): a "
                        "plateau cannot be told from the rate-dependent branch; add slower "
                        "wall speeds" + note, 1, upper, None)
+    fit = _slow_fit(v, m, e)
+    why, reached = _plateau_checks(v, m, e, fit, upper, tol)
+    if why is not None:
+        return Plateau(None, None, False, fit.method, why + note, int(v.size), upper, fit.slope)
+    return Plateau(float(fit.mu_c), float(fit.err), True, fit.method, reached + note,
+                   int(v.size), upper, float(fit.slope) if fit.method == "line" else 0.0)
+
+
+@dataclass(frozen=True)
+class _SlowFit:
+    """The fit of the slow points of :func:`plateau`."""
+
+    mu_c: float
+    err: float
+    chi2: float
+    dof: int
+    method: str              # "line" or "flat"
+    slope: float             # the line's slope (also reported for "flat")
+    slope_err: float
+
+
+def _slow_fit(v, m, e) -> _SlowFit:
+    """A weighted line through the slow points, or their weighted mean where the line's
+    slope is negative within 3 sigma of zero (a flow curve does not fall as the wall slows,
+    slope >= 0: a slope below zero within its error is noise, and the least-squares fit with
+    slope >= 0 is the flat one)."""
     a, s, cov, chi2 = _line(v, m, e)
     s_err = math.sqrt(cov[1, 1])
-    dof = v.size - 2
     if -3.0 * s_err < s < 0.0:
-        # a flow curve does not fall as the wall slows (slope >= 0): a slope below zero
-        # within its error is noise, and the least-squares fit with slope >= 0 is the flat one
         w = 1.0 / e**2
         mu_c = float(np.sum(w * m) / np.sum(w))
         err = float(1.0 / math.sqrt(np.sum(w)))
         chi2 = float(np.sum(w * (m - mu_c) ** 2))
-        dof, method = v.size - 1, "flat"
-    else:
-        mu_c, err, method = a, math.sqrt(cov[0, 0]), "line"
+        return _SlowFit(mu_c, err, chi2, v.size - 1, "flat", s, s_err)
+    return _SlowFit(a, math.sqrt(cov[0, 0]), chi2, v.size - 2, "line", s, s_err)
+
+
+def _plateau_checks(v, m, e, fit: _SlowFit, upper: float, tol: float):
+    """(why not, None) when the slow points do not show a plateau, else (None, the message
+    of a plateau reached); the checks of :func:`plateau` in turn."""
+    from scipy.stats import chi2 as chi2_dist
+
+    method, s, chi2, dof, mu_c = fit.method, fit.slope, fit.chi2, fit.dof, fit.mu_c
     if method == "line" and s < 0:
-        return Plateau(None, None, False, method,
-                       f"mu_wall rises as the wall slows (slope d mu_wall / d v_tilde = "
-                       f"{s:.3g} +- {s_err:.2g}): not the plateau of a flow curve (a transient "
-                       "the windows have not left, or points out of order)" + note,
-                       int(v.size), upper, s)
+        return (f"mu_wall rises as the wall slows (slope d mu_wall / d v_tilde = "
+                f"{s:.3g} +- {fit.slope_err:.2g}): not the plateau of a flow curve (a transient "
+                "the windows have not left, or points out of order)"), None
     if dof > 0 and chi2_dist.sf(chi2, dof) < LINE_P_MIN:
-        return Plateau(None, None, False, method,
-                       f"the slow points do not lie on a line (chi^2 = {chi2:.1f} for {dof} "
-                       "degrees of freedom): the sweep is on the curved, rate-dependent branch; "
-                       "add slower wall speeds" + note, int(v.size), upper, s)
+        return (f"the slow points do not lie on a line (chi^2 = {chi2:.1f} for {dof} "
+                "degrees of freedom): the sweep is on the curved, rate-dependent branch; "
+                "add slower wall speeds"), None
     # the plateau shows in the data: the two slowest points agree within their errors -- or,
     # with three or more points, they lie on a line that describes them at an ordinary
     # significance (p >= LINEAR_P_MIN): the linear branch v_tilde ~ s (mu_wall - mu_c) that
@@ -130,37 +155,31 @@ def plateau(v_tilde, mu_wall, mu_err, decade: float = 10.0, tol: float = 0.0) ->
     allowed2 = max(3.0 * math.hypot(float(e[o[0]]), float(e[o[1]])), tol)
     linear = (method == "line" and dof > 0 and chi2_dist.sf(chi2, dof) >= LINEAR_P_MIN)
     if step > allowed2 and not linear:
-        return Plateau(None, None, False, method,
-                       f"the two slowest points (v_tilde = {v[o[0]]:.3g}, {v[o[1]]:.3g}) differ "
-                       f"by {step:.3f} (more than {allowed2:.3f}): mu_wall still changes with "
-                       "the wall speed, the sweep is on the rate-dependent branch; add slower "
-                       "wall speeds" + note, int(v.size), upper, s)
+        return (f"the two slowest points (v_tilde = {v[o[0]]:.3g}, {v[o[1]]:.3g}) differ "
+                f"by {step:.3f} (more than {allowed2:.3f}): mu_wall still changes with "
+                "the wall speed, the sweep is on the rate-dependent branch; add slower "
+                "wall speeds"), None
     rise = upper - mu_c
-    allowed = max(2.0 * math.hypot(err, float(e[np.argmin(v)])), tol)
+    allowed = max(2.0 * math.hypot(fit.err, float(e[np.argmin(v)])), tol)
     if method == "line" and rise > allowed:
-        return Plateau(None, None, False, method,
-                       f"the slowest point (v_tilde = {v.min():.3g}) is {rise:.3f} above the "
-                       f"extrapolated plateau {mu_c:.3f} (more than {allowed:.3f}): still on the "
-                       "rate-dependent branch; add slower wall speeds" + note, int(v.size),
-                       upper, s)
+        return (f"the slowest point (v_tilde = {v.min():.3g}) is {rise:.3f} above the "
+                f"extrapolated plateau {mu_c:.3f} (more than {allowed:.3f}): still on the "
+                "rate-dependent branch; add slower wall speeds"), None
     above = max(float(e[np.argmin(v)]), tol)
     if method == "line" and -rise > above:
         # a concave flow curve (falling faster at the slowest speeds) fitted by a line puts
         # the plateau above a point it cannot lie above (mu_c <= mu_wall(slowest) on every
         # flow curve): beyond that point's own error bar, the line is the wrong model
-        return Plateau(None, None, False, method,
-                       f"the extrapolated plateau {mu_c:.3f} lies {-rise:.3f} above the slowest "
-                       f"point's mu_wall {upper:.3f} (more than that point's error bar, {above:.3f}): the flow curve "
-                       "bends down at its slowest speeds (a start-up transient the windows have "
-                       "not left, or a branch a line does not describe); the threshold is at "
-                       "most the slowest point's mu_wall" + note, int(v.size), upper, s)
-    return Plateau(float(mu_c), float(err), True, method,
-                   (f"plateau reached: the intercept of the linear branch through {v.size} "
-                    f"points (the two slowest still differ by {step:.3f})"
-                    if method == "line" and step > allowed2 else
-                    "plateau reached" if method == "line" else
-                    "plateau reached: no rate dependence resolved among the slow points") + note,
-                   int(v.size), upper, float(s) if method == "line" else 0.0)
+        return (f"the extrapolated plateau {mu_c:.3f} lies {-rise:.3f} above the slowest "
+                f"point's mu_wall {upper:.3f} (more than that point's error bar, {above:.3f}): the flow curve "
+                "bends down at its slowest speeds (a start-up transient the windows have "
+                "not left, or a branch a line does not describe); the threshold is at "
+                "most the slowest point's mu_wall"), None
+    return None, (f"plateau reached: the intercept of the linear branch through {v.size} "
+                  f"points (the two slowest still differ by {step:.3f})"
+                  if method == "line" and step > allowed2 else
+                  "plateau reached" if method == "line" else
+                  "plateau reached: no rate dependence resolved among the slow points")
 
 
 def boundary_thresholds(curves: list[dict], tol: float = 0.0) -> list[dict]:

@@ -288,49 +288,62 @@ class PointRun:
         steady phase when the series since the start-up servo are stationary (or the chute's
         packing has arrested), end the averaging when the error target is met."""
 
-        pl = self.plan
-        every = pl["every"]
         s = self.series()
-        gravity = self.scene.gravity_driven
-        arrest = pl.get("arrest", 0.0)
         if self.startup_end is None and self.done_steps >= self.n_startup:
             self._end_startup()
         if self.steady_end is None:
-            done = self.done_steps - self.n_prelude
-            # (the steady window at the spec's gain: from the start-up's end, if it comes first)
-            at_spec = done if not self.light_first else (
-                0 if self.startup_end is None else self.done_steps - self.startup_end)
-            if at_spec >= pl["n_steady"]:
-                # (a floor as long as the window is the fixed protocol's steady phase)
-                self.steady_end = self.done_steps
-                self.stopped["steady"] = "fixed" if pl["n_steady_min"] >= pl["n_steady"] else "cap"
-                self.sampler.keep_last(0)       # (not known to be stationary: none reused)
-                return
-            if done < pl["n_steady_min"]:
-                return
-            k = MIN_ROWS // 4
-            if gravity and arrest > 0 and len(s["ekin"]) >= k and np.all(s["ekin"][-k:] < arrest):
-                # (an arrested packing need not wait for the start-up servo)
-                self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
-                return
-            # the series since the start-up servo, at least the floor's span of them
-            floor = pl["n_steady_min"] - (self.n_startup - self.n_prelude)
-            if self.startup_end is None or self.done_steps - self.startup_end < floor:
-                return
-            k0 = max(0, (self.startup_end - self.n_prelude) // every)
-            mu, ke, P = s["mu_wall"][k0:], s["ekin"][k0:], s["P_meas"][k0:]
-            if (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity
-                    else is_steady(mu, ke)) and self._pressure_settled(P):
-                self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
-                if self._reuse:
-                    # MSER's cut is where each series' transient ends; the rows after the
-                    # latest cut are stationary (what is_steady just tested) and as good as
-                    # the averaging phase's: discarding them would cost their wall travel
-                    # again (a warm-started quick-annulus point: 30 of its 40 steady rows)
-                    cut = max(steady_start(np.nan_to_num(x, nan=0.0)) for x in (mu, ke, P))
-                    self.reused_rows = int(min(len(mu) - cut, len(self.sampler.frames)))
-                    self.sampler.keep_last(self.reused_rows)
+            self._adapt_steady(s)
+        else:
+            self._adapt_average(s)
+
+    def _adapt_steady(self, s: dict) -> None:
+        """End the steady phase: at its cap, once arrested (gravity-driven), or once the
+        series since the start-up servo are stationary and the pressure has settled."""
+        pl = self.plan
+        every = pl["every"]
+        gravity = self.scene.gravity_driven
+        arrest = pl.get("arrest", 0.0)
+        done = self.done_steps - self.n_prelude
+        # (the steady window at the spec's gain: from the start-up's end, if it comes first)
+        at_spec = done if not self.light_first else (
+            0 if self.startup_end is None else self.done_steps - self.startup_end)
+        if at_spec >= pl["n_steady"]:
+            # (a floor as long as the window is the fixed protocol's steady phase)
+            self.steady_end = self.done_steps
+            self.stopped["steady"] = "fixed" if pl["n_steady_min"] >= pl["n_steady"] else "cap"
+            self.sampler.keep_last(0)       # (not known to be stationary: none reused)
             return
+        if done < pl["n_steady_min"]:
+            return
+        k = MIN_ROWS // 4
+        if gravity and arrest > 0 and len(s["ekin"]) >= k and np.all(s["ekin"][-k:] < arrest):
+            # (an arrested packing need not wait for the start-up servo)
+            self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
+            return
+        # the series since the start-up servo, at least the floor's span of them
+        floor = pl["n_steady_min"] - (self.n_startup - self.n_prelude)
+        if self.startup_end is None or self.done_steps - self.startup_end < floor:
+            return
+        k0 = max(0, (self.startup_end - self.n_prelude) // every)
+        mu, ke, P = s["mu_wall"][k0:], s["ekin"][k0:], s["P_meas"][k0:]
+        if (is_steady(np.log10(np.maximum(ke, 1e-300))) if gravity
+                else is_steady(mu, ke)) and self._pressure_settled(P):
+            self.steady_end, self.stopped["steady"] = self.done_steps, "steady"
+            if self._reuse:
+                # MSER's cut is where each series' transient ends; the rows after the
+                # latest cut are stationary (what is_steady just tested) and as good as
+                # the averaging phase's: discarding them would cost their wall travel
+                # again (a warm-started quick-annulus point: 30 of its 40 steady rows)
+                cut = max(steady_start(np.nan_to_num(x, nan=0.0)) for x in (mu, ke, P))
+                self.reused_rows = int(min(len(mu) - cut, len(self.sampler.frames)))
+                self.sampler.keep_last(self.reused_rows)
+
+    def _adapt_average(self, s: dict) -> None:
+        """End the averaging: at the cap, once arrested, after the fixed time at a target
+        near its threshold, at the error target, or below ekin_flow (gravity-driven)."""
+        pl = self.plan
+        gravity = self.scene.gravity_driven
+        arrest = pl.get("arrest", 0.0)
         rows = self.n_average_rows
         if rows >= pl["snapshots"] and not gravity:
             self.stopped["average"] = "cap"

@@ -383,6 +383,89 @@ def _stop_pool(pool, running) -> None:
         thread.join(10)
 
 
+def _start_manager(ctx):
+    """The manager process that carries the workers' progress queue (a process interrupted
+    while it starts is ended)."""
+    from multiprocessing.managers import SyncManager
+
+    starting = SyncManager(ctx=ctx)
+    try:
+        starting.start(exec, (_MANAGER_INIT, {"PPID": os.getpid()}))
+    except BaseException:        # interrupted while it starts: end its process
+        proc = getattr(starting, "_process", None)
+        if proc is not None and proc.is_alive():
+            proc.terminate()
+            proc.join(5)
+        raise
+    return starting
+
+
+def _drain(q, rec: _Recorder) -> None:
+    """Hand the workers' progress reports waiting in ``q`` to ``rec``."""
+    if q is None:
+        return
+    while True:
+        try:
+            tid, f, m = q.get_nowait()
+        except queue_mod.Empty:
+            return
+        except (OSError, EOFError):  # manager gone: progress is best-effort
+            return
+        rec.update(tid, f, m)
+
+
+def _submit(pool, todo: deque, inflight: dict, k: int, fn, tasks, q, started, ended) -> None:
+    """Submit tasks from ``todo`` until ``k`` are in flight (or the pool broke)."""
+    while todo and len(inflight) < k:
+        i = todo[0]
+        started[i], ended[i] = 0, 0
+        try:
+            fut = pool.submit(_worker_call, fn, tasks[i], i, q)
+        except BrokenProcessPool:
+            return
+        todo.popleft()
+        inflight[fut] = i
+
+
+def _collect(done, inflight: dict, tasks, rec: _Recorder) -> list:
+    """Record the finished futures ``done`` (in task order); a task that raised raises
+    TaskError.  Returns the task indices whose futures broke with the pool."""
+    lost = []
+    for fut in sorted(done, key=lambda f: inflight[f]):
+        i = inflight.pop(fut)
+        exc = fut.exception()
+        if isinstance(exc, BrokenProcessPool):
+            lost.append(i)
+        elif exc is not None:
+            tid = tasks[i]["id"]
+            raise TaskError(tid, f"task {tid!r} failed: {type(exc).__name__}: "
+                                 f"{exc}") from exc
+        else:
+            rec(i, fut.result())
+    return lost
+
+
+def _charge(procs: dict, lost: list, started, ended, crashes: list, last_exit: list, tasks,
+            retries: int) -> None:
+    """The pool broke.  The culprit: a task that started and never ended (the others were
+    stopped by the pool with SIGTERM and ended); charge it, or give up on it (TaskError)
+    past ``retries``."""
+    culprits = [i for i in lost if started[i] and not ended[i]] or lost
+    for i in culprits:
+        crashes[i] += 1
+        p = procs.get(started[i])
+        last_exit[i] = p.exitcode if p is not None else None
+    for i in culprits:
+        if crashes[i] > retries:
+            tid = tasks[i]["id"]
+            raise TaskError(tid, f"task {tid!r}: its worker process died {crashes[i]} "
+                                 f"times (last: {_describe_exit(last_exit[i])}); gave "
+                                 f"up after {retries} retries")
+    for i in culprits:
+        log.warning("worker process died running task %r (%s); retrying (%d/%d)",
+                    tasks[i]["id"], _describe_exit(last_exit[i]), crashes[i], retries)
+
+
 def _run_pool(fn, tasks, k: int, threads: int, retries: int, rec: _Recorder) -> None:
     ctx = mp.get_context("spawn")
     n = len(tasks)
@@ -396,35 +479,12 @@ def _run_pool(fn, tasks, k: int, threads: int, retries: int, rec: _Recorder) -> 
     manager = q = pool = None
     idle_breaks = 0                  # pool breaks before any task was submitted, in a row
 
-    def drain():
-        if q is None:
-            return
-        while True:
-            try:
-                tid, f, m = q.get_nowait()
-            except queue_mod.Empty:
-                return
-            except (OSError, EOFError):  # manager gone: progress is best-effort
-                return
-            rec.update(tid, f, m)
-
     def running():
         return {started[i] for i in inflight.values() if started[i] and not ended[i]}
 
     try:
         if rec.progress is not None:
-            from multiprocessing.managers import SyncManager
-
-            starting = SyncManager(ctx=ctx)
-            try:
-                starting.start(exec, (_MANAGER_INIT, {"PPID": os.getpid()}))
-            except BaseException:        # interrupted while it starts: end its process
-                proc = getattr(starting, "_process", None)
-                if proc is not None and proc.is_alive():
-                    proc.terminate()
-                    proc.join(5)
-                raise
-            manager = starting
+            manager = _start_manager(ctx)
             q = manager.Queue()
         while todo:
             pool = ProcessPoolExecutor(
@@ -434,15 +494,7 @@ def _run_pool(fn, tasks, k: int, threads: int, retries: int, rec: _Recorder) -> 
             inflight = {}
             lost: list = []  # task indices whose futures broke with the pool
             while (todo or inflight) and not lost:
-                while todo and len(inflight) < k:
-                    i = todo[0]
-                    started[i], ended[i] = 0, 0
-                    try:
-                        fut = pool.submit(_worker_call, fn, tasks[i], i, q)
-                    except BrokenProcessPool:
-                        break
-                    todo.popleft()
-                    inflight[fut] = i
+                _submit(pool, todo, inflight, k, fn, tasks, q, started, ended)
                 if not inflight:       # the pool broke before anything could be submitted
                     idle_breaks += 1
                     if idle_breaks > retries + 1:
@@ -451,44 +503,19 @@ def _run_pool(fn, tasks, k: int, threads: int, retries: int, rec: _Recorder) -> 
                     break
                 idle_breaks = 0
                 done, _ = wait(list(inflight), timeout=POLL, return_when=FIRST_COMPLETED)
-                drain()
+                _drain(q, rec)
                 if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
                     done, _ = wait(list(inflight))  # the rest fail at once with the pool
-                    drain()
-                for fut in sorted(done, key=lambda f: inflight[f]):
-                    i = inflight.pop(fut)
-                    exc = fut.exception()
-                    if isinstance(exc, BrokenProcessPool):
-                        lost.append(i)
-                    elif exc is not None:
-                        tid = tasks[i]["id"]
-                        raise TaskError(tid, f"task {tid!r} failed: {type(exc).__name__}: "
-                                             f"{exc}") from exc
-                    else:
-                        rec(i, fut.result())
+                    _drain(q, rec)
+                lost += _collect(done, inflight, tasks, rec)
             if not lost and not inflight and not todo:
                 pool.shutdown(wait=True)
                 pool = None
                 break
-            # The pool is broken.  The culprit: a task that started and never ended (the
-            # others were stopped by the pool with SIGTERM and ended); charge it, resubmit.
             procs = _pool_processes(pool)
             pool.shutdown(wait=True)
             pool = None
-            culprits = [i for i in lost if started[i] and not ended[i]] or lost
-            for i in culprits:
-                crashes[i] += 1
-                p = procs.get(started[i])
-                last_exit[i] = p.exitcode if p is not None else None
-            for i in culprits:
-                if crashes[i] > retries:
-                    tid = tasks[i]["id"]
-                    raise TaskError(tid, f"task {tid!r}: its worker process died {crashes[i]} "
-                                         f"times (last: {_describe_exit(last_exit[i])}); gave "
-                                         f"up after {retries} retries")
-            for i in culprits:
-                log.warning("worker process died running task %r (%s); retrying (%d/%d)",
-                            tasks[i]["id"], _describe_exit(last_exit[i]), crashes[i], retries)
+            _charge(procs, lost, started, ended, crashes, last_exit, tasks, retries)
             todo = deque(sorted(set(lost) | set(todo)))
     finally:
         if pool is not None:
