@@ -24,9 +24,9 @@ stopping a flow needs the packing to dilate or compact, which the paper's g_p al
 ~P L / g_p ~ 1e-3 d per time unit, so with it a ramp measures the servo's lag rather than the
 grains (a dilated packing keeps flowing, a static one only creeps; docs/stress.md).
 
-A :class:`RampRun` has the interface of :class:`granflow.runner.dem_point.PointRun` that the
-task loop uses (advance, finished, fraction, state, restore, result, series), so a ramp is
-checkpointed and resumed bitwise like any point.
+A :class:`RampRun` is a :class:`granflow.runner.simulation.Run` as
+:class:`granflow.runner.dem_point.PointRun` is (advance, finished, fraction, state, restore,
+result, series), so a ramp is checkpointed and resumed bitwise like any point.
 """
 
 from __future__ import annotations
@@ -38,14 +38,15 @@ import numpy as np
 
 from granflow import units
 
+from granflow.analysis.thresholds import ramp_bounds
 from granflow.measure import block_error
 from granflow.runner.dem_point import STARTUP_GP_FACTOR
-from granflow.runner.output import jsonable
-from granflow.runner.resume import dependency_record, same_record
-from granflow.runner.task import check_lock, drive_task, load_task_spec
+from granflow.runner.runlog import RowObserver
+from granflow.runner.simulation import Simulation
+from granflow.runner.store_writer import StoreWriter, open_point
+from granflow.runner.task import load_task_spec
 from granflow.scenes import build_scene, configuration
 from granflow.scenes.base import spec_dt
-from granflow.store import RunStore
 
 
 #: samples (rows of the series) per held step
@@ -64,12 +65,15 @@ def hold_plan(scene, stress) -> dict:
 
 
 class RampRun:
-    """One ramp (``direction`` "down" or "up") of one size."""
+    """One ramp (``direction`` "down" or "up") of one size: a
+    :class:`granflow.runner.simulation.Run`, each chunk one sampling interval of a hold."""
 
     #: what run.log reads of a run: its kind, its series' columns, a held step's record
     is_ramp = True
     series_names = SERIES
     record_names = RECORD
+    #: (a ramp takes no snapshots: the loop's callback is never called)
+    on_snapshot = None
 
     def __init__(self, scene, values, direction: str, *, hold: dict, flow_displacement: float,
                  inertia_factor: float = 1.0, start_value: float = 0.0,
@@ -208,15 +212,6 @@ class RampRun:
                 "seconds": round(self.wall_seconds, 3)}
 
 
-def ramp_bounds(direction: str, records: list[dict]):
-    """(lo, hi) of a ramp's threshold: lo the highest non-flowing value, hi the lowest flowing
-    one (None where the ramp saw no such step)."""
-    flow = [r["mu_applied"] for r in records if r["flowing"]]
-    still = [r["mu_applied"] for r in records if not r["flowing"]]
-    # (monotone by construction: a ramp stops at its first change of state)
-    return (max(still) if still else None), (min(flow) if flow else None)
-
-
 # ---------------------------------------------------------------------- planning
 def ramp_directions(spec) -> tuple[str, ...]:
     r = spec.stress.ramps
@@ -258,65 +253,10 @@ def run_ramp_task(task: dict) -> dict:
     """Run (or resume, or read back) one ramp; returns its result dict."""
 
     spec = load_task_spec(task["spec_ref"])
-    point = None
-    if task.get("store"):
-        check_lock(task)
-        point = RunStore.open(task["store"], mode="a").point(
-            task["id"], attrs={"index": task["index"], "direction": task["direction"]},
-            depends=dependency_record(spec.to_dict(), task), same=same_record)
-        if point.is_done:
-            return point.result
+    point = open_point(task, spec, {"index": task["index"], "direction": task["direction"]})
+    if point is not None and point.is_done:
+        return point.result
     rr = ramp_for(build_scene(spec, task["index"]), spec, task["direction"])
-    start = drive_task(rr, task, point)
-    res = rr.result()
-    res["id"] = task["id"]
-    res["index"] = task["index"]
-    res.update(start)
-    if point is not None:
-        check_lock(task)
-        point.write_series("series", rr.series())
-
-        point.mark_done(jsonable(res))
-    return res
-
-
-# ---------------------------------------------------------------------- reduce
-def stress_summary(spec, ramps: list[dict], reduced: dict) -> list[dict]:
-    """Per size: cessation (down) and start-up (up) bounds, their hysteresis and the
-    rate-controlled plateau of the same size (thresholds; planar shear: the mu_s of a
-    straight-line fit of mu(I), eq. (1))."""
-    plateau = {}
-    for t in reduced.get("thresholds", []) or []:
-        if t.get("mu_wall") is not None:
-            plateau[float(t["size"])] = (t["mu_wall"], t.get("mu_wall_err"))
-    if reduced.get("mu_I") and len(reduced["mu_I"]) >= 2:
-        I = np.array([p["I"] for p in reduced["mu_I"]])
-        mu = np.array([p["mu"] for p in reduced["mu_I"]])
-        err = None
-        if len(I) > 3:
-            fit, cov = np.polyfit(I, mu, 1, cov=True)
-            err = float(np.sqrt(cov[1, 1]))
-        else:
-            fit = np.polyfit(I, mu, 1)
-        for p in reduced["mu_I"]:
-            plateau.setdefault(float(p["size"]), (float(fit[1]), err))
-    out = []
-    for i, size in enumerate(spec.geometry.sizes):
-        row = {"size": float(size)}
-        for r in ramps:
-            if r["index"] != i:
-                continue
-            key = "cessation" if r["direction"] == "down" else "startup"
-            row[key] = [r["bound_lo"], r["bound_hi"]]
-            row["mu_" + ("stop" if key == "cessation" else "start")] = r["mu_threshold"]
-        if row.get("mu_stop") is not None and row.get("mu_start") is not None:
-            row["hysteresis"] = row["mu_start"] - row["mu_stop"]
-            # the two brackets' half widths, added
-            row["hysteresis_err"] = 0.5 * (row["cessation"][1] - row["cessation"][0]
-                                           + row["startup"][1] - row["startup"][0])
-        p = plateau.get(float(size))
-        if p is not None:
-            row["rate_plateau"], row["rate_plateau_err"] = p
-        out.append(row)
-    return out
-
+    writers = [RowObserver(task), StoreWriter(point, task) if point is not None else None]
+    return Simulation(rr, task, writers,
+                      identity={"id": task["id"], "index": task["index"]}).run_to_end()

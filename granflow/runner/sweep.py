@@ -1,4 +1,4 @@
-"""The DEM side of ``granflow run``: plan the sweep, run its points, reduce them to results.
+"""The DEM side of ``granflow run``: plan the sweep, run its points and chains.
 
 Plan: every size of ``geometry.sizes`` times every sweep value (``sweep.v_tilde`` for the
 boundary-driven configurations, ``sweep.mu_wall`` for the chute, ``sweep.tan_theta`` for the
@@ -7,37 +7,33 @@ inclined plane) is one task, with its cost
 profile and overrides, the size index and the value, the store path -- so it can run in this
 process, in a worker process or on a Dask worker (:mod:`granflow.runner.executors`).
 
-Each task (:func:`run_task`) builds its scene (the packing comes from the cache), restores the
-point's last checkpoint from the run store if there is one, advances the point with a
-checkpoint every ``checkpoint_seconds`` of wall time, and finally writes its series,
-time-averaged profiles and result into its group of the store and marks it done.  A task
-whose point is already done returns the stored result (nothing is recomputed).
+Each task (:func:`run_task`) builds its point's run (:func:`point_run`: the scene, the packing
+from the cache) and runs it as a :class:`granflow.runner.simulation.Simulation` with its
+writers attached: the store's group (:class:`granflow.runner.store_writer.PointStoreWriter`:
+the last checkpoint restored, one every ``checkpoint_seconds`` of wall time, then the series,
+time-averaged profiles and result, and the done mark) and run.log's rows
+(:class:`granflow.runner.runlog.RowObserver`).  A task whose point is already done returns
+the stored result (nothing is recomputed).
 
-Reduce (:func:`reduce_results`): mu(I) points (planar shear, Fig. 1b), flow curves per size
-(Figs. 2b, 3b), thresholds (:mod:`granflow.runner.thresholds`) and profiles.
+The points' results are reduced to the run's answers by
+:func:`granflow.analysis.reduce.reduce_results` (:func:`granflow.runner.dem_job.run_dem`).
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-
+from granflow.analysis.stopping import plateau_found
+from granflow.analysis.thresholds import packing_of
 from granflow.runner.dem_point import PointRun, plan_steps, warm_floor
-from granflow.runner.fields_job import run_fields
-from granflow.runner.ngf_cell import attach_cell, cell_predictions
-from granflow.runner.output import jsonable
 from granflow.runner.ramp import run_ramp_task
-from granflow.runner.resume import dependency_record, same_record
-from granflow.runner.runlog import append, point_done_line
-from granflow.runner.stopping import plateau_found
-from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded, check_lock,  # noqa: F401
-                                  drive_task, flatten_state, load_task_spec, unflatten_state)
-from granflow.runner.thresholds import boundary_thresholds, chute_bounds, packing_of
+from granflow.runner.runlog import RowObserver
+from granflow.runner.simulation import Simulation
+from granflow.runner.store_writer import PointStoreWriter, open_point
+from granflow.runner.task import (CHECKPOINT_SECONDS, Superseded,  # noqa: F401
+                                  load_task_spec, unflatten_state)
 from granflow.scenes import build_scene, configuration
 from granflow.store import RunStore
-from granflow.store.runstore import SNAPSHOT_CHUNK
-from granflow.store.contacts import append_contacts, sync_contacts
 
 
 def sweep_values(spec) -> list[float]:
@@ -152,117 +148,51 @@ def run_task(task: dict, warm: dict | None = None, keep_final: bool = False) -> 
     if kind == "ramp":
         return run_ramp_task(task)
     spec = task_spec(task)
-    store = None
-    point = None
-    if task.get("store"):
-        check_lock(task)
-        store = RunStore.open(task["store"], mode="a")
-        point = store.point(task["id"], attrs={"index": task["index"], "value": task["value"]},
-                            depends=dependency_record(spec.to_dict(), task), same=same_record)
-        if point.is_done:
-            return point.result
+    point = open_point(task, spec, {"index": task["index"], "value": task["value"]})
+    if point is not None and point.is_done:
+        return point.result
     keep_final = keep_final or bool(task.get("keep_final"))
     warm_from = None
     if warm is None and task.get("warm_from"):
         warm = final_engine_state({"store": task.get("store"), "id": task["warm_from"]}, {})
         warm_from = task["warm_from"] if warm is not None else None
+    pr = point_run(spec, task, warm)
+    writers = [RowObserver(task)]
+    if point is not None:
+        writers.append(PointStoreWriter(point, task, spec.output, keep_final=keep_final))
+    res = Simulation(pr, task, writers,
+                     identity=point_identity(task, spec, warm, warm_from)).run_to_end()
+    if point is None and keep_final:
+        res["_final_engine"] = pr.eng.state()
+    return res
+
+
+def point_run(spec, task: dict, warm: dict | None) -> PointRun:
+    """The run of a point task: its scene (the packing from the cache) at its value, from
+    ``warm`` (an engine state) if given, with the warm-started plan (:func:`warm_plan`)."""
     scene = build_scene(spec, task["index"])
     pl = point_plan(scene, task["value"], spec)
     if warm is not None:
         pl = warm_plan(pl, float(spec.run.warm_steady_fraction))
-    counters = {"snapshots": 0}
-    # frames wait here and go to the store a chunk at a time (RunStore.append_snapshots),
-    # and before every checkpoint, so a checkpoint's count is what the store holds
-    buffer: list[dict] = []
-
-    def flush():
-        if buffer:
-            point.append_snapshots(buffer)
-            buffer.clear()
-
-    def extra():
-        flush()
-        return {"snapshots": counters["snapshots"]}
-
-    def on_snapshot(pr, snap):
-        if point is not None:
-            # every grain, wall grains included (they move: servo, rotation), for rendering
-            st = pr.eng.snapshot(("x", "v"))
-            frame = {"x": st["x"], "v": st["v"], "t": np.float64(st["t"])}
-            if spec.output.snapshot_stresses:
-                # per-grain Appendix A stresses (zero for wall grains, which carry none)
-                st = np.zeros((frame["x"].shape[0], 2, 2))
-                st[: snap["stress"].shape[0]] = snap["stress"]
-                frame["stress"] = st
-            if spec.output.snapshot_contacts:
-                frame["contacts_end"] = np.int64(append_contacts(point, snap["contacts"]))
-            buffer.append(frame)
-            if len(buffer) >= SNAPSHOT_CHUNK:
-                flush()
-        counters["snapshots"] += 1
-
-    pr = PointRun(scene, task["value"], pl, on_snapshot=on_snapshot)
+    pr = PointRun(scene, task["value"], pl)
     if warm is not None:
         pr.eng.restore(warm)
         scene.set_value(pr.eng, task["value"])
         pr.eng.wall_sums(reset=True)
+    return pr
 
-    def setup():
-        sync_contacts(point)
-        pk = scene.packing
-        point.write_grains(pk.radius, pk.kind)
-        b = np.asarray(pr.eng.bounds, dtype=float)
-        point.write_field("box", b, dims=("axis", "bound"))
-        point.write_field("periodic", np.asarray(pr.eng.effects.periodic, dtype=np.int8),
-                          dims=("axis",))
 
-    def on_restore(extra):
-        counters["snapshots"] = int(extra["snapshots"])
-        point.truncate(n_snapshots=counters["snapshots"])
-        setup()
-
-    def fresh():
-        if point.n_snapshots:
-            point.truncate(n_snapshots=0)
-        setup()
-
-    start = drive_task(pr, task, point, extra=extra, on_restore=on_restore, on_fresh=fresh)
-    res = pr.result()
-    res["id"] = task["id"]
-    res["index"] = task["index"]
+def point_identity(task: dict, spec, warm, warm_from: str | None) -> dict:
+    """What a point's result says of its task: id, size index, the packing it ran from (a
+    rerun from another seed), whether it was warm-started and from which point."""
+    out = {"id": task["id"], "index": task["index"]}
     if task.get("packing"):
-        res["packing"] = int(task["packing"])
-        res["seed"] = int(spec.experiment.seed)
-    res["warm_start"] = warm is not None
+        out["packing"] = int(task["packing"])
+        out["seed"] = int(spec.experiment.seed)
+    out["warm_start"] = warm is not None
     if warm_from is not None:
-        res["warm_from"] = warm_from
-    res.update(start)
-    if task.get("log"):
-        try:
-            append(task["log"], f"# {task['id']}: {point_done_line(res)}")
-        except OSError:       # (the log is a report: a point never fails on it)
-            pass
-    if point is not None:
-        check_lock(task)
-        flush()
-        series = pr.series()
-        point.write_series("series", series)
-        prof = pr.sampler.averages()
-        coord = prof.pop("coord")
-        frames = prof.pop("frames")
-        pos = "r" if scene.polar else "z"        # the profile position, named so
-        for name, arr in prof.items():
-            point.write_field(name, np.asarray(arr), dims=(pos,), coords={pos: coord})
-        res["profile_frames"] = frames
-
-        if keep_final:
-            point.write_checkpoint(flatten_state(pr.state()), {"snapshots": counters["snapshots"],
-                                                          "step": int(pr.eng.step),
-                                                          "final": True})
-        point.mark_done(jsonable(res))
-    elif keep_final:
-        res["_final_engine"] = pr.eng.state()
-    return res
+        out["warm_from"] = warm_from
+    return out
 
 
 # ---------------------------------------------------------------------- warm-start chains
@@ -289,6 +219,14 @@ def warm_estimates(spec, tasks: list[dict]) -> list[dict]:
     return out
 
 
+def listed_points(spec) -> list[dict]:
+    """The points the plan lists, with the estimates their cost is counted at (a warm-start
+    chain's: :func:`warm_estimates`); what :func:`granflow.analysis.reduce.run_costs`
+    compares the points run with."""
+    listed = plan(spec, {}, None)
+    return warm_estimates(spec, listed) if spec.run.warm_start else listed
+
+
 def chain_tasks(tasks: list[dict], adaptive: float | None = None,
                 arrest: float | None = None) -> list[dict]:
     """Warm-start continuation (``run.warm_start``): one chain task per size, its points from
@@ -296,7 +234,7 @@ def chain_tasks(tasks: list[dict], adaptive: float | None = None,
     previous one's final state.  Chains of different sizes run in parallel.
 
     ``adaptive`` (``sweep.adaptive``: the target error): the chain stops as soon as its
-    points resolve the plateau (:func:`granflow.runner.stopping.plateau_found`); its cost is
+    points resolve the plateau (:func:`granflow.analysis.stopping.plateau_found`); its cost is
     then at most the listed one.  ``arrest`` (the gravity-driven configurations:
     ``run.ekin_arrest``): the chain stops at its first arrested point -- a static packing
     under less gravity stays static, so the lower targets would only repeat the answer; a
@@ -424,94 +362,3 @@ def flatten_results(results: list) -> tuple[list[dict], list[dict]]:
         else:
             points.append(r)
     return points, ramps
-
-
-# ---------------------------------------------------------------------- reduce
-def reduce_results(spec, results: list[dict]) -> dict:
-    """mu(I), flow curves, thresholds and profiles from the points' results."""
-
-    cfg = spec.experiment.config
-    conf = configuration(cfg)
-    out: dict = {"points": [{k: v for k, v in r.items() if k not in ("profiles", "fields")}
-                            for r in results]}
-    # what the answer cost (the points' own engine time; a resumed point counts its
-    # checkpointed time too)
-    out["cost"] = run_costs(spec, results)
-    results = measured(results)        # (a superseded run counts in the cost only)
-    if conf.mu_I:
-        out["mu_I"] = [{"I": r["I"], "mu": r["mu"], "mu_err": r["mu_err"], "I_err": r["I_err"],
-                        "v_wall": r["v_wall"], "v_tilde": r["v_tilde"], "size": r["size"],
-                        "mu_bulk": r["mu_bulk"], "P": r["P_meas"]} for r in results]
-    if not conf.gravity_driven:
-        curves = []
-        for i, size in enumerate(spec.geometry.sizes):
-            pts = sorted((r for r in results if r["index"] == i), key=lambda r: r["v_tilde"])
-            curves.append({"size": float(size), "v_tilde": [r["v_tilde"] for r in pts],
-                           "mu_wall": [r["mu_wall"] for r in pts],
-                           "mu_wall_err": [r["mu_wall_err"] for r in pts]})
-        out["flow_curves"] = curves
-        if conf.thresholds == "plateau":
-            out["thresholds"] = boundary_thresholds(curves)
-            for t, i in zip(out["thresholds"], range(len(spec.geometry.sizes))):
-                stops = {r.get("sweep_stopped") for r in results if r["index"] == i} - {None}
-                if stops:
-                    t["sweep_stopped"] = stops.pop()
-    else:
-        out["thresholds"] = chute_bounds(spec, results)
-    if conf.thresholds is not None:
-        out["profiles"] = steady_profiles(cfg, spec, results)
-    attach_cell(out, cell_predictions(spec, results))
-
-    out["fields"] = run_fields(spec, results)
-    return out
-
-
-def run_costs(spec, results: list[dict]) -> dict:
-    """What the answer cost: the points' grain-steps and engine seconds (a resumed point
-    counts its checkpointed time too), and ``fixed_grain_steps``, what the fixed protocol --
-    the same cells, windows, targets and packings with the adaptive stops off -- spends on
-    them: each run point's own (its cap, :attr:`PointRun.total_steps`) plus the plan's
-    estimate for every listed point an adaptive sweep or an arrested chain did not run
-    (``points_not_run``)."""
-
-    def gs(r):
-        return float(r.get("grain_steps") or r.get("steps", 0) * r.get("n_total", 0))
-
-    listed = plan(spec, {}, None)
-    if spec.run.warm_start:
-        listed = warm_estimates(spec, listed)
-    ran = {r.get("id") for r in results}
-    skipped = [t for t in listed if t["id"] not in ran]
-    fixed = sum(float(r.get("fixed_grain_steps", gs(r))) for r in results) \
-        + sum(float(t["cost"]) for t in skipped)
-    done = sum(gs(r) for r in results)
-    return {"grain_steps": done, "fixed_grain_steps": float(fixed),
-            "fixed_over_actual": float(fixed / done) if done > 0 else None,
-            "wall_s": float(sum(r.get("seconds", 0.0) for r in results)),
-            "points": len(results), "points_not_run": [t["id"] for t in skipped]}
-
-
-def steady_profiles(cfg: str, spec, results: list[dict]) -> list[dict]:
-    """Per size, the normalised steady profile of its slowest point (a gravity-driven cell:
-    the slowest still-flowing target) for Figs. 2d, 3d: v/v_wall and mu/mu_wall against the
-    coordinate of the NGF solution, with the anticipated mu-field (9), (13) or (17): the
-    configuration's :meth:`steady_profile`."""
-    conf = configuration(cfg)
-    out = []
-    for i, size in enumerate(spec.geometry.sizes):
-        pts = [r for r in results if r["index"] == i and "profiles" in r]
-        if conf.gravity_driven:
-            pts = [r for r in pts if r["ekin"] >= float(spec.run.ekin_flow)]
-        if not pts:
-            continue
-        r = min(pts, key=lambda r: r["value"])
-        prof = conf.steady_profile(r, float(size))
-        if prof is None:
-            continue
-        mw = r["mu_wall"]
-        out.append({"size": float(size), "value": r["value"], "point": r.get("id"),
-                    "v_tilde": r.get("v_tilde"), "x": np.asarray(prof["x"]).tolist(),
-                    "v": np.asarray(prof["v"]).tolist(),
-                    "mu_ratio": (np.asarray(prof["mu"]) / mw).tolist(),
-                    "mu_anticipated": np.asarray(prof["anticipated"]).tolist()})
-    return out
