@@ -93,7 +93,7 @@ def waiting_times(t: np.ndarray, quiet: np.ndarray, dt_row: float) -> dict:
 
 
 def analyse(run_dir: Path) -> list[dict]:
-    from granflow.runner.thresholds import median_filter, target_state
+    from granflow.analysis.thresholds import median_filter, target_state
 
     rows, plans, unit, spec = read_log(run_dir / "run.log")
     arrest = spec.get("ekin_arrest", 1e-7)

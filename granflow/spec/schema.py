@@ -145,13 +145,13 @@ SECTIONS: tuple[Section, ...] = (
                   "up; the two around the flow crossing) run again from this many - 1 further "
                   "prepared packings (experiment.seed + 1, + 2, ...), and each bound is the mean over "
                   "the packings with the spread between them in its error bar (near a bound arrest is "
-                  "a waiting-time process: one run is one draw; granflow.runner.thresholds.chute_bounds).",
+                  "a waiting-time process: one run is one draw; granflow.analysis.thresholds.chute_bounds).",
                   min=1, max=16, applies_to=configs_taking("sweep.bound_packings")),
             Field("adaptive", "bool", False, doc="Find the plateau instead of running every listed speed: "
                   "per size, walk down sweep.v_tilde from the fastest value, each point warm-started from "
                   "the previous one's end state (run.warm_steady_fraction of its steady phase), and stop "
                   "once the slowest points are on a plateau resolved to sweep.target_error "
-                  "(granflow.runner.stopping.plateau_found); if the slowest listed speed is reached first, "
+                  "(granflow.analysis.stopping.plateau_found); if the slowest listed speed is reached first, "
                   "the threshold is flagged as not reached. Use with run.adaptive.", applies_to=configs_taking("sweep.adaptive")),
             Field("target_error", "float", 0.01, doc="With sweep.adaptive: the threshold's target error "
                   "(the plateau's error bar, and how far the slowest points may still differ).",
@@ -213,7 +213,7 @@ SECTIONS: tuple[Section, ...] = (
                   "not flow; a target whose <E_kin> is within a factor 3 of run.ekin_flow, where the flow "
                   "is intermittent and arrests after a waiting time, runs as long at the target as the "
                   "fixed protocol does); the spec's windows are the caps, run.adaptive_min_fraction of "
-                  "them the floors (granflow/runner/stopping.py). A boundary-driven point that became "
+                  "them the floors (granflow/analysis/stopping.py). A boundary-driven point that became "
                   "stationary also averages the rows of its steady phase after their MSER cut (results: "
                   "average_rows_steady of average_rows). Each point records why it stopped "
                   "(steady, target, arrested, below_flow, window, cap)."),

@@ -12,7 +12,7 @@ inside it, where zarr would take it for a damaged node), created exclusively, ho
   SIGKILL, a crash) is stale: it is taken over (by one of several drivers starting at once,
   :func:`_take_over`), and the caller is told so.
 * The workers of the run get the token with their task and check :func:`holds` before they
-  write (:func:`granflow.runner.sweep.drive_task`): a worker whose driver is gone (its lock
+  write (:func:`granflow.runner.task.check_lock`): a worker whose driver is gone (its lock
   released, or taken over by another driver) stops without writing.
 * :meth:`RunLock.release` removes the file if it still holds this token.
 """

@@ -271,7 +271,7 @@ class Annular(SceneBase):
         (``v_first_over_v_wall``, 1 = no slip), and the angular-velocity profile of the
         circles within 2 layers extrapolated to R (``v_surface_over_v_wall``).  Compare
         with the NGF solution's first layer at the same speed
-        (:mod:`granflow.runner.ngf_cell`): the shear is steep at the ring."""
+        (:mod:`granflow.analysis.ngf_cell`): the shear is steep at the ring."""
         r = np.asarray(prof["coord"], float)
         om = np.asarray(prof["v_t"], float) / r
         om_wall = float(out["v_wall"]) / self.R

@@ -276,7 +276,7 @@ class ChannelScene(SceneBase):
         v_first / v_wall.  A layer next to a wall moves slower than the wall even without
         slip where the shear is steep (planar shear with gravity localises it at the moving
         wall), so compare with the NGF solution's first layer at the same speed (no slip by
-        construction, :mod:`granflow.runner.ngf_cell`), or with
+        construction, :mod:`granflow.analysis.ngf_cell`), or with
         ``v_surface_top_over_v_wall``, the profile extrapolated to the wall's surface."""
         z, vx, lo, hi, res = self._first_layers(prof, out, layer)
         v_bot = mean_between(z, vx, lo, lo + layer)
