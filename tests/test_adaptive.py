@@ -2,6 +2,7 @@
 when its plateau is; both resumable, both say why they stopped (granflow.analysis.stopping)."""
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -72,20 +73,37 @@ def test_an_adaptive_point_resumes_bitwise():
     assert rb["mu_wall"] == ra["mu_wall"]
 
 
-def test_an_arrested_chute_stops_early():
+def test_an_arrested_chute_stops_once_its_rest_is_confirmed():
     """A chute that comes to rest: W = 10 d in a short cell, L = 20 d, where the rough walls
     jam the flow within a few time units (docs/walls.md).  The steady phase ends "arrested"
-    at its floor and the averaging floor confirms it; the fixed protocol would run 4x longer."""
+    the first row at which E_kin has stayed below run.ekin_arrest for run.arrest_confirm_time
+    (no floor, no wait for the start-up servo), and the averaging window ends "arrested" after
+    the same time at rest again; the fixed protocol would run its whole windows."""
     over = {"geometry.sizes": [10.0], "geometry.length_over_d": 20.0,
             "sweep.mu_wall": [0.25], "run.adaptive": True,
-            "run.steady_time": 200.0, "run.average_time": 200.0, "run.snapshots": 200,
-            "run.median_filter_width": 11, "sweep.refine_bounds": False}
+            "run.steady_time": 400.0, "run.average_time": 400.0, "run.snapshots": 400,
+            "run.median_filter_width": 11, "run.arrest_confirm_time": 30.0,
+            "sweep.refine_bounds": False}
     spec, pr = _point(CHUTE, over, 0.25)
+    pl = pr.plan
+    k, every = pl["n_confirm_rows"], pl["every"]
+    # the confirmation in rows: 30 sqrt(m/P_wall) of sampling intervals, rounded up
+    t_row = every * pr.scene.dt / math.sqrt(math.pi / 4)       # (m = pi/4 at d = rho_s = 1)
+    assert k == math.ceil(30.0 / t_row - 1e-9) and k >= 8
     pr.advance()
     r = pr.result()
     assert r["stopped"] == {"steady": "arrested", "average": "arrested"}
     assert r["ekin_filtered"] < spec.run.ekin_arrest
-    assert r["steps"] < 0.5 * pr.total_steps
+    ek = pr.series()["ekin"]
+    quiet = ek < spec.run.ekin_arrest
+    n_steady_rows = (pr.steady_end - pr.n_prelude) // every
+    # the steady phase ended at the first row closing k quiet rows ...
+    first = next(i for i in range(k - 1, len(ek)) if quiet[i - k + 1:i + 1].all())
+    assert n_steady_rows == first + 1
+    # ... and the averaging window after k more, all quiet
+    assert len(ek) == n_steady_rows + k and quiet[-k:].all()
+    assert r["steps"] == pr.steady_end + k * every
+    assert r["steps"] < 0.25 * pr.total_steps
 
 
 def test_a_chute_target_near_its_threshold_averages_for_the_fixed_window():

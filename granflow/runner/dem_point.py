@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from granflow import units
 from granflow.analysis.fields import point_fields
 from granflow.analysis.steadiness import PRESSURE_TOLERANCE, steadiness
 from granflow.analysis.stopping import (MIN_ROWS, below_level, error_reached, is_steady,
@@ -80,6 +81,12 @@ def plan_steps(scene, value: float, run) -> dict:
                    # n_steady, not this): what a target near its threshold runs
                    n_exposure=n_steady + n_avg)
         out["n_startup"] = every * (out["n_steady_min"] // every // 2)
+        confirm = getattr(run, "arrest_confirm_time", None)
+        if scene.gravity_driven and confirm:
+            # rows of E_kin below ekin_arrest that confirm an arrest (at least MIN_ROWS / 4)
+            t_row = every * float(scene.dt)
+            out["n_confirm_rows"] = max(MIN_ROWS // 4, math.ceil(
+                units.spec_time(confirm, float(scene.p_wall)) / t_row - 1e-9))
     return out
 
 
@@ -313,12 +320,17 @@ class PointRun:
             self.stopped["steady"] = "fixed" if pl["n_steady_min"] >= pl["n_steady"] else "cap"
             self.sampler.keep_last(0)       # (not known to be stationary: none reused)
             return
-        if done < pl["n_steady_min"]:
+        # at rest for run.arrest_confirm_time: no floor, nor the start-up servo's end (a static
+        # packing is the same under either servo gain); without it, MIN_ROWS / 4 rows at rest
+        # after the floor
+        k = pl.get("n_confirm_rows", 0)
+        if not k and done < pl["n_steady_min"]:
             return
-        k = MIN_ROWS // 4
+        k = k or MIN_ROWS // 4
         if gravity and arrest > 0 and len(s["ekin"]) >= k and np.all(s["ekin"][-k:] < arrest):
-            # (an arrested packing need not wait for the start-up servo)
             self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
+            return
+        if done < pl["n_steady_min"]:
             return
         # the series since the start-up servo, at least the floor's span of them
         floor = pl["n_steady_min"] - (self.n_startup - self.n_prelude)
@@ -349,6 +361,13 @@ class PointRun:
             self.stopped["average"] = "cap"
             return
         n = self.n_window_rows              # (0 reused if gravity-driven)
+        k = pl.get("n_confirm_rows", 0)
+        if gravity and arrest > 0 and k and n >= min(k, pl["snapshots"]) and \
+                np.all(s["ekin"][len(s["t"]) - n:] < arrest):
+            # the averaging window at rest for the confirmation time (section 4.3's filtered
+            # <E_kin> is then below the criterion too)
+            self._average_done, self.stopped["average"] = True, "arrested"
+            return
         if n < min(pl["rows_average_min"], pl["snapshots"]):
             return
         win = slice(len(s["t"]) - n, None)

@@ -29,7 +29,8 @@ WALL_SPEED_KEYS = frozenset({
 #: ... of a gravity-driven one (section 4.3): time windows, the kinetic-energy criteria of
 #: flow and arrest, the bisection of the bounds
 GRAVITY_KEYS = frozenset({"sweep.refine_bounds", "sweep.bound_packings", "run.steady_time", "run.average_time",
-                          "run.ekin_flow", "run.ekin_arrest", "run.median_filter_width"})
+                          "run.ekin_flow", "run.ekin_arrest", "run.median_filter_width",
+                          "run.arrest_confirm_time"})
 
 
 def wall_surfaces(result: dict) -> tuple[float, float]:

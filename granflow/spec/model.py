@@ -98,6 +98,7 @@ class Run:
     adaptive: bool
     target_error: float
     adaptive_min_fraction: float
+    arrest_confirm_time: float | None
     adaptive_fresh_min_fraction: float
     threads: int
     neighbour_skin: float

@@ -223,6 +223,12 @@ SECTIONS: tuple[Section, ...] = (
             Field("adaptive_min_fraction", "float", 0.1, doc="With run.adaptive: the floors of the steady "
                   "and averaging phases, as fractions of the spec's windows (the averaging floor is also "
                   "at least 32 sampling intervals).", min=0.01, max=1.0),
+            Field("arrest_confirm_time", "float", 100.0, "sqrt(m/P_wall)", "With run.adaptive, chute and "
+                  "inclined plane: a target is arrested (and stops) once its E_kin has stayed below "
+                  "run.ekin_arrest for this long, in its steady phase and again at the start of its "
+                  "averaging window, with no floor. Measured: no quiet stretch that later moved again "
+                  "lasted over 14 sqrt(m/P_wall) (docs/measurements/2026-12-25-arrest.md).", min=0.0,
+                  max=1e9, min_inclusive=False, applies_to=configs_taking("run.arrest_confirm_time")),
             Field("adaptive_fresh_min_fraction", "float", 1.0, doc="With run.adaptive: the floor of the "
                   "steady phase of a boundary-driven point that starts from the prepared packing (not "
                   "warm-started), as a fraction of its steady window; 1 = the whole window, as in the fixed "
