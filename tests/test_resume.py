@@ -132,7 +132,8 @@ def test_the_refusal_names_every_differing_key(reference, tmp_path, capsys):
 
 
 def test_a_different_engine_source_is_refused(reference, tmp_path, capsys):
-    """The point recorded another engine-source hash (as after an edit of granflow/dem):
+    """The point recorded another engine-source hash (as after an edit of granflow/dem or of
+    the point protocol):
     the resume says so, with both hashes."""
     out = copy_run(reference, tmp_path)
     pt = RunStore.open(out / "store.zarr", "a").point(POINT)
@@ -143,7 +144,8 @@ def test_a_different_engine_source_is_refused(reference, tmp_path, capsys):
     before = tree_hashes(out)
     assert run(reference[0], out, "--resume") == 2
     line = last_line(capsys.readouterr().err)
-    assert "different engine source (granflow/dem/*.py: sha256 000000000000 -> " \
+    assert "different engine source (granflow/dem, units, scenes, measure, the point " \
+        "protocol: sha256 000000000000 -> " \
         f"{dep['engine_sha256'][:12]}" in line and "undo the edit" in line
     assert tree_hashes(out) == before
 

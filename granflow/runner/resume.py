@@ -40,8 +40,15 @@ from granflow.store.runstore import StoreMismatchError
 __all__ = ["ResumeRefused", "check_resume", "dependency_record", "engine_source_hash",
            "point_dependencies", "repair_store", "ENGINE_SOURCES"]
 
-#: the engine source whose hash each point records (package-relative glob)
-ENGINE_SOURCES = "dem/*.py"
+#: the source a point's bits pass through, whose hash each point records (package-relative
+#: globs): the engine, the units, the scenes (packings, drives), the sampler and the point
+#: protocol with its stopping rules -- an edit of any of them can change a resumed point
+#: (the engine alone let a changed adaptive stopping rule resume a point it had begun)
+ENGINE_SOURCES = ("dem/*.py", "units.py", "scenes/**/*.py", "measure/*.py",
+                  "runner/dem_point.py", "runner/ramp.py", "analysis/stopping.py",
+                  "analysis/steadiness.py")
+#: how a refusal names them
+SOURCES_NAMED = "granflow/dem, units, scenes, measure, the point protocol"
 
 _MISSING = object()
 
@@ -60,14 +67,15 @@ _engine_hash: str | None = None
 
 
 def engine_source_hash() -> str:
-    """SHA-256 of the engine source files (``granflow/dem/*.py``: names and bytes), once per
-    process."""
+    """SHA-256 of the point sources (:data:`ENGINE_SOURCES`: package-relative names and bytes),
+    once per process."""
     global _engine_hash
     if _engine_hash is None:
         root = Path(granflow.__file__).resolve().parent
         h = hashlib.sha256()
-        for f in sorted(root.glob(ENGINE_SOURCES)):
-            h.update(f.name.encode() + b"\0")
+        files = sorted({f for g in ENGINE_SOURCES for f in root.glob(g)})
+        for f in files:
+            h.update(f.relative_to(root).as_posix().encode() + b"\0")
             h.update(f.read_bytes())
             h.update(b"\0")
         _engine_hash = h.hexdigest()
@@ -250,7 +258,7 @@ def check_resume(spec: dict, tasks: list[dict], store_path, *, folder=None) -> i
         what.append("with a different spec: " + ", ".join(parts))
     if engine_ids:
         rev = (store.meta or {}).get("git") or (store.meta or {}).get("git_revision")
-        what.append(f"with a different engine source (granflow/{ENGINE_SOURCES}: sha256 "
+        what.append(f"with a different engine source ({SOURCES_NAMED}: sha256 "
                     f"{engine_old[:12]} -> {engine[:12]}"
                     + (f"; the run started at git revision {rev}" if rev else "") + ")")
     raise ResumeRefused(f"--resume refused: {folder} holds {_ids(ids_all)} computed "

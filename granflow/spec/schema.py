@@ -332,8 +332,8 @@ SECTIONS: tuple[Section, ...] = (
 # ---------------------------------------------------------------------------------------------
 # What a change of each key does to a resume (granflow run --resume, granflow.runner.resume).
 # Each point of the store records the keys of its scope with their values (and a hash of the
-# engine source, granflow/dem/*.py); a resume with a spec whose recorded entries differ is
-# refused before anything is written.  A resume promises the results of an uninterrupted run,
+# source its bits pass through, granflow.runner.resume.ENGINE_SOURCES); a resume with a spec
+# whose recorded entries differ is refused before anything is written.  A resume promises the results of an uninterrupted run,
 # bit for bit, so "physics" here is everything that can change a bit of a stored point:
 # backend, precision, time loop and neighbour skin (the serial loop sums forces in neighbour-
 # list order) included.
