@@ -57,7 +57,7 @@ def shear_engine(pk, v_wall: float, *, dt_over_tauc: float = 0.05, friction: boo
     at the paper's g_p and starting profile).  ``engine_kw``: precision, arch, threads, loop."""
     mat = pk.material(None if friction else 0.0)
     scene = configuration("planar_shear")(
-        float(pk.flow_gap), pk, mat, dt_over_tauc * mat.tau_c(), float(pk.params.p_wall),
+        float(pk.flow_gap), pk, mat, mat.dt(dt_over_tauc), float(pk.params.p_wall),
         units.g_p(mat.kn), dict(engine_kw))
     return scene.engine(scene.v_tilde(v_wall))
 

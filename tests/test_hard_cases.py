@@ -271,7 +271,7 @@ def test_stable_dt_bound_is_the_schemes_own_limit():
     rmin = 0.4
     meff = 0.5 * math.pi * rmin**2
     w = math.sqrt(mat.kn / meff)
-    c = limits.damping_coefficient(mat.e) * w
+    c = units.damping_ratio(mat.e) * w
     dt = limits.stable_dt_bound(mat, rmin)
     assert _amplification(w * dt * 0.999, c * dt * 0.999) <= 1 + 1e-9
     assert _amplification(w * dt * 1.01, c * dt * 1.01) > 1 + 1e-4

@@ -31,7 +31,7 @@ import lammps_crosscheck as xc  # noqa: E402
 import lammps_export_crosscheck as xxc  # noqa: E402
 
 from granflow.dem import Material  # noqa: E402
-from granflow.dem.contacts import damping_ratio  # noqa: E402
+from granflow.units import damping_ratio  # noqa: E402
 
 #: the paper's time step (section 2.1, the spec default) and one 5 times finer, where the
 #: tolerances below (proportional to dt) are tight enough to see a 1 % error in the damping

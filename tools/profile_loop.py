@@ -36,7 +36,7 @@ def main(argv=None) -> int:
 
     import taichi as ti
 
-    from granflow.dem.contacts import damping_ratio
+    from granflow.units import damping_ratio
     from granflow.dem.parallel import ParallelLoop
     from granflow.bench import shear_engine
     from granflow.scenes import planar_packing

@@ -14,7 +14,7 @@ docs/dem.md):
   infinitely heavy, so m_eff is the free grain's mass).  For the paper's mean pair
   (m_eff = m/2) this is exactly the printed g_n, and every pair, wall contacts included, then
   has restitution e (a linear spring-dashpot's e depends only on g / sqrt(m_eff k_n)).
-  ``damping_ratio`` below is the factor (-2 ln e)/sqrt(2 (pi^2 + ln^2 e)) * sqrt(2).
+  :func:`granflow.units.damping_ratio` is the factor (-2 ln e)/sqrt(2 (pi^2 + ln^2 e)) * sqrt(2).
 * In 2D the tangent is t = rot90(n); the history is a scalar along t, so "rotating it into the
   current contact frame" (LAMMPS's projection that keeps its magnitude) is the identity.
 * Rotational relative velocity uses the full radii (as LAMMPS does), torques r_i F_t.
@@ -25,19 +25,8 @@ docs/dem.md):
   in 50 tau_c; tests/test_dem_engine.py checks energy conservation with friction.)
 """
 
-
-import math
-
 import numpy as np
 import taichi as ti
-
-
-def damping_ratio(e: float) -> float:
-    """c such that g_n(pair) = c sqrt(m_eff k_n) gives restitution e for every pair."""
-    if not 0.0 < e <= 1.0:
-        raise ValueError(f"restitution e must be in (0, 1], got {e}")
-    le = math.log(e)
-    return math.sqrt(2.0) * (-2.0 * le) / math.sqrt(2.0 * (math.pi**2 + le * le))
 
 
 @ti.func

@@ -34,13 +34,14 @@ import numpy as np
 import taichi as ti
 
 from granflow.dem import backend, limits
-from granflow.dem.contacts import damping_ratio, stored_contact_force
+from granflow.dem.contacts import stored_contact_force
 from granflow.dem.drive import Drive, WallState
 from granflow.dem.effects import Effects, WallMode
 from granflow.dem.errors import ERR_NONE, ERR_TEXT, EngineError
 from granflow.dem.material import Material
 from granflow.dem.parallel import ParallelLoop
 from granflow.dem.serial import SerialLoop
+from granflow.units import damping_ratio
 
 #: compiled engines by shape, for :meth:`Engine.acquire`
 _POOL: dict = {}

@@ -76,6 +76,8 @@ import warnings
 
 import numpy as np
 
+from granflow.units import GRAIN_MASS, damping_ratio
+
 #: the paper's largest time step (section 2.1, footnote), in tau_c
 PAPER_MAX_DT_OVER_TAUC = 0.1
 #: network factor below which every dense packing measured is still stable (106 grains: 1.98)
@@ -92,8 +94,6 @@ OVER_DAMPED = 1e4
 SERVO_A = 0.59
 SERVO_B = 3.15
 
-GRAIN_MASS = math.pi / 4.0
-
 
 class GranflowWarning(UserWarning):
     """A run that will go on but whose results are doubtful (time step, precision, servo)."""
@@ -103,18 +103,6 @@ def emit(messages, stacklevel: int = 3) -> None:
     """Issue each message as a :class:`GranflowWarning`."""
     for msg in messages:
         warnings.warn(msg, GranflowWarning, stacklevel=stacklevel)
-
-
-def damping_coefficient(e: float) -> float:
-    """c(e) with g_n = c(e) sqrt(m_eff k_n) (granflow/dem/contacts.py: every pair has e)."""
-    if not 0.0 < e <= 1.0:
-        raise ValueError(f"restitution e must be in (0, 1], got {e}")
-    le = math.log(e)
-    return math.sqrt(2.0) * (-2.0 * le) / math.sqrt(2.0 * (math.pi**2 + le * le))
-
-
-def _tau_c(material) -> float:
-    return math.sqrt(GRAIN_MASS * (math.pi**2 + math.log(material.e) ** 2) / (4.0 * material.kn))
 
 
 # ----------------------------------------------------------------------- time step
@@ -140,7 +128,7 @@ def stable_dt_bound(material, radius_min: float = 0.4, *, network: float = 1.0,
     if radius_min <= 0 or network < 1.0:
         raise ValueError("radius_min must be > 0 and network >= 1")
     meff = 0.5 * math.pi * radius_min**2 * density
-    g = damping_coefficient(material.e) * math.sqrt(meff * material.kn)
+    g = damping_ratio(material.e) * math.sqrt(meff * material.kn)
     dt_n = scheme_limit(network * material.kn, network * g, meff)
     dt_t = 2.0 / math.sqrt(network * 3.0 * material.kt / meff) if material.kt > 0 else math.inf
     return min(dt_n, dt_t)
@@ -149,7 +137,7 @@ def stable_dt_bound(material, radius_min: float = 0.4, *, network: float = 1.0,
 def check_dt(dt: float, material, radius_min: float = 0.4, *,
              network: float = DENSE_NETWORK) -> list[str]:
     """Warnings for a time step; ``ValueError`` above the dense-packing stability bound."""
-    tc = _tau_c(material)
+    tc = material.tau_c()
     c = dt / tc
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f"time step must be positive and finite, got dt = {dt}")
@@ -194,7 +182,7 @@ def network_factor(x, radius, kind, material, bounds=None, periodic=(False, Fals
     idx[free] = np.arange(nf)
     m = np.pi * radius**2
     inv_m = np.where(free, 1.0 / m, 0.0)
-    cd = damping_coefficient(material.e)
+    cd = damping_ratio(material.e)
     n = d / dist[:, None]
     g = cd * np.sqrt(material.kn / (inv_m[i] + inv_m[j]))
     rows, cols, vals = [], [], []
@@ -261,7 +249,7 @@ def check_precision(precision: str, material, box_lengths, p_wall: float = 1.0) 
 def servo_g_min(dt: float, k_n: float, L: float, *, e: float = 0.1,
                 m: float = GRAIN_MASS) -> float:
     """Smallest servo damping without wall chatter (measured fit, see the module notes)."""
-    return L * (SERVO_A * damping_coefficient(e) * math.sqrt(m * k_n) + SERVO_B * dt * k_n)
+    return L * (SERVO_A * damping_ratio(e) * math.sqrt(m * k_n) + SERVO_B * dt * k_n)
 
 
 def check_servo(g_p: float, dt: float, k_n: float, L: float, *, e: float = 0.1,

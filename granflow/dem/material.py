@@ -1,7 +1,8 @@
 """The contact parameters of section 2.1 as a record."""
 
-import math
 from dataclasses import dataclass
+
+from granflow import units
 
 
 @dataclass(frozen=True)
@@ -17,6 +18,11 @@ class Material:
     def kt(self) -> float:
         return self.kt_over_kn * self.kn
 
-    def tau_c(self, m: float = math.pi / 4) -> float:
-        """tau_c = sqrt(m (pi^2 + ln^2 e) / (4 k_n)) as printed in section 2.1."""
-        return math.sqrt(m * (math.pi**2 + math.log(self.e) ** 2) / (4.0 * self.kn))
+    def tau_c(self, m: float = units.GRAIN_MASS) -> float:
+        """The paper's binary collision time of section 2.1 (:func:`granflow.units.tau_c`)."""
+        return units.tau_c(self.kn, self.e, m)
+
+    def dt(self, dt_over_tau_c: float) -> float:
+        """The time step ``dt_over_tau_c`` tau_c in engine time units (a spec's
+        ``run.dt_over_tau_c``)."""
+        return float(dt_over_tau_c) * self.tau_c()

@@ -178,12 +178,6 @@ def _checkpoint_spins(point, step, n):
     return None if om is None or np.shape(om) != (n,) else np.asarray(om, dtype=float)
 
 
-def _spec_dt(spec) -> float:
-    from granflow.scenes.options import material_from_spec
-
-    return float(spec.run.dt_over_tau_c) * material_from_spec(spec).tau_c()
-
-
 # ---------------------------------------------------------------------- writers
 def write_snapshots(files, path: Path, states, fmt: str, wall_names=()) -> None:
     """Frames ``states`` into one dump or XYZ file opened through ``files``."""
@@ -233,7 +227,9 @@ def export_point(run_dir, point_id: str, fmt: str, *, frame: int | None = None,
     ks = list(range(frame_index(point, 0), point.n_snapshots)) if all_frames else \
         [frame_index(point, frame)]
     spec = run_spec(folder, store)
-    dt = _spec_dt(spec)
+    from granflow.scenes.base import spec_dt
+
+    dt = spec_dt(spec)
     out = Path(out)
     with atomic_outputs() as files:
         if fmt == "lammps":

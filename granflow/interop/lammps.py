@@ -12,7 +12,7 @@ with the correspondence (docs/interop.md has the table):
   ``WALL_MASS_FACTOR`` times that: a wall contact's m_eff is then the free grain's mass, as
   granflow's infinitely heavy walls give.
 * normal force k_n delta + m_eff gamma_n d(delta)/dt.  granflow damps every pair with
-  g_n = c sqrt(m_eff k_n) (c = ``damping_ratio(e)``, granflow/dem/contacts.py), so that every
+  g_n = c sqrt(m_eff k_n) (c = ``damping_ratio(e)``, granflow/units.py), so that every
   pair has restitution e; LAMMPS has one gamma_n per unit m_eff, equal to granflow's for one
   m_eff only.  ``pair="hooke"`` takes the paper's mean pair m_eff = m/2 (m = rho_s pi d^2/4):
   gamma_n = c sqrt(k_n / (m/2)) = 2 g_n / m with the printed g_n of section 2.1.  Pairs with
@@ -79,9 +79,7 @@ def pair_coefficients(kn: float, kt: float, e: float, mu_surf: float,
     pair of reduced mass ``m_eff`` (default: the paper's mean pair, m/2) restitution e;
     gamma_t = 0 and dampflag 0 (g_t = 0).  ``tsuji_e``: the e of ``damping tsuji`` whose
     alpha is damping_ratio(e) (every pair restitution e)."""
-    from granflow.dem.contacts import damping_ratio
-
-    c = damping_ratio(e)
+    c = units.damping_ratio(e)
     return {"kn": float(kn), "kt": float(kt), "gamma_n": c * math.sqrt(kn / m_eff),
             "gamma_t": 0.0, "mu": float(mu_surf), "dampflag": 0, "alpha": c,
             "tsuji_e": tsuji_e_for(c)}

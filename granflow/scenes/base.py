@@ -58,7 +58,7 @@ def sampling(scene, run, value: float) -> tuple[int, int, int]:
 
 def spec_dt(spec) -> float:
     """The time step of a spec's runs (``run.dt_over_tau_c`` tau_c of its material)."""
-    return float(spec.run.dt_over_tau_c) * material_from_spec(spec).tau_c()
+    return material_from_spec(spec).dt(spec.run.dt_over_tau_c)
 
 
 class SceneBase(SceneGrains):
@@ -91,7 +91,7 @@ class SceneBase(SceneGrains):
     def wall_speed_for(cls, size: float, value: float, p_wall: float) -> float:
         """The wall speed of sweep value v_tilde at a size: v_tilde size sqrt(P_wall / m)
         (section 4.1, with ell -> H or R)."""
-        return value * size * math.sqrt(p_wall / units.GRAIN_MASS)
+        return units.wall_speed(value, size, p_wall)
 
     @classmethod
     def estimate_steps(cls, spec, index: int, value: float) -> int:
@@ -176,7 +176,7 @@ class SceneBase(SceneGrains):
         """The paper's dimensionless wall speed (None for a gravity-driven cell)."""
         if self.gravity_driven:
             return None
-        return v_wall / self.size * math.sqrt(units.GRAIN_MASS / self.p_wall)
+        return units.v_tilde(v_wall, self.size, self.p_wall)
 
     def windows(self, run, value: float) -> tuple[float, float]:
         """(steady, averaging) durations of a point from the spec's [run], in engine time

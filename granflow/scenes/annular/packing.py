@@ -436,7 +436,7 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
     V[:N] = rng.normal(0.0, 0.01, (N, 2))
 
     mat = Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e, mu_surf=p.mu_prep)
-    dt = p.dt_over_tauc * mat.tau_c()
+    dt = mat.dt(p.dt_over_tauc)
     # the effects of the runs (so the ring geometry is that of AnnularPacking.walls())
     eff = annular_effects(friction=True)
     h = rc_start + rw + max(4.0, 0.1 * rc_start)

@@ -50,7 +50,7 @@ def check_gap(values, fmt) -> list:
 
 
 def annular_engine(pk: AnnularPacking, v_wall: float = 0.0, *, dt_over_tauc: float = 0.05,
-                   material=None, p_wall: float | None = None, g_p: float | None = None,
+                   dt: float | None = None, material=None, p_wall: float | None = None, g_p: float | None = None,
                    initial_profile: bool = True, profile_length: float = 3.0,
                    friction: bool = True, margin: float | None = None, load_drive: bool = False,
                    **engine_kw):
@@ -65,9 +65,11 @@ def annular_engine(pk: AnnularPacking, v_wall: float = 0.0, *, dt_over_tauc: flo
     (:func:`granflow.dem.acquire_engine`: a sweep reuses the compiled kernels).
     ``engine_kw`` go to the engine (precision, arch, threads, skin, max_pairs_per_grain...).
     ``load_drive``: the inner ring is torque-controlled, ``v_wall`` its starting speed.
+    ``dt``: the time step in engine time units (a scene's), else ``dt_over_tauc`` tau_c.
     """
     mat = material or pk.material()
-    dt = dt_over_tauc * mat.tau_c()
+    if dt is None:
+        dt = mat.dt(dt_over_tauc)
     engine_kw.setdefault("max_radius", max(pk.wall_radius, float(pk.radius.max())))
     eff = pk.effects(friction=friction)
     if load_drive:
@@ -155,7 +157,7 @@ class Annular(SceneBase):
                              wall_grain_diameter=wall_grain_diameter, inner_wall=inner_wall,
                              wall_layer=wall_layer, kn=mat.kn, kt_over_kn=mat.kt_over_kn,
                              e=mat.e, mu_surf=mat.mu_surf, p_wall=p_wall, g_p_factor=g_p_factor)
-        return cls(float(R), pk, mat, dt_over_tauc * mat.tau_c(), p_wall,
+        return cls(float(R), pk, mat, mat.dt(dt_over_tauc), p_wall,
                    units.g_p(mat.kn, factor=g_p_factor), dict(engine_kw or {}))
 
     @classmethod
@@ -223,7 +225,7 @@ class Annular(SceneBase):
 
     def drive(self, value: float) -> Drive:
         """The inner ring at Omega = v_wall / R, v_wall = v_tilde R sqrt(P_wall / m)."""
-        v_wall = value * self.R * math.sqrt(self.p_wall / units.GRAIN_MASS)
+        v_wall = units.wall_speed(value, self.R, self.p_wall)
         return Drive(walls={"inner": WallDrive(omega=v_wall / self.R)}, v_wall=v_wall)
 
     def servo(self, g_p: float) -> Drive:
@@ -240,14 +242,14 @@ class Annular(SceneBase):
                                          * self.R**2, float(inertia_factor) * I)})
 
     def v_tilde(self, v_wall: float) -> float:
-        return units.v_tilde_annular(v_wall, self.R, self.p_wall)
+        return units.v_tilde(v_wall, self.R, self.p_wall)
 
     def engine(self, value: float, *, load: dict | None = None):
         """The annulus engine at wall speed ``value``; with ``load = {"mu": mu_applied,
         "inertia_factor": f}`` the inner ring is torque-controlled (:meth:`load`) and
         ``value`` only sets its starting speed."""
         eng = annular_engine(self.packing, self.wall_speed(value),
-                             dt_over_tauc=self.dt / self.material.tau_c(),
+                             dt=self.dt,
                              material=self.material, p_wall=self.p_wall, g_p=self.g_p,
                              load_drive=load is not None, **self.engine_kw)
         if load is not None:

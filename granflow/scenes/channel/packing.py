@@ -433,8 +433,7 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     K = np.concatenate([np.zeros(N, np.int32), np.ones(L, np.int32), np.full(L, 2, np.int32)])
 
     mat = Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e, mu_surf=p.mu_prep)
-    tc = mat.tau_c()
-    dt = p.dt_over_tauc * tc
+    dt = mat.dt(p.dt_over_tauc)
     eff = Effects(friction=True, gravity=True, periodic=(True, False),
                   walls=(Wall("bottom", mode=WallMode.FIXED),
                          Wall("top", mode=WallMode.TRANSLATE, servo="translate",

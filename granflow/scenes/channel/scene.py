@@ -136,7 +136,7 @@ class ChannelScene(SceneBase):
                             p_wall=p_wall, wall=wall, wall_layer=wall_layer)
         pk = cls.prepare(pk, float(size), mat, dt_over_tauc=dt_over_tauc, p_wall=p_wall,
                          g_p_factor=g_p_factor, cache=cache, progress=progress)
-        return cls(float(size), pk, mat, dt_over_tauc * mat.tau_c(), p_wall,
+        return cls(float(size), pk, mat, mat.dt(dt_over_tauc), p_wall,
                    units.g_p(mat.kn, factor=g_p_factor), dict(engine_kw or {}))
 
     @classmethod

@@ -94,7 +94,7 @@ def _settle_layer(pk: Packing, material, G_n: float, *, dt_over_tauc: float, ke_
     x, radius, kind = pk.x[keep], pk.radius[keep], pk.kind[keep]
     free = kind == 0
     say = progress or (lambda msg: None)
-    dt = dt_over_tauc * material.tau_c()
+    dt = material.dt(dt_over_tauc)
     top = float(x[free, 1].max() + radius.max())
     eng = acquire_engine(layer_effects(material.mu_surf > 0), material, int(kind.size), dt=dt,
                          bounds=((0.0, float(pk.L)), (-1.0, top + SURFACE_MARGIN)),

@@ -147,7 +147,7 @@ class Inclined(SceneBase):
                             p_wall=p_wall)
         layer = settle_layer(pk, mat, p_wall=p_wall, dt_over_tauc=max(dt_over_tauc, 0.05),
                              cache=cache, progress=progress)
-        return cls(float(size), layer, mat, dt_over_tauc * mat.tau_c(), p_wall,
+        return cls(float(size), layer, mat, mat.dt(dt_over_tauc), p_wall,
                    dict(engine_kw or {}))
 
     @classmethod

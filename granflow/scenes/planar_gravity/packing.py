@@ -65,7 +65,7 @@ def _settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: floa
                           max_time: float, progress=None) -> Packing:
     """The settling of :func:`settle_under_gravity` (no cache)."""
     say = progress or (lambda msg: None)
-    dt = dt_over_tauc * material.tau_c()
+    dt = material.dt(dt_over_tauc)
     eff = pk.effects(friction=material.mu_surf > 0, gravity=True)
     eng = acquire_engine(eff, material, pk.n_total, dt=dt, bounds=pk.bounds(),
                          max_radius=max(0.5, float(pk.radius.max())))

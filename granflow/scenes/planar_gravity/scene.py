@@ -11,8 +11,6 @@ the NGF threshold (12).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from granflow import units
@@ -96,10 +94,9 @@ class PlanarGravity(ChannelScene):
     # ------------------------------------------------------------------ scene
     def drive(self, value: float):
         """The top wall at v_wall = v_tilde ell sqrt(P_wall / m); gravity (0, -G)."""
-        rate = math.sqrt(self.p_wall / units.GRAIN_MASS)
         # phi of the packing G was chosen for (before it settled under that G)
         G = self.p_wall / (self.packing.info.get("phi_unloaded", self.phi) * self.size)
-        return self.top_drive(value * self.size * rate, (0.0, -G))
+        return self.top_drive(units.wall_speed(value, self.size, self.p_wall), (0.0, -G))
 
     def summary(self, prof: dict, out: dict, frames) -> dict:
         """P(z) against P_wall + phi rho_s G z, with z measured down from the moving top wall

@@ -36,8 +36,7 @@ class PlanarShear(ChannelScene):
 
     def drive(self, value: float):
         """The top wall at v_wall = v_tilde H sqrt(P_wall / m)."""
-        rate = math.sqrt(self.p_wall / units.GRAIN_MASS)
-        return self.top_drive(value * self.size * rate)
+        return self.top_drive(units.wall_speed(value, self.size, self.p_wall))
 
     def start_velocity(self, v, free, v_wall):
         """The linear profile of the wall speed between the wall surfaces (shortens the
@@ -64,11 +63,10 @@ class PlanarShear(ChannelScene):
         gd_err = block_error(per_frame) if per_frame.size > 1 else math.inf
         P = out["P_meas"]
         I = units.inertial_number(gd, P)
-        scale = math.sqrt(units.GRAIN_MASS / P)
         mid = (z >= lo) & (z <= hi)
         tau_b = -np.nanmean(prof["s_xy"][mid])
         P_b = -np.nanmean(prof["s_yy"][mid])
-        return {"gamma_dot": gd, "I": I, "I_err": gd_err * scale, "mu": out["mu_wall"],
+        return {"gamma_dot": gd, "I": I, "I_err": units.inertial_number(gd_err, P), "mu": out["mu_wall"],
                 "mu_err": out["mu_wall_err"], "mu_bulk": float(abs(tau_b) / P_b),
                 "P_bulk": float(P_b), "s_xx_over_s_yy": float(np.nanmean(prof["s_xx"][mid])
                                                              / np.nanmean(prof["s_yy"][mid]))}
