@@ -146,43 +146,58 @@ def _is_name(node, config_names) -> bool:
 
 def _name_branches(tree, config_names) -> list[int]:
     """Lines that compare something with a configuration's name (==, !=, in, not in; match
-    cases), key a dict by configuration names, or hold configuration names in a tuple, list
-    or set: a branch on the configuration, or a list of them beside the scene table."""
+    cases), or hold one in a tuple, list or set or as a dict's key or value: a branch on the
+    configuration, or a list of them (or a row, a label of one) beside the scene table, which
+    a new configuration would miss.  A name in a message or a docstring, or handed to the
+    table's lookup (``configuration("planar_shear")``), is not a hit."""
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Compare) and any(
                 _is_name(x, config_names) for x in [node.left, *node.comparators]):
             out.append(node.lineno)
         elif isinstance(node, ast.Dict) and any(
-                k is not None and _is_name(k, config_names) for k in node.keys):
+                x is not None and _is_name(x, config_names) for x in [*node.keys, *node.values]):
             out.append(node.lineno)
         elif isinstance(node, ast.MatchValue) and _is_name(node.value, config_names):
             out.append(node.lineno)
-        elif isinstance(node, (ast.Tuple, ast.List, ast.Set)) and sum(
-                _is_name(e, config_names) for e in node.elts) >= 2:
-            # a list of configurations kept outside the table (a new scene would miss it;
-            # one name in a tuple is a label, e.g. a table row's)
+        elif isinstance(node, (ast.Tuple, ast.List, ast.Set)) and _is_name(node, config_names):
             out.append(node.lineno)
     return sorted(set(out))
+
+
+#: hits in files whose owners have yet to move them to the scene table (issue 26): (file, the
+#: line's source); the test fails once one is gone, so that its entry is removed with it
+PENDING = {
+    # the mu(I) row's label: the configurations with ``mu_I`` in the scene table
+    ("granflow/runner/fit.py",
+     'rows.append(("planar_shear", m["residuals"], m["residuals_paper"]))'),
+}
 
 
 def test_no_configuration_name_branch_outside_the_scene_table_and_the_ngf_model():
     config_names = set(names())
     assert {"planar_shear", "planar_gravity", "annular", "chute", "inclined"} <= config_names
-    found = []
+    found = set()
     for p in sorted(PKG.rglob("*.py")):
         rel = p.relative_to(PKG).as_posix()
         if rel.startswith(("scenes/", "ngf/")):
             continue
-        found += [f"granflow/{rel}:{line}" for line in
-                  _name_branches(ast.parse(p.read_text()), config_names)]
-    assert found == []
+        src = p.read_text()
+        lines = src.splitlines()
+        found |= {(f"granflow/{rel}", lines[line - 1].strip())
+                  for line in _name_branches(ast.parse(src), config_names)}
+    assert found - PENDING == set()
+    assert PENDING - found == set(), "fixed: remove these from PENDING"
 
 
 def test_the_branch_check_finds_a_branch():
     tree = ast.parse('if cfg == "chute":\n    pass\nx = {"annular": 1}\n'
-                     'y = c in ("inclined", "planar_shear")\nz = f(config="chute")\n')
-    assert _name_branches(tree, {"chute", "annular", "inclined", "planar_shear"}) == [1, 3, 4]
+                     'y = c in ("inclined", "planar_shear")\nz = f(config="chute")\n'
+                     'w = {"key": "annular"}\nrow = ("chute", 1.0)\nv = ["inclined"]\n'
+                     'u = {"planar_shear"}\nmsg = f"{cfg} is not chute"\n'
+                     'match cfg:\n    case "annular":\n        pass\n')
+    assert _name_branches(tree, {"chute", "annular", "inclined", "planar_shear"}) == [
+        1, 3, 4, 6, 7, 8, 9, 12]
 
 
 def _field_reads(tree) -> list[int]:
