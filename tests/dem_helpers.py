@@ -62,7 +62,7 @@ def elastic_energy(eng: Engine, tangential: bool = True) -> float:
     pairs = c["pairs"]
     if len(pairs) == 0:
         return 0.0
-    ov, _, _ = overlaps(eng.x.to_numpy(), eng.rad.to_numpy(), pairs, box, per)
+    ov, _, _ = overlaps(eng.s.x.to_numpy(), eng.s.rad.to_numpy(), pairs, box, per)
     touch = ov > 0
     E = 0.5 * eng.material.kn * np.sum(ov[touch] ** 2)
     if tangential and "hist" in c:
@@ -73,16 +73,16 @@ def elastic_energy(eng: Engine, tangential: bool = True) -> float:
 def total_energy(eng: Engine, gravity=None) -> float:
     E = float(eng.kinetic_energy().sum()) + elastic_energy(eng)
     if gravity is not None:
-        nf = int(eng.n_free[None])
-        m = np.pi * eng.rad.to_numpy()[:nf] ** 2
-        E -= float(np.sum(m * (eng.x.to_numpy()[:nf] @ np.asarray(gravity, float))))
+        nf = int(eng.s.n_free[None])
+        m = np.pi * eng.s.rad.to_numpy()[:nf] ** 2
+        E -= float(np.sum(m * (eng.s.x.to_numpy()[:nf] @ np.asarray(gravity, float))))
     return E
 
 
 def momentum(eng: Engine) -> np.ndarray:
-    nf = int(eng.n_free[None])
-    m = np.pi * eng.rad.to_numpy()[:nf] ** 2
-    return np.sum(m[:, None] * eng.v.to_numpy()[:nf], axis=0)
+    nf = int(eng.s.n_free[None])
+    m = np.pi * eng.s.rad.to_numpy()[:nf] ** 2
+    return np.sum(m[:, None] * eng.s.v.to_numpy()[:nf], axis=0)
 
 
 def state_hash(eng: Engine) -> str:
@@ -248,8 +248,8 @@ def replay_contacts(eng: Engine, prev: dict, cur: dict, gravity=(0.0, 0.0)) -> d
     kn, kt, mu, dt = mat.kn, mat.kt, mat.mu_surf, eng.dt_value
     cd = damping_c(mat.e) if mat.e < 1 else 0.0
     box, per = engine_geometry(eng)
-    r = eng.rad.to_numpy()
-    kind = eng.kind.to_numpy()
+    r = eng.s.rad.to_numpy()
+    kind = eng.s.kind.to_numpy()
     free = kind == 0
     m = np.pi * r**2
     inv_m = np.where(free, 1.0 / m, 0.0)

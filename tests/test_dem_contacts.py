@@ -52,7 +52,7 @@ def restitution(eng: Engine, pair: str, phase: float = 0.0) -> float:
     meff, g = start_collision(eng, pair, phase)
     tc = contact_time(eng.material.e, eng.material.kn, meff)
     eng.run(int((g / V0 + 1.5 * tc) / eng.dt_value) + 10)
-    v = eng.v.to_numpy()
+    v = eng.s.v.to_numpy()
     assert eng.n_contacts() == 0
     return -(v[0, 0] - v[1, 0]) / V0
 
@@ -154,8 +154,8 @@ def sample(eng, n_samples, t_every):
     for _ in range(n_samples):
         eng.run(k)
         ts.append((eng.step - step0) * eng.dt_value)
-        vs.append(eng.v.to_numpy()[0, 0])
-        ws.append(eng.om.to_numpy()[0])
+        vs.append(eng.s.v.to_numpy()[0, 0])
+        ws.append(eng.s.om.to_numpy()[0])
     return np.array(ts), np.array(vs), np.array(ws)
 
 

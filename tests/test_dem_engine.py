@@ -157,16 +157,16 @@ def test_history_continuous_across_periodic_wrap():
         for eng, hs in ((a, ha), (b, hb)):
             c = eng.contacts()
             hs.append(c["hist"][0] if len(c["pairs"]) else 0.0)
-        xa = a.x.to_numpy()
+        xa = a.s.x.to_numpy()
         if a.n_contacts() and np.any(np.abs(xa[1] - xa[0]) > L / 2):
             straddle += 1
     ha, hb = np.array(ha), np.array(hb)
     assert np.count_nonzero(hb) > 100  # a long contact with a history
     assert straddle > 5 and a.n_rebuilds > 20  # it crossed the seams, through rebuilds
     np.testing.assert_allclose(ha, hb, rtol=0, atol=1e-9 * np.abs(hb).max())
-    va, vb = a.v.to_numpy(), b.v.to_numpy()
+    va, vb = a.s.v.to_numpy(), b.s.v.to_numpy()
     np.testing.assert_allclose(va - va.mean(0), vb - vb.mean(0), atol=1e-9)
-    np.testing.assert_allclose(a.om.to_numpy(), b.om.to_numpy(), atol=1e-9)
+    np.testing.assert_allclose(a.s.om.to_numpy(), b.s.om.to_numpy(), atol=1e-9)
 
 
 # ----------------------------------------------------------------------- determinism
@@ -217,7 +217,7 @@ def test_checkpoint_restore_continues_bitwise():
 
 # ----------------------------------------------------------------------- stability
 def shake(eng, rng, v):
-    nf = int(eng.n_free[None])
+    nf = int(eng.s.n_free[None])
     st = eng.state()
     st["v"] = st["v"].copy()
     st["v"][:nf] += rng.normal(0, v, (nf, 2))
@@ -304,13 +304,28 @@ def spec():
             if eff.any_servo:
                 eng.set_servo(0, 1.0, 1.0, 1.0)
             eng.run(1)
-            names = {id(v): k for part in (eng, eng.time_loop) for k, v in vars(part).items()
+            names = {id(v): k for part in (eng.s, eng.time_loop) for k, v in vars(part).items()
                      if hasattr(v, "snode")}
             out[name] = (eng, {names.get(i, "?") for i in seen.get("_advance", ())})
             seen.clear()
     finally:
         mp.undo()
     return out
+
+
+@pytest.mark.parametrize("loop", ["serial", "parallel"])
+def test_engine_and_time_loop_share_one_state(loop):
+    """The engine's fields live in its State, which its time loop holds by reference: neither
+    the engine nor the loop keeps a field of the state (or a copy of one) of its own."""
+    eff = Effects(walls=(Wall("w", mode=WallMode.TRANSLATE, servo="translate"),))
+    eng = Engine(eff, Material(), 2, dt=1e-3, bounds=((0, 6), (0, 6)), loop=loop)
+    assert eng.time_loop.s is eng.s and eng.effects is eng.s.effects
+    state = {id(v) for v in vars(eng.s).values() if hasattr(v, "snode")}
+    assert {"x", "w_force", "n_free"} <= {k for k, v in vars(eng.s).items()
+                                          if hasattr(v, "snode")}
+    assert not [k for k, v in vars(eng).items() if hasattr(v, "snode")]
+    assert not {id(v) for v in vars(eng.time_loop).values()} & state
+    assert not set(vars(eng.time_loop)) & {"x", "v", "f", "w_force", "N", "effects", "real"}
 
 
 def test_kernels_contain_only_the_effects_called_for(spec):
@@ -349,7 +364,7 @@ def test_absent_effects_change_the_dynamics(spec):
     with pytest.raises(ValueError, match="without gravity"):
         bare.set_gravity((0, -1))
     bare.run(1000)
-    assert np.array_equal(bare.x.to_numpy(), x)
+    assert np.array_equal(bare.s.x.to_numpy(), x)
     bare.set_state(x, r, k, v=np.array([[5.0, 0.0], [0.0, 0.0]]))
     with pytest.raises(EngineError, match=r"step \d+: grain 0 left"):
         bare.run(2000)
@@ -359,7 +374,7 @@ def test_absent_effects_change_the_dynamics(spec):
     n = 1000
     gp.run(n)
     t = n * gp.dt_value
-    xs = gp.x.to_numpy()
+    xs = gp.s.x.to_numpy()
     assert xs[0, 1] == pytest.approx(3.0 - 0.5 * t * t, rel=1e-12)
     assert xs[1, 1] == pytest.approx(1.0 - 0.5 * t * t, rel=1e-12)
     assert 0 <= xs[0, 0] < 6 and xs[0, 0] == pytest.approx((3.0 + 5.0 * t) % 6, abs=1e-9)
@@ -368,11 +383,11 @@ def test_absent_effects_change_the_dynamics(spec):
     v2 = np.array([[1.0, 0.0], [-1.0, 0.0]])
     bare.set_state(x2, r, k, v=v2)
     bare.run(2000)
-    assert np.all(bare.om.to_numpy() == 0)
+    assert np.all(bare.s.om.to_numpy() == 0)
     fr, _ = spec["friction"]
     fr.set_state(x2, r, k, v=v2)
     fr.run(2000)
-    assert np.all(np.abs(fr.om.to_numpy()) > 0.01)
+    assert np.all(np.abs(fr.s.om.to_numpy()) > 0.01)
 
 
 # ----------------------------------------------------------------------- errors
@@ -414,7 +429,7 @@ def test_non_finite_mid_run_raises_not_nans():
     eng.set_state(X4, R4, K4)
     eng.run(100)
     step = eng.step
-    eng.v[1] = [math.nan, 0.0]
+    eng.s.v[1] = [math.nan, 0.0]
     with pytest.raises(EngineError, match=f"step {step}: non-finite .* grain 1"):
         eng.run(1000)
     assert eng.step <= step + 1
@@ -434,7 +449,7 @@ def test_lost_grain_and_absurd_overlap_raise():
     step0 = eng.step
     with pytest.raises(EngineError, match=r"step \d+: grain 3 left the domain"):
         eng.run(100000)
-    assert 0 < eng.step - step0 < 2000 and np.all(np.isfinite(eng.x.to_numpy()))
+    assert 0 < eng.step - step0 < 2000 and np.all(np.isfinite(eng.s.x.to_numpy()))
     x = X4.copy()
     x[1, 0] = 2.3  # centres 0.3 apart: overlap 0.7 > r/2
     with pytest.raises(EngineError, match=r"\(initial state\): overlap of grain 0"):
@@ -446,7 +461,7 @@ def test_lost_grain_and_absurd_overlap_raise():
     eng.set_state(X4 + [[4.0, 0], [6.0, 0], [0, 0], [0, 0]], R4, K4, v=v)
     with pytest.raises(EngineError, match=r"step \d+: overlap of grain 0"):
         eng.run(100)
-    assert np.all(np.isfinite(eng.x.to_numpy()))
+    assert np.all(np.isfinite(eng.s.x.to_numpy()))
 
 
 def test_taichi_init_leaves_the_process_floats_alone():

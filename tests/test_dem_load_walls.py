@@ -54,9 +54,9 @@ def test_untouched_wall_accelerates_uniformly():
     np.testing.assert_allclose(mo["velocity"][0], n * a * 1e-3 * np.array([0.6, 0.8]), rtol=1e-12)
     np.testing.assert_allclose(mo["displacement"][0],
                                a * 1e-6 * n * (n + 1) / 2 * np.array([0.6, 0.8]), rtol=1e-10)
-    np.testing.assert_allclose(eng.x.to_numpy()[1], x[1] + mo["displacement"][0], rtol=1e-12)
+    np.testing.assert_allclose(eng.s.x.to_numpy()[1], x[1] + mo["displacement"][0], rtol=1e-12)
     # the free grain is untouched
-    assert np.array_equal(eng.x.to_numpy()[0], x[0])
+    assert np.array_equal(eng.s.x.to_numpy()[0], x[0])
 
 
 def test_untouched_ring_spins_up_under_a_torque():
@@ -71,7 +71,7 @@ def test_untouched_ring_spins_up_under_a_torque():
     eng.run(n)
     om = eng.wall_motion()["omega"][0]
     assert om == pytest.approx(n * T / I * 1e-3, rel=1e-12)
-    r = np.hypot(*eng.x.to_numpy()[1:].T)
+    r = np.hypot(*eng.s.x.to_numpy()[1:].T)
     np.testing.assert_allclose(r, 3.0, rtol=1e-12)
     assert eng.wall_motion()["angle"][0] == pytest.approx(T / I * 1e-6 * n * (n + 1) / 2,
                                                           rel=1e-10)

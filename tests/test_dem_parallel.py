@@ -137,8 +137,8 @@ def test_parallel_loop_follows_the_serial_trajectory(load):
         a.run(n)
         b.run(n)
         assert a.step == b.step
-        np.testing.assert_allclose(b.x.to_numpy(), a.x.to_numpy(), rtol=0, atol=1e-8)
-        np.testing.assert_allclose(b.v.to_numpy(), a.v.to_numpy(), rtol=0, atol=1e-7)
+        np.testing.assert_allclose(b.s.x.to_numpy(), a.s.x.to_numpy(), rtol=0, atol=1e-8)
+        np.testing.assert_allclose(b.s.v.to_numpy(), a.s.v.to_numpy(), rtol=0, atol=1e-7)
         assert a.n_contacts() == b.n_contacts() > 10
         ca, cb = a.contacts(), b.contacts()
         touching = ca["hist"] != 0
@@ -185,13 +185,13 @@ def test_restart_continues_bitwise_and_needs_no_list():
     b.run(400)
     b.run(500)
     for k in ("x", "v", "om", "f", "tq", "w_disp", "w_fn", "w_sv"):
-        assert np.array_equal(getattr(a, k).to_numpy(), getattr(b, k).to_numpy()), k
+        assert np.array_equal(getattr(a.s, k).to_numpy(), getattr(b.s, k).to_numpy()), k
     assert np.count_nonzero(ck["hist"]) > 10
     # a serial engine continues the parallel checkpoint (the same half-list format)
     c = sheared_scene("serial")
     c.restore(ck)
     c.run(900)
-    np.testing.assert_allclose(c.x.to_numpy(), a.x.to_numpy(), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(c.s.x.to_numpy(), a.s.x.to_numpy(), rtol=0, atol=1e-8)
 
 
 def test_frictionless_parallel_engine_allocates_no_history():
@@ -253,7 +253,7 @@ def test_gpu_form_follows_the_serial_trajectory_and_restarts_bitwise(gpu_form):
     assert b.time_loop._by_entry and not b.time_loop._compact
     a.run(800)
     b.run(800)
-    np.testing.assert_allclose(b.x.to_numpy(), a.x.to_numpy(), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(b.s.x.to_numpy(), a.s.x.to_numpy(), rtol=0, atol=1e-8)
     assert a.n_contacts() == b.n_contacts()
     sa, sb = a.wall_sums(), b.wall_sums()
     np.testing.assert_allclose(sb["normal"], sa["normal"], rtol=1e-9, atol=1e-9)
@@ -263,4 +263,4 @@ def test_gpu_form_follows_the_serial_trajectory_and_restarts_bitwise(gpu_form):
     c.restore(ck)
     c.run(600)
     for k in ("x", "v", "om", "f", "tq", "w_disp", "w_fn"):
-        assert np.array_equal(getattr(b, k).to_numpy(), getattr(c, k).to_numpy()), k
+        assert np.array_equal(getattr(b.s, k).to_numpy(), getattr(c.s, k).to_numpy()), k

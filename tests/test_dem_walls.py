@@ -20,12 +20,12 @@ GP = 100 * math.sqrt(MASS * 1e4)  # the paper's servo damping g_p = 100 sqrt(m k
 
 def wall_grain_sums(eng, w, centre=(0.0, 0.0)):
     """Force and torque (about centre) on wall w's grains, summed from the per-grain forces."""
-    kind = eng.kind.to_numpy()
+    kind = eng.s.kind.to_numpy()
     sel = kind == w + 1
-    f = eng.f.to_numpy()[sel]
+    f = eng.s.f.to_numpy()[sel]
     box = (eng.bounds[0][1] - eng.bounds[0][0], eng.bounds[1][1] - eng.bounds[1][0])
-    rel = min_image(eng.x.to_numpy()[sel] - np.asarray(centre), box, eng.effects.periodic)
-    T = np.sum(rel[:, 0] * f[:, 1] - rel[:, 1] * f[:, 0]) + np.sum(eng.tq.to_numpy()[sel])
+    rel = min_image(eng.s.x.to_numpy()[sel] - np.asarray(centre), box, eng.effects.periodic)
+    T = np.sum(rel[:, 0] * f[:, 1] - rel[:, 1] * f[:, 0]) + np.sum(eng.s.tq.to_numpy()[sel])
     return f.sum(axis=0), T
 
 
@@ -105,16 +105,16 @@ def test_translating_wall_moves_exactly_at_prescribed_velocity():
     V = np.array([0.7, 0.002])
     eng.set_wall_velocity(1, V)
     lid = pk["kind"] == 2
-    x0 = eng.x.to_numpy()[lid]
+    x0 = eng.s.x.to_numpy()[lid]
     n = 3000
     eng.run(n)
     t = n * eng.dt_value
-    x = eng.x.to_numpy()[lid]
+    x = eng.s.x.to_numpy()[lid]
     d = min_image(x - (x0 + V * t), (pk["Lx"], 0.0), (True, False))
     assert np.abs(d).max() < 1e-12
     assert np.all(x[:, 0] >= 0) and np.all(x[:, 0] < pk["Lx"])
-    assert np.all(eng.v.to_numpy()[lid] == V)
-    assert np.all(eng.om.to_numpy()[lid] == 0)
+    assert np.all(eng.s.v.to_numpy()[lid] == V)
+    assert np.all(eng.s.om.to_numpy()[lid] == 0)
     assert eng.wall_forces()[0][1][0] < -0.1  # the grains resist: shear stress on the lid
     F, _ = wall_grain_sums(eng, 1)
     np.testing.assert_allclose(eng.wall_forces()[0][1], F, rtol=1e-10, atol=1e-10)
@@ -122,7 +122,7 @@ def test_translating_wall_moves_exactly_at_prescribed_velocity():
     # (the old displacement used to carry over into the next run of the same engine)
     eng = channel_engine(pk)
     eng.run(10)
-    assert np.array_equal(eng.x.to_numpy()[lid], pk["x"][lid])
+    assert np.array_equal(eng.s.x.to_numpy()[lid], pk["x"][lid])
 
 
 def ring(R, spacing=0.95, r=0.5, centre=(0.0, 0.0)):
@@ -162,18 +162,18 @@ def test_rotating_ring_grains_stay_on_circle_and_co_rotate():
     n = 6000
     eng.run(n)
     t = n * eng.dt_value
-    xs = eng.x.to_numpy()[kind == 1]
+    xs = eng.s.x.to_numpy()[kind == 1]
     rel0, rel = xr - c, xs - c
     np.testing.assert_allclose(np.hypot(*rel.T), np.hypot(*rel0.T), rtol=0, atol=1e-12)
     dang = np.angle((rel[:, 0] + 1j * rel[:, 1]) / (rel0[:, 0] + 1j * rel0[:, 1]))
     expect = (Om * t + math.pi) % (2 * math.pi) - math.pi
     np.testing.assert_allclose(dang, expect, atol=1e-11)
-    vs = eng.v.to_numpy()[kind == 1]
+    vs = eng.s.v.to_numpy()[kind == 1]
     np.testing.assert_allclose(vs, Om * np.stack([-rel[:, 1], rel[:, 0]], 1), atol=1e-12)
-    assert np.all(eng.om.to_numpy()[kind == 1] == Om)
+    assert np.all(eng.s.om.to_numpy()[kind == 1] == Om)
     # free grains dragged along
-    v = eng.v.to_numpy()[kind == 0]
-    p = eng.x.to_numpy()[kind == 0] - c
+    v = eng.s.v.to_numpy()[kind == 0]
+    p = eng.s.x.to_numpy()[kind == 0] - c
     m = np.pi * rf**2
     Lz = np.sum(m * (p[:, 0] * v[:, 1] - p[:, 1] * v[:, 0]))
     assert Lz > 0.05 * Om * np.sum(m * np.sum(p * p, 1))
@@ -211,7 +211,7 @@ def test_radial_servo_ring_moves_toward_target_pressure():
     eng.run(5000)
     s = eng.wall_sums()
     assert s["normal"][0] / s["steps"] / L == pytest.approx(1.0, rel=0.02)
-    xs = eng.x.to_numpy()[kind == 1] - c
+    xs = eng.s.x.to_numpy()[kind == 1] - c
     np.testing.assert_allclose(np.hypot(*xs.T), R0 + eng.state()["w_dR"][0], atol=1e-12)
     ang0 = np.arctan2(*(xr - c).T[::-1])
     np.testing.assert_allclose(np.arctan2(*xs.T[::-1]), ang0, atol=1e-12)

@@ -163,9 +163,9 @@ def test_prepared_packing_coordination_is_within_the_isostatic_bounds():
     spec = load_spec(SHEAR, overrides=QUICK)
     scene = build_scene(spec, 0)
     eng = scene.engine(0.1)
-    nf = int(eng.n_free[None])
+    nf = int(eng.s.n_free[None])
     pf = eng.pair_forces()
-    c = contact_table(nf, pf["pairs"], pf["force"], eng.x.to_numpy(), eng.material.mu_surf,
+    c = contact_table(nf, pf["pairs"], pf["force"], eng.s.x.to_numpy(), eng.material.mu_surf,
                       box=(scene.L, None))
     z = c["Z"]
     assert 3.0 < z[z >= 2].mean() < 4.0

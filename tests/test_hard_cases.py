@@ -97,7 +97,7 @@ def chute_history(sc, eng, T, every=2.0, t_creep=50.0):
     for b in range(int(round(T / every))):
         eng.run(per)
         ke.append(float(eng.kinetic_energy().mean()))
-        disp.append(float(eng.w_disp.to_numpy()[1, 1]))
+        disp.append(float(eng.s.w_disp.to_numpy()[1, 1]))
         if x0 is None and (b + 1) * every >= t_creep:
             x0 = eng.state()["x"][: sc.n_free].copy()
             eng.wall_sums(reset=True)
@@ -349,7 +349,7 @@ def test_sheared_packing_blows_up_at_the_lightest_pairs_bound(planar, monkeypatc
         except EngineError as e:
             assert "overlap of grain" in str(e)
             outcome[c] = "failed"
-        assert np.all(np.isfinite(eng.x.to_numpy())) and np.all(np.isfinite(eng.v.to_numpy()))
+        assert np.all(np.isfinite(eng.s.x.to_numpy())) and np.all(np.isfinite(eng.s.v.to_numpy()))
     # 0.2 tau_c is at the edge: it runs, bounded or heating (KE ~ 2 with the semi-implicit
     # servo), never failing; above the bound it fails with an overlap error
     assert outcome[0.2] != "failed" and outcome[0.25] == outcome[0.3] == "failed", outcome
@@ -367,9 +367,9 @@ def _chatter(eng, T, blocks=10):
     amp = []
     for _ in range(blocks):
         eng.run(per)
-        s1 = float(eng.w_sv[1])
+        s1 = float(eng.s.w_sv[1])
         eng.run(1)
-        amp.append(abs(float(eng.w_sv[1]) - s1) / 2)
+        amp.append(abs(float(eng.s.w_sv[1]) - s1) / 2)
     return np.array(amp)
 
 
@@ -388,7 +388,7 @@ def test_servo_has_no_chatter_below_the_explicit_limit(planar, monkeypatch, dt_f
     gmin = limits.servo_g_min(dt, mat.kn, pk.L, e=mat.e)
     eng = load(planar, dt_frac, g_p=0.7 * gmin)
     amp = _chatter(eng, 3.0)
-    assert np.all(np.isfinite(eng.x.to_numpy()))
+    assert np.all(np.isfinite(eng.s.x.to_numpy()))
     assert amp.max() < 1e-5, amp
     assert 2 * dt * mat.kn * pk.L < 0.7 * gmin       # the preparation's old rule
     assert check_servo(0.7 * gmin, dt, mat.kn, pk.L, e=mat.e) == []
@@ -430,7 +430,7 @@ def test_overdamped_servo_does_not_reach_the_target_pressure(planar, monkeypatch
         eng.run(n)
         s = eng.wall_sums(reset=True)
         res[f] = (s["normal"][1] / s["steps"] / pk.L / P1 - 1.0,
-                  float(eng.w_disp.to_numpy()[1, 1]), float(eng.kinetic_energy().mean()))
+                  float(eng.s.w_disp.to_numpy()[1, 1]), float(eng.kinetic_energy().mean()))
     assert abs(res[100.0][0]) < 0.02, res
     assert res[3e4][0] < -0.15, res
     assert abs(res[3e4][1]) < 0.1 * abs(res[100.0][1]), res
@@ -512,7 +512,7 @@ def test_checkpoint_problem_finds_doctored_states(planar):
     eng = load(planar, 0.1, v_wall=0.3)
     eng.run(200)
     st = eng.state()
-    rad, kind = eng.rad.to_numpy(), eng.kind.to_numpy()
+    rad, kind = eng.s.rad.to_numpy(), eng.s.kind.to_numpy()
     args = (rad, kind, st["pairs"], eng.bounds, eng.effects.periodic)
     assert limits.checkpoint_problem(st["x"], *args, step=int(st["step"])) is None
     x = st["x"].copy()
@@ -550,7 +550,7 @@ def test_teleported_grain_in_restored_state_raises_at_once(planar):
     with pytest.raises(EngineError, match=rf"step {step}\b.*grain (10|50)\b"):
         eng.restore(st)
         eng.run(1)
-    assert np.all(np.isfinite(eng.x.to_numpy()))
+    assert np.all(np.isfinite(eng.s.x.to_numpy()))
 
 
 @pytest.mark.parametrize("speed,axis,expect", [
@@ -572,7 +572,7 @@ def test_absurd_velocity_mid_run_raises_naming_grain_and_step(planar, speed, axi
         eng.run(500)
     failed_at = int(str(info.value).split(":")[0].split()[1])
     assert s0 <= failed_at <= s0 + 2, (s0, str(info.value))
-    assert np.all(np.isfinite(eng.x.to_numpy())) and np.all(np.isfinite(eng.v.to_numpy()))
+    assert np.all(np.isfinite(eng.s.x.to_numpy())) and np.all(np.isfinite(eng.s.v.to_numpy()))
 
 
 # ----------------------------------------------------------------------- wiring

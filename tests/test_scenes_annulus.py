@@ -160,15 +160,15 @@ def test_slow_shear_torque_opposes_rotation_and_ring_holds_pressure(pk):
     assert np.all(np.abs(P - 1.0) < 0.3)
     # the inner ring: rigid rotation with tip speed v_wall
     inner = pk.kind == 1
-    xs = eng.x.to_numpy()[inner]
-    vs = eng.v.to_numpy()[inner]
+    xs = eng.s.x.to_numpy()[inner]
+    vs = eng.s.v.to_numpy()[inner]
     tip = np.hypot(*vs.T) * (np.hypot(*xs.T) + 1.0) / np.hypot(*xs.T)
     np.testing.assert_allclose(tip, v_wall, rtol=1e-9)
     ang = np.angle((xs[:, 0] + 1j * xs[:, 1]) / (pk.x[inner, 0] + 1j * pk.x[inner, 1]))
     np.testing.assert_allclose(ang, v_wall / R * eng.step * eng.dt_value, rtol=1e-9)
     # the free grains were dragged along: net angular momentum in the wall's sense
     free = pk.kind == 0
-    x, v = eng.x.to_numpy()[free], eng.v.to_numpy()[free]
+    x, v = eng.s.x.to_numpy()[free], eng.s.v.to_numpy()[free]
     assert np.sum(pk.radius[free] ** 2 * (x[:, 0] * v[:, 1] - x[:, 1] * v[:, 0])) > 0
 
 

@@ -48,11 +48,11 @@ def test_pair_forces_sum_to_engine_forces(shear_scene):
     pr = _run(shear_scene, 0.1, 5.0, 5.0, snapshots=5)
     eng = pr.eng
     pf = eng.pair_forces()
-    f = np.zeros((eng.N, 2))
+    f = np.zeros((eng.s.N, 2))
     np.add.at(f, pf["pairs"][:, 0], pf["force"])
     np.add.at(f, pf["pairs"][:, 1], -pf["force"])
-    fe = eng.f.to_numpy()
-    nf = int(eng.n_free[None])
+    fe = eng.s.f.to_numpy()
+    nf = int(eng.s.n_free[None])
     assert np.abs(f[:nf] - fe[:nf]).max() < 1e-9 * np.abs(fe).max()
 
 
@@ -132,13 +132,13 @@ def test_chute_momentum_balance():
     pl = plan_steps(sc, 0.6, run)
     pr = PointRun(sc, 0.6, pl)
     eng = pr.eng
-    m = np.pi * eng.rad.to_numpy()[: sc.n_free] ** 2
-    P0 = float(np.sum(m * eng.v.to_numpy()[: sc.n_free, 0]))
+    m = np.pi * eng.s.rad.to_numpy()[: sc.n_free] ** 2
+    P0 = float(np.sum(m * eng.s.v.to_numpy()[: sc.n_free, 0]))
     eng.wall_sums(reset=True)
     n = 4000
     eng.run(n)
     sums = eng.wall_sums(reset=True)
-    P1 = float(np.sum(m * eng.v.to_numpy()[: sc.n_free, 0]))
+    P1 = float(np.sum(m * eng.s.v.to_numpy()[: sc.n_free, 0]))
     G = -sc.drive(0.6).gravity_vector[0]
     weight = sc.free_mass * G
     walls_on_grains = -float(np.sum(sums["force"][:, 0])) * eng.dt_value

@@ -227,7 +227,7 @@ def test_no_module_outside_the_engine_reads_an_engine_field():
 
 
 def test_the_field_check_finds_a_read():
-    tree = ast.parse("a = eng.w_disp.to_numpy()[1]\nb = eng.n_free[None]\nc = eng.snapshot()\n")
+    tree = ast.parse("a = eng.s.w_disp.to_numpy()[1]\nb = eng.s.n_free[None]\nc = eng.snapshot()\n")
     assert _field_reads(tree) == [1, 2]
 
 

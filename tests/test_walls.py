@@ -64,9 +64,9 @@ def test_layer_moves_with_its_wall(layer_scene):
     """The top wall with its layer translates rigidly: every top-wall grain is displaced by
     the same vector."""
     eng = layer_scene.engine(0.3)
-    x0 = eng.x.to_numpy()[layer_scene.packing.kind == 2].copy()
+    x0 = eng.s.x.to_numpy()[layer_scene.packing.kind == 2].copy()
     eng.run(500)
-    d = eng.x.to_numpy()[layer_scene.packing.kind == 2] - x0
+    d = eng.s.x.to_numpy()[layer_scene.packing.kind == 2] - x0
     d[:, 0] -= layer_scene.L * np.round((d[:, 0] - d[0, 0]) / layer_scene.L)
     assert np.ptp(d[:, 0]) < 1e-9 and np.ptp(d[:, 1]) < 1e-9
     assert d[0, 0] > 0.1                 # it moved along x

@@ -42,7 +42,7 @@ def restitution(arch: str, e: float) -> float:
     eng.set_state(np.array([[-0.6, 0.0], [0.6, 0.0]]), np.full(2, 0.5), np.zeros(2, int),
                   v=np.array([[1.0, 0.0], [-1.0, 0.0]]))
     eng.run(int(3 * 0.2 / eng.dt_value) + 2000)
-    v = eng.v.to_numpy()
+    v = eng.s.v.to_numpy()
     return float((v[1, 0] - v[0, 0]) / 2.0)
 
 
@@ -64,7 +64,7 @@ def energy_drift(arch: str) -> float:
     def total():
         # kinetic + the springs' elastic energy 0.5 k_n delta^2 of the touching pairs
         p = eng.contacts()["pairs"]
-        xs = eng.x.to_numpy()
+        xs = eng.s.x.to_numpy()
         d = xs[p[:, 1]] - xs[p[:, 0]]
         d -= 20.0 * np.round(d / 20.0)
         delta = np.clip(1.0 - np.hypot(d[:, 0], d[:, 1]), 0.0, None)

@@ -106,7 +106,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     while not pr.finished:
         pr.advance(max_chunks=1)
-        z, rat = frame_stats(pr.eng.x.to_numpy(), pr.eng.rad.to_numpy(), free, L)
+        z, rat = frame_stats(pr.eng.s.x.to_numpy(), pr.eng.s.rad.to_numpy(), free, L)
         gz.append(z)
         gr.append(rat)
     t_gf = time.perf_counter() - t0

@@ -146,7 +146,7 @@ def run_granflow(scene, eng, st_warm, warm_rows, mu, n_every, n_blocks, frozen=F
     servo = []
     for _ in range(trace):   # the top wall's servo speed and F_y / L at every step
         eng.run(1)
-        servo.append((float(eng.w_sv.to_numpy()[1]), float(eng.wall_forces()[0][1, 1]) / L))
+        servo.append((float(eng.s.w_sv.to_numpy()[1]), float(eng.wall_forces()[0][1, 1]) / L))
     return rows, wall, np.array(servo).reshape(-1, 2)
 
 
@@ -230,7 +230,7 @@ def granflow_collision(mat, dt, nsteps, x, rad, kind, v):
     in_contact, seen = 0, False
     for _ in range(nsteps - n_free):
         eng.run(1)
-        p = eng.x.to_numpy()
+        p = eng.s.x.to_numpy()
         touch = float(np.hypot(*(p[1] - p[0]))) < rad.sum()
         in_contact += touch
         if seen and not touch:

@@ -87,14 +87,6 @@ class Effects:
         return k
 
     @property
-    def any_rotation(self) -> bool:
-        return any(w.mode == WallMode.ROTATE for w in self.walls)
-
-    @property
-    def any_load(self) -> bool:
-        return any(w.drive == "load" for w in self.walls)
-
-    @property
     def any_servo(self) -> bool:
         return any(w.servo != "none" for w in self.walls)
 

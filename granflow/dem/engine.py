@@ -41,6 +41,7 @@ from granflow.dem.errors import ERR_NONE, ERR_TEXT, EngineError
 from granflow.dem.material import Material
 from granflow.dem.parallel import ParallelLoop
 from granflow.dem.serial import SerialLoop
+from granflow.dem.state import State, cell_count
 from granflow.units import damping_ratio
 
 #: compiled engines by shape, for :meth:`Engine.acquire`
@@ -50,9 +51,17 @@ _POOL: dict = {}
 TIME_LOOPS = {"serial": SerialLoop, "parallel": ParallelLoop}
 
 
-def _inverse(length: float) -> float:
-    """1 / length of a box side (0 for an empty side, which no periodic axis has)."""
-    return 1.0 / length if length else 0.0
+def _float_bounds(bounds) -> tuple:
+    (xlo, xhi), (ylo, yhi) = bounds
+    return ((float(xlo), float(xhi)), (float(ylo), float(yhi)))
+
+
+def _check_periodic(effects: Effects, bounds, cell_size: float) -> None:
+    """A periodic side must span 3 cells at least (the cell grid's neighbourhood)."""
+    for axis, (lo, hi) in enumerate(bounds):
+        if effects.periodic[axis] and math.floor((hi - lo) / cell_size) < 3:
+            raise ValueError(f"periodic length {hi - lo} along axis {axis} is shorter than "
+                             f"3 cells of {cell_size} (2 max radius + skin)")
 
 
 LOOPS = ("auto", "serial", "parallel")
@@ -83,98 +92,50 @@ class Engine:
         # before Taichi is (re)initialised: a refused float32 must not reset other engines
         limits.emit(limits.check_precision(precision, material, bounds))
         self.gen = backend.ensure(arch, precision, threads)
-        self.threads = int(backend.current()[2])   # (0 asked for: all the cores)
-        self.effects = effects
-        self.material = material
         self.precision = precision
-        self.real = ti.f64 if precision == "float64" else ti.f32
-        self.N = int(n_grains)
-        self.arch = arch
         self.loop = resolve_loop(loop, arch)
-        self.max_pairs_per_grain = float(max_pairs_per_grain)
-        self.W = max(1, effects.n_walls)
-        self.dt_value = float(dt)
-        self.skin_value = float(skin)
-        (xlo, xhi), (ylo, yhi) = bounds
-        self.bounds = ((float(xlo), float(xhi)), (float(ylo), float(yhi)))
         self.max_radius = float(max_radius)
-        cs = 2.0 * self.max_radius + self.skin_value
-        self.cell_size = cs
-        nx = int(math.floor((xhi - xlo) / cs)) + 2
-        ny = int(math.floor((yhi - ylo) / cs)) + 2
-        for axis, (lo, hi) in enumerate(self.bounds):
-            if effects.periodic[axis] and math.floor((hi - lo) / cs) < 3:
-                raise ValueError(f"periodic length {hi - lo} along axis {axis} is shorter than "
-                                 f"3 cells of {cs} (2 max radius + skin)")
-        self.max_cells = nx * ny
-        R = self.real
-        N, W = self.N, self.W
-        self.x = ti.Vector.field(2, R, N)
-        self.v = ti.Vector.field(2, R, N)
-        self.om = ti.field(R, N)
-        self.vp = ti.Vector.field(2, R, N)    # predicted v(t + dt) for the dashpot
-        self.f = ti.Vector.field(2, R, N)
-        self.tq = ti.field(R, N)
-        self.rad = ti.field(R, N)
-        self.inv_m = ti.field(R, N)
-        self.inv_I = ti.field(R, N)
-        self.kind = ti.field(ti.i32, N)
-        self.x0 = ti.Vector.field(2, R, N)
-        self.dsp = ti.Vector.field(2, R, N)
-        # walls
-        self.w_disp = ti.Vector.field(2, R, W)
-        self.w_vel = ti.Vector.field(2, R, W)
-        self.w_phi = ti.field(R, W)
-        self.w_omega = ti.field(R, W)
-        self.w_centre = ti.Vector.field(2, R, W)
-        self.w_dR = ti.field(R, W)
-        self.w_sv = ti.field(R, W)
-        self.w_P = ti.field(R, W)
-        self.w_L = ti.field(R, W)
-        self.w_gp = ti.field(R, W)
-        self.w_dir = ti.Vector.field(2, R, W)
-        self.w_force = ti.Vector.field(2, R, W)
-        self.w_torque = ti.field(R, W)
-        self.w_fn = ti.field(R, W)
-        self.w_G = ti.field(R, W)            # d(-F_n)/d(wall speed): the wall contacts' dashpots
-        self.w_load = ti.field(R, W)         # applied force (translation) or torque (rotation)
-        self.w_inertia = ti.field(R, W)      # mass or moment of inertia of a load-driven wall
-        self.w_ddir = ti.Vector.field(2, R, W)
-        self.w_fsum = ti.Vector.field(2, ti.f64, W)
-        self.w_tsum = ti.field(ti.f64, W)
-        self.w_fnsum = ti.field(ti.f64, W)
-        # globals
-        self.gravity = ti.Vector.field(2, R, ())
-        self.dt = ti.field(R, ())
-        self.box = ti.Vector.field(2, R, ())
-        self.ibox = ti.Vector.field(2, R, ())   # 1 / box: the minimum image multiplies
-        self.lo = ti.Vector.field(2, R, ())
-        self.hi = ti.Vector.field(2, R, ())
-        self.err = ti.field(ti.i32, ())
-        self.err_grain = ti.field(ti.i32, ())
-        self.err_step = ti.field(ti.i64, ())
-        self.n_free = ti.field(ti.i32, ())
+        self.bounds = _float_bounds(bounds)
+        _check_periodic(effects, self.bounds, 2.0 * self.max_radius + float(skin))
+        #: the fields and sizes the engine and its time loop share (granflow.dem.state)
+        self.s = State(effects, n_grains, real=ti.f64 if precision == "float64" else ti.f32,
+                       bounds=self.bounds, skin=skin, max_radius=self.max_radius,
+                       max_pairs_per_grain=max_pairs_per_grain, arch=arch,
+                       threads=int(backend.current()[2]))   # (0 asked for: all the cores)
         # the time loop, with its neighbour list and cells (before any field is touched: one
         # tree for all of an engine's fields)
-        self.time_loop = TIME_LOOPS[self.loop](self)
+        self.time_loop = TIME_LOOPS[self.loop](self.s)
         # host-side bookkeeping
         self.step = 0
         self.sum_steps = 0
         self._have_state = False
+        self._set_material(material)
+        self.dt_value = float(dt)
+        self.s.dt[None] = self.dt_value
+        self.s.set_bounds(self.bounds)
+        for w, wall in enumerate(effects.walls):
+            self.s.w_dir[w] = list(wall.servo_dir)
+            self.s.w_centre[w] = list(wall.centre)
+            self.s.w_ddir[w] = list(wall.drive_dir)
+            self.s.w_inertia[w] = 1.0
+
+    @property
+    def effects(self) -> Effects:
+        """What the scene calls for (compiled into the kernels)."""
+        return self.s.effects
+
+    @property
+    def threads(self) -> int:
+        """The threads the engine's Taichi runtime runs on."""
+        return self.s.threads
+
+    def _set_material(self, material: Material) -> None:
+        """The contact law's coefficients as the kernels take them (:meth:`_law`)."""
+        self.material = material
         self._kn = material.kn
         self._kt = material.kt
         self._cdamp = damping_ratio(material.e)
         self._mu = material.mu_surf
-        self.dt[None] = self.dt_value
-        self.box[None] = [xhi - xlo, yhi - ylo]
-        self.ibox[None] = [_inverse(xhi - xlo), _inverse(yhi - ylo)]
-        self.lo[None] = [xlo, ylo]
-        self.hi[None] = [xhi, yhi]
-        for w, wall in enumerate(effects.walls):
-            self.w_dir[w] = list(wall.servo_dir)
-            self.w_centre[w] = list(wall.centre)
-            self.w_ddir[w] = list(wall.drive_dir)
-            self.w_inertia[w] = 1.0
 
     # ------------------------------------------------------------------ reuse
     @classmethod
@@ -200,7 +161,7 @@ class Engine:
         key = (pool, effects, int(n_grains), int(max_pairs_per_grain), float(skin),
                float(max_radius), precision, arch, int(threads), loop)
         eng = _POOL.get(key)
-        if eng is not None and eng.gen == gen and eng._cells_for(bounds) <= eng.max_cells:
+        if eng is not None and eng.gen == gen and eng._cells_for(bounds) <= eng.s.max_cells:
             eng.reconfigure(material, dt=dt, bounds=bounds)
             return eng
         eng = cls(effects, material, n_grains, dt=dt, bounds=bounds, skin=skin,
@@ -210,36 +171,23 @@ class Engine:
         return eng
 
     def _cells_for(self, bounds) -> int:
-        (xlo, xhi), (ylo, yhi) = bounds
-        cs = self.cell_size
-        return (int(math.floor((xhi - xlo) / cs)) + 2) * (int(math.floor((yhi - ylo) / cs)) + 2)
+        return cell_count(bounds, self.s.cell_size)
 
     def reconfigure(self, material: Material, *, dt: float, bounds):
         """New material, time step and bounds for a pooled engine (before ``set_state``)."""
-        (xlo, xhi), (ylo, yhi) = bounds
-        b = ((float(xlo), float(xhi)), (float(ylo), float(yhi)))
-        for axis, (lo, hi) in enumerate(b):
-            if self.effects.periodic[axis] and math.floor((hi - lo) / self.cell_size) < 3:
-                raise ValueError(f"periodic length {hi - lo} along axis {axis} is shorter than "
-                                 f"3 cells of {self.cell_size} (2 max radius + skin)")
-        if self._cells_for(b) > self.max_cells:
+        b = _float_bounds(bounds)
+        _check_periodic(self.effects, b, self.s.cell_size)
+        if self._cells_for(b) > self.s.max_cells:
             raise ValueError("bounds need more cells than this engine allocated")
         limits.emit(limits.check_precision(self.precision, material, b))
-        self.material = material
-        self._kn, self._kt = material.kn, material.kt
-        self._cdamp = damping_ratio(material.e)
-        self._mu = material.mu_surf
+        self._set_material(material)
         self._have_state = False
         self.set_dt(dt)
         self.bounds = b
-        self.box[None] = [b[0][1] - b[0][0], b[1][1] - b[1][0]]
-        self.ibox[None] = [_inverse(b[0][1] - b[0][0]), _inverse(b[1][1] - b[1][0])]
-        self.lo[None] = [b[0][0], b[1][0]]
-        self.hi[None] = [b[0][1], b[1][1]]
+        self.s.set_bounds(b)
         self.step = 0
         self.time_loop.n_rebuilds = 0
         self.sum_steps = 0
-        self._have_state = False
 
     # ------------------------------------------------------------------ host API
     def set_state(self, x, radius, kind, v=None, omega=None):
@@ -248,7 +196,7 @@ class Engine:
         x = np.asarray(x, dtype=float)
         radius = np.asarray(radius, dtype=float)
         kind = np.asarray(kind, dtype=np.int32)
-        N = self.N
+        N = self.s.N
         if x.shape != (N, 2) or radius.shape != (N,) or kind.shape != (N,):
             raise ValueError(f"state arrays must have shapes ({N}, 2), ({N},), ({N},)")
         n_free = int(np.sum(kind == 0))
@@ -263,27 +211,27 @@ class Engine:
         m = np.pi * radius**2
         inv_m = np.where(kind == 0, 1.0 / m, 0.0)
         inv_I = np.where(kind == 0, 2.0 / (m * radius**2), 0.0)
-        self.x.from_numpy(self._wrap(x))
-        self.x0.from_numpy(x)
-        self.rad.from_numpy(radius)
-        self.kind.from_numpy(kind)
-        self.inv_m.from_numpy(inv_m)
-        self.inv_I.from_numpy(inv_I)
-        self.v.from_numpy(np.zeros((N, 2)) if v is None else np.asarray(v, dtype=float))
-        self.om.from_numpy(np.zeros(N) if omega is None else np.asarray(omega, dtype=float))
-        self.vp.copy_from(self.v)
+        self.s.x.from_numpy(self._wrap(x))
+        self.s.x0.from_numpy(x)
+        self.s.rad.from_numpy(radius)
+        self.s.kind.from_numpy(kind)
+        self.s.inv_m.from_numpy(inv_m)
+        self.s.inv_I.from_numpy(inv_I)
+        self.s.v.from_numpy(np.zeros((N, 2)) if v is None else np.asarray(v, dtype=float))
+        self.s.om.from_numpy(np.zeros(N) if omega is None else np.asarray(omega, dtype=float))
+        self.s.vp.copy_from(self.s.v)
         # A new state starts its walls afresh: displacement, angle, radius change, servo speed
         # and forces of an earlier run of a reused (pooled) engine must not carry over.
         self._reset_walls()
         self.sum_steps = 0
-        self.n_free[None] = n_free
+        self.s.n_free[None] = n_free
         self.time_loop.clear_contacts()
         self._have_state = True
         # A new state starts without gravity (call set_gravity after set_state, which adds it
         # to these forces): a pooled engine used to keep the previous run's gravity in the
         # kernel sum where a fresh one had none, and the different rounding made a point's
         # (chaotic) trajectory depend on which point its worker process had run before.
-        self.gravity[None] = [0.0, 0.0]
+        self.s.gravity[None] = [0.0, 0.0]
         self._rebuild_and_forces()
 
     def _wrap(self, x):
@@ -302,23 +250,23 @@ class Engine:
             # The stored forces F(t) feed the next step's first half-kick, so they must carry
             # the new gravity too (else x is off by g dt t / 2): add the change to the free
             # grains' forces.
-            dg = g - self.gravity.to_numpy()
+            dg = g - self.s.gravity.to_numpy()
             if np.any(dg != 0):
-                nf = int(self.n_free[None])
-                f = self.f.to_numpy()
-                f[:nf] += (np.pi * self.rad.to_numpy()[:nf] ** 2)[:, None] * dg
-                self.f.from_numpy(f)
-        self.gravity[None] = list(g)
+                nf = int(self.s.n_free[None])
+                f = self.s.f.to_numpy()
+                f[:nf] += (np.pi * self.s.rad.to_numpy()[:nf] ** 2)[:, None] * dg
+                self.s.f.from_numpy(f)
+        self.s.gravity[None] = list(g)
 
     def set_wall_velocity(self, wall, vel):
         """Prescribed velocity of a translating wall (by name, or index)."""
         w = self._wall(wall, (WallMode.TRANSLATE,))
-        self.w_vel[w] = list(map(float, vel))
+        self.s.w_vel[w] = list(map(float, vel))
 
     def set_wall_omega(self, wall, omega: float):
         """Prescribed angular velocity of a rotating wall (by name, or index)."""
         w = self._wall(wall, (WallMode.ROTATE,))
-        self.w_omega[w] = float(omega)
+        self.s.w_omega[w] = float(omega)
 
     def set_wall_load(self, wall, load: float, inertia: float):
         """Stress control of a wall (by name, or index): applied force along its
@@ -330,7 +278,7 @@ class Engine:
             raise ValueError(f"wall {spec.name!r} is driven kinematically, not by a load")
         if not (inertia > 0 and math.isfinite(inertia) and math.isfinite(load)):
             raise ValueError("a load-driven wall needs a finite load and an inertia > 0")
-        self.w_load[w], self.w_inertia[w] = float(load), float(inertia)
+        self.s.w_load[w], self.s.w_inertia[w] = float(load), float(inertia)
 
     def set_servo(self, wall, P: float, L: float, g_p: float):
         """Target pressure P_wall, wall length L and damping g_p of a wall's servo (by name,
@@ -344,14 +292,14 @@ class Engine:
         if P > 0:
             limits.emit(limits.check_servo(float(g_p), self.dt_value, self.material.kn, float(L),
                                            e=self.material.e, strict=False))
-        self.w_P[w], self.w_L[w], self.w_gp[w] = float(P), float(L), float(g_p)
+        self.s.w_P[w], self.s.w_L[w], self.s.w_gp[w] = float(P), float(L), float(g_p)
 
     def wall_motion(self) -> dict:
         """Each wall's current velocity, angular velocity, displacement and angle (arrays in
         the order of the walls)."""
         W = self.effects.n_walls
-        return {"velocity": self.w_vel.to_numpy()[:W], "omega": self.w_omega.to_numpy()[:W],
-                "displacement": self.w_disp.to_numpy()[:W], "angle": self.w_phi.to_numpy()[:W]}
+        return {"velocity": self.s.w_vel.to_numpy()[:W], "omega": self.s.w_omega.to_numpy()[:W],
+                "displacement": self.s.w_disp.to_numpy()[:W], "angle": self.s.w_phi.to_numpy()[:W]}
 
     def apply(self, drive: Drive) -> None:
         """Apply a scene's drive record: each named wall's servo, prescribed motion and load,
@@ -380,7 +328,7 @@ class Engine:
         if self._have_state:
             limits.emit(limits.check_dt(float(dt), self.material, self._rmin))
         self.dt_value = float(dt)
-        self.dt[None] = self.dt_value
+        self.s.dt[None] = self.dt_value
 
     def run(self, nsteps: int, callback=None, every: int = 0):
         """Advance ``nsteps`` steps (rebuilding neighbour lists as needed)."""
@@ -416,12 +364,12 @@ class Engine:
         return self.time_loop.n_rebuilds
 
     def _check(self):
-        code = int(self.err[None])
+        code = int(self.s.err[None])
         if code == ERR_NONE:
             return
-        grain = int(self.err_grain[None])
-        step = int(self.err_step[None])
-        self.err[None] = 0
+        grain = int(self.s.err_grain[None])
+        step = int(self.s.err_step[None])
+        self.s.err[None] = 0
         msg = ERR_TEXT[code].format(grain=grain, cap=self.time_loop.cap)
         # step -1 is the force evaluation of set_state (before the next step)
         where = f"step {step}" if step >= 0 else f"step {self.step} (initial state)"
@@ -430,7 +378,7 @@ class Engine:
     # ------------------------------------------------------------------ readout
     def state(self) -> dict:
         """Copies of the dynamic state (numpy), enough to restart bitwise (checkpoint)."""
-        out = {k: getattr(self, k).to_numpy() for k in
+        out = {k: getattr(self.s, k).to_numpy() for k in
                ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
                 "w_G", "w_force", "w_torque", "w_vel", "w_omega")}
         out.update(self.time_loop.pair_state())
@@ -441,55 +389,55 @@ class Engine:
         """Continue from :meth:`state` output of an engine of the same scene."""
         # (a non-finite checkpoint is refused: it would run on silently)
         for k in ("x", "v", "om"):
-            a = np.asarray(st[k], dtype=float).reshape(self.N, -1)
+            a = np.asarray(st[k], dtype=float).reshape(self.s.N, -1)
             bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
             if bad.size:
                 raise EngineError(f"step {int(st['step'])}: checkpoint has a non-finite "
                                   f"{k} for grain {bad[0]}")
-        problem = limits.checkpoint_problem(st["x"], self.rad.to_numpy(), self.kind.to_numpy(),
+        problem = limits.checkpoint_problem(st["x"], self.s.rad.to_numpy(), self.s.kind.to_numpy(),
                                             st["pairs"], self.bounds, self.effects.periodic,
                                             step=int(st["step"]))
         if problem:
             raise EngineError(problem)
         for k in ("x", "v", "om", "f", "tq", "dsp", "w_disp", "w_phi", "w_dR", "w_sv", "w_fn",
                   "w_force", "w_torque"):
-            getattr(self, k).from_numpy(np.asarray(st[k]))
+            getattr(self.s, k).from_numpy(np.asarray(st[k]))
         # (checkpoints written before the semi-implicit servo have no w_G)
-        self.w_G.from_numpy(np.asarray(st.get("w_G", np.zeros(self.W)),
-                                       dtype=self.w_fn.to_numpy().dtype))
+        self.s.w_G.from_numpy(np.asarray(st.get("w_G", np.zeros(self.s.W)),
+                                         dtype=self.s.w_fn.to_numpy().dtype))
         # (a load-driven wall's speed is dynamic state; older checkpoints keep the scene's)
         for k in ("w_vel", "w_omega"):
             if k in st:
-                getattr(self, k).from_numpy(np.asarray(st[k]))
+                getattr(self.s, k).from_numpy(np.asarray(st[k]))
         self.time_loop.restore_contacts(st, self._kn, self._cdamp)
         self._check()
         self.step = int(st["step"])
 
     def kinetic_energy(self) -> np.ndarray:
         """Translational + rotational kinetic energy of each free grain."""
-        nf = int(self.n_free[None])
-        v = self.v.to_numpy()[:nf]
-        om = self.om.to_numpy()[:nf]
-        r = self.rad.to_numpy()[:nf]
+        nf = int(self.s.n_free[None])
+        v = self.s.v.to_numpy()[:nf]
+        om = self.s.om.to_numpy()[:nf]
+        r = self.s.rad.to_numpy()[:nf]
         m = np.pi * r**2
         return 0.5 * m * np.sum(v * v, axis=1) + 0.25 * m * r * r * om * om
 
     def wall_forces(self) -> tuple[np.ndarray, np.ndarray]:
         """Force (vector) and torque about each wall's centre from the grains, last step."""
         W = self.effects.n_walls
-        return self.w_force.to_numpy()[:W], self.w_torque.to_numpy()[:W]
+        return self.s.w_force.to_numpy()[:W], self.s.w_torque.to_numpy()[:W]
 
     def wall_sums(self, reset: bool = True) -> dict:
         """Sums over steps of each wall's force, torque and servo normal force since the last
         reset: arrays in the order of ``names`` (the walls' names)."""
         W = self.effects.n_walls
-        out = {"force": self.w_fsum.to_numpy()[:W], "torque": self.w_tsum.to_numpy()[:W],
-               "normal": self.w_fnsum.to_numpy()[:W], "steps": self.sum_steps,
+        out = {"force": self.s.w_fsum.to_numpy()[:W], "torque": self.s.w_tsum.to_numpy()[:W],
+               "normal": self.s.w_fnsum.to_numpy()[:W], "steps": self.sum_steps,
                "names": self.effects.wall_names}
         if reset:
-            self.w_fsum.fill(0)
-            self.w_tsum.fill(0)
-            self.w_fnsum.fill(0)
+            self.s.w_fsum.fill(0)
+            self.s.w_tsum.fill(0)
+            self.s.w_fnsum.fill(0)
             self.sum_steps = 0
         return out
 
@@ -502,27 +450,22 @@ class Engine:
         (free grains first): any of ``x``, ``v``, ``omega``, ``radius``, ``kind``; with
         ``n_free``, ``step`` and ``t`` = step dt.  ``float64``: the real arrays as float64
         (else in the engine's precision, as the fields hold them)."""
-        fields = {"x": self.x, "v": self.v, "omega": self.om, "radius": self.rad,
-                  "kind": self.kind}
+        fields = {"x": self.s.x, "v": self.s.v, "omega": self.s.om, "radius": self.s.rad,
+                  "kind": self.s.kind}
         out = {}
         for k in what:
             a = fields[k].to_numpy()
             out[k] = a if k == "kind" or not float64 else a.astype(float)
-        out.update(n_free=int(self.n_free[None]), step=int(self.step),
+        out.update(n_free=int(self.s.n_free[None]), step=int(self.step),
                    t=float(self.step * self.dt_value))
         return out
-
-    @property
-    def free_grains(self) -> int:
-        """The number of free (not glued) grains of the current state."""
-        return int(self.n_free[None])
 
     def walls(self) -> dict:
         """Each wall's state by name (:class:`granflow.dem.drive.WallState`, copies)."""
         W = self.effects.n_walls
         if not W:
             return {}
-        a = {k: getattr(self, k).to_numpy()[:W].astype(float) for k in
+        a = {k: getattr(self.s, k).to_numpy()[:W].astype(float) for k in
              ("w_vel", "w_omega", "w_disp", "w_phi", "w_dR", "w_sv", "w_P", "w_L", "w_gp",
               "w_load", "w_inertia", "w_force", "w_torque")}
         return {wall.name: WallState(
@@ -540,21 +483,21 @@ class Engine:
 
     def wall_displacement(self, name) -> np.ndarray:
         """The translation (2-vector) of a wall since the state was set."""
-        return self.w_disp.to_numpy()[self.effects.wall_index(name)]
+        return self.s.w_disp.to_numpy()[self.effects.wall_index(name)]
 
     def wall_angle(self, name):
         """The angle a rotating wall has turned since the state was set."""
-        return self.w_phi.to_numpy()[self.effects.wall_index(name)]
+        return self.s.w_phi.to_numpy()[self.effects.wall_index(name)]
 
     def wall_radius_change(self, name):
         """The change of a servo ring's radius since the state was set."""
-        return self.w_dR.to_numpy()[self.effects.wall_index(name)]
+        return self.s.w_dR.to_numpy()[self.effects.wall_index(name)]
 
     def gravity_vector(self) -> tuple[float, float]:
         """The gravity vector the free grains feel ((0, 0) without gravity compiled in)."""
         if not self.effects.gravity:
             return (0.0, 0.0)
-        return tuple(map(float, self.gravity.to_numpy()))
+        return tuple(map(float, self.s.gravity.to_numpy()))
 
     def contacts(self) -> dict:
         """Current pair list (i, j) with overlap > 0 and their tangential histories."""
@@ -577,10 +520,10 @@ class Engine:
         """
         pairs, hist = self.time_loop.pair_list()
         pi, pj = pairs[:, 0], pairs[:, 1]
-        x = self.x.to_numpy().astype(float)
-        vp = self.vp.to_numpy().astype(float)
-        rad = self.rad.to_numpy().astype(float)
-        inv_m = self.inv_m.to_numpy().astype(float)
+        x = self.s.x.to_numpy().astype(float)
+        vp = self.s.vp.to_numpy().astype(float)
+        rad = self.s.rad.to_numpy().astype(float)
+        inv_m = self.s.inv_m.to_numpy().astype(float)
         d = x[pj] - x[pi]
         for a in range(2):
             if self.effects.periodic[a]:
@@ -601,16 +544,16 @@ class Engine:
     @ti.kernel
     def _reset_walls(self):
         for _ in range(1):
-            for w in range(self.W):
-                z = ti.Vector([0.0, 0.0], dt=self.real)
-                self.w_disp[w] = z
-                self.w_force[w] = z
-                self.w_phi[w] = 0.0
-                self.w_dR[w] = 0.0
-                self.w_sv[w] = 0.0
-                self.w_fn[w] = 0.0
-                self.w_G[w] = 0.0
-                self.w_torque[w] = 0.0
-                self.w_fsum[w] = ti.Vector([0.0, 0.0], dt=ti.f64)
-                self.w_tsum[w] = 0.0
-                self.w_fnsum[w] = 0.0
+            for w in range(self.s.W):
+                z = ti.Vector([0.0, 0.0], dt=self.s.real)
+                self.s.w_disp[w] = z
+                self.s.w_force[w] = z
+                self.s.w_phi[w] = 0.0
+                self.s.w_dR[w] = 0.0
+                self.s.w_sv[w] = 0.0
+                self.s.w_fn[w] = 0.0
+                self.s.w_G[w] = 0.0
+                self.s.w_torque[w] = 0.0
+                self.s.w_fsum[w] = ti.Vector([0.0, 0.0], dt=ti.f64)
+                self.s.w_tsum[w] = 0.0
+                self.s.w_fnsum[w] = 0.0

@@ -56,49 +56,49 @@ CELL_CAPACITY = 32
 class ParallelLoop(TimeLoop):
     """The parallel time loop (see the module docstring)."""
 
-    def __init__(self, engine):
-        super().__init__(engine)
+    def __init__(self, state):
+        super().__init__(state)
         self._alloc_contacts()
 
     def _alloc_contacts(self):
-        R, N = self.real, self.N
+        R, N = self.s.real, self.s.N
         # row capacity: a row holds both directions of its pairs
-        self.M = max(1, int(2 * self.max_pairs_per_grain))
+        self.M = max(1, int(2 * self.s.max_pairs_per_grain))
         self.cap = self.M                         # (what an overflow message names)
         # slot of (grain k, row entry s): row by row on a CPU (a grain's row in one cache
         # line), entry by entry on a GPU (neighbouring threads read neighbouring words)
-        self._by_entry = self.arch != "cpu"
+        self._by_entry = self.s.arch != "cpu"
         S = N * self.M
         self.nb = ti.field(ti.i32, S)
         self.gns = ti.field(ti.f64, S)      # each entry's dashpot g_n, set at the build
-        self._compact = self.arch == "cpu"
+        self._compact = self.s.arch == "cpu"
         # one CPU thread: every loop serial (a parallel loop's hand-over to the thread pool
         # costs tens of microseconds even with one thread, more than a small system's step)
-        self._one_thread = self.arch == "cpu" and self.threads == 1
+        self._one_thread = self.s.arch == "cpu" and self.s.threads == 1
         if self._compact:
             self.tsl = ti.field(ti.i32, S)  # the row's entries in contact this step
         self.onb = ti.field(ti.i32, S)
         self.cnt = ti.field(ti.i32, N)
         self.ocnt = ti.field(ti.i32, N)
-        if self.effects.friction:
+        if self.s.effects.friction:
             self.hist = ti.field(R, S)
             self.ohist = ti.field(R, S)
         else:
             self.hist = None
             self.ohist = None
-        if self.effects.n_walls > 0:
+        if self.s.effects.n_walls > 0:
             # per wall grain: force, r F_t sum and servo dashpot sum of its contacts
             self.wg_f = ti.Vector.field(2, R, N)
             self.wg_t = ti.field(R, N)
             self.wg_G = ti.field(R, N)
             nch = (N + WALL_CHUNK - 1) // WALL_CHUNK
-            W = self.effects.n_walls
+            W = self.s.effects.n_walls
             self.ch_f = ti.Vector.field(2, R, (nch, W))
             self.ch_t = ti.field(R, (nch, W))
             self.ch_fn = ti.field(R, (nch, W))
             self.ch_G = ti.field(R, (nch, W))
             self.n_ch = ti.field(ti.i32, ())
-        self.cgr = ti.field(ti.i32, self.max_cells * CELL_CAPACITY)   # each cell's grains
+        self.cgr = ti.field(ti.i32, self.s.max_cells * CELL_CAPACITY)   # each cell's grains
         self.cfull = ti.field(ti.i32, ())
         self.go = ti.field(ti.i32, ())
         self.kick_due = ti.field(ti.i32, ())  # the last step's second half-kick is deferred
@@ -114,9 +114,9 @@ class ParallelLoop(TimeLoop):
     # ------------------------------------------------------------------ host side
     def _slots(self):
         """Index arrays (N, M) of every row slot, for numpy readout."""
-        k = np.arange(self.N)[:, None]
+        k = np.arange(self.s.N)[:, None]
         s = np.arange(self.M)[None, :]
-        return s * self.N + k if self._by_entry else k * self.M + s
+        return s * self.s.N + k if self._by_entry else k * self.M + s
 
     def clear_contacts(self):
         self.pending[None] = 0
@@ -130,7 +130,7 @@ class ParallelLoop(TimeLoop):
         slots = self._slots()
         nb = self.nb.to_numpy()[slots]
         used = np.arange(self.M)[None, :] < cnt[:, None]
-        k = np.broadcast_to(np.arange(self.N)[:, None], nb.shape)
+        k = np.broadcast_to(np.arange(self.s.N)[:, None], nb.shape)
         half = used & (nb > k)              # each pair once, i < j, by i then j
         pairs = np.stack([k[half], nb[half]], axis=1).astype(np.int32)
         hist = self.hist.to_numpy()[slots][half] if self.hist is not None else None
@@ -138,7 +138,7 @@ class ParallelLoop(TimeLoop):
 
     def pair_state(self) -> dict:
         pairs, hist = self.pair_list()
-        row = np.searchsorted(pairs[:, 0], np.arange(self.N + 1)).astype(np.int32)
+        row = np.searchsorted(pairs[:, 0], np.arange(self.s.N + 1)).astype(np.int32)
         out = {"pairs": pairs, "row": row}
         if hist is not None:
             out["hist"] = hist
@@ -154,7 +154,7 @@ class ParallelLoop(TimeLoop):
         hh = np.concatenate([h, h])
         order = np.lexsort((b, a))
         a, b, hh = a[order], b[order], hh[order]
-        cnt = np.bincount(a, minlength=self.N)
+        cnt = np.bincount(a, minlength=self.s.N)
         if cnt.size and cnt.max() > self.M:
             g = int(np.argmax(cnt))
             raise ValueError(f"checkpoint lists {cnt[g]} partners of grain {g}, more than this "
@@ -162,12 +162,12 @@ class ParallelLoop(TimeLoop):
         first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
         s = np.arange(a.size) - first[a]
         slots = self._slots()
-        nb = np.zeros(self.N * self.M, np.int32)
+        nb = np.zeros(self.s.N * self.M, np.int32)
         nb[slots[a, s]] = b
         self.nb.from_numpy(nb)
         self.cnt.from_numpy(cnt.astype(np.int32))
         if self.hist is not None:
-            hist = np.zeros(self.N * self.M)
+            hist = np.zeros(self.s.N * self.M)
             hist[slots[a, s]] = hh
             self.hist.from_numpy(hist.astype(self.hist.to_numpy().dtype))
         self.pending[None] = 0
@@ -213,7 +213,7 @@ class ParallelLoop(TimeLoop):
                 return done
             if pending:
                 self.rebuild(step + done, kn, cd)
-                if self.err[None] != 0:
+                if self.s.err[None] != 0:
                     return done        # (run() counts the steps done, then raises)
                 self.pending[None] = 0
                 self._p_finish(step + done, kn, kt, cd, mu)
@@ -229,14 +229,14 @@ class ParallelLoop(TimeLoop):
     def _slot(self, k, s):
         r = 0
         if ti.static(self._by_entry):
-            r = s * self.N + k
+            r = s * self.s.N + k
         else:
             r = k * self.M + s
         return r
 
     @ti.kernel
     def _p_status(self) -> ti.i32:
-        s = self.steps_done[None] * 4 + self.pending[None] * 2 + ti.cast(self.err[None] != 0,
+        s = self.steps_done[None] * 4 + self.pending[None] * 2 + ti.cast(self.s.err[None] != 0,
                                                                          ti.i32)
         self.steps_done[None] = 0
         return s
@@ -245,11 +245,11 @@ class ParallelLoop(TimeLoop):
     def _p_drift(self):
         """The previous step's second half-kick (when it was deferred), this step's first
         half-kick and drift of the free grains, the walls' motion (section 2.1)."""
-        dt = self.dt[None]
-        self.go[None] = ti.cast(self.pending[None] == 0 and self.err[None] == 0, ti.i32)
-        self.n_go[None] = self.go[None] * self.n_free[None]
+        dt = self.s.dt[None]
+        self.go[None] = ti.cast(self.pending[None] == 0 and self.s.err[None] == 0, ti.i32)
+        self.n_go[None] = self.go[None] * self.s.n_free[None]
         if ti.static(self._walls_move):
-            self.n_go[None] = self.go[None] * self.N
+            self.n_go[None] = self.go[None] * self.s.N
         if self.go[None] == 1:
             self.maxd2[None] = 0.0
             # (before the grain loop: a wall's motion uses the last force evaluation only)
@@ -259,28 +259,28 @@ class ParallelLoop(TimeLoop):
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for i in range(self.n_go[None]):
-            m = ti.cast(0.0, self.real)
-            if i < self.n_free[None]:
+            m = ti.cast(0.0, self.s.real)
+            if i < self.s.n_free[None]:
                 if self.kick_due[None] == 1:
-                    self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
-                    self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
-                self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
-                self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
-                self.vp[i] = self.v[i] + 0.5 * dt * self.inv_m[i] * self.f[i]
-                step = self.v[i] * dt
-                self.x[i] = self._wrap_pos(self.x[i] + step)
-                self.dsp[i] += step
-                m = self.dsp[i].dot(self.dsp[i])
+                    self.s.v[i] += 0.5 * dt * self.s.inv_m[i] * self.s.f[i]
+                    self.s.om[i] += 0.5 * dt * self.s.inv_I[i] * self.s.tq[i]
+                self.s.v[i] += 0.5 * dt * self.s.inv_m[i] * self.s.f[i]
+                self.s.om[i] += 0.5 * dt * self.s.inv_I[i] * self.s.tq[i]
+                self.s.vp[i] = self.s.v[i] + 0.5 * dt * self.s.inv_m[i] * self.s.f[i]
+                step = self.s.v[i] * dt
+                self.s.x[i] = self._wrap_pos(self.s.x[i] + step)
+                self.s.dsp[i] += step
+                m = self.s.dsp[i].dot(self.s.dsp[i])
                 # (a non-finite grain forces the rebuild whose checks name it)
                 if ti.math.isnan(m) or ti.math.isinf(m):
-                    m = ti.cast(1e30, self.real)
+                    m = ti.cast(1e30, self.s.real)
             else:
-                if ti.static(self.effects.n_walls > 0 and self._walls_move):
+                if ti.static(self.s.effects.n_walls > 0 and self._walls_move):
                     m = self._place_wall_grain(i)
             ti.atomic_max(self.maxd2[None], m)
         if self.go[None] == 1:
             self.kick_due[None] = 0
-            if self.maxd2[None] > (0.5 * self.skin_value) ** 2:
+            if self.maxd2[None] > (0.5 * self.s.skin_value) ** 2:
                 self.pending[None] = 1
 
     @ti.kernel
@@ -288,10 +288,10 @@ class ParallelLoop(TimeLoop):
         """Forces of the drifted state; counts the step.  Its second half-kick is deferred:
         the next drift applies it in its own loop (the same arithmetic, one loop fewer per
         step), and :meth:`_p_kick` at the end of a run."""
-        self.go[None] = ti.cast(self.pending[None] == 0 and self.err[None] == 0, ti.i32)
-        self.n_go[None] = self.go[None] * self.N
+        self.go[None] = ti.cast(self.pending[None] == 0 and self.s.err[None] == 0, ti.i32)
+        self.n_go[None] = self.go[None] * self.s.N
         step = step0 + self.steps_done[None]
-        self._p_forces(kn, kt, cdamp, mu, self.dt[None], step)
+        self._p_forces(kn, kt, cdamp, mu, self.s.dt[None], step)
         if self.go[None] == 1:
             self.steps_done[None] += 1
             self.kick_due[None] = 1
@@ -299,19 +299,19 @@ class ParallelLoop(TimeLoop):
     @ti.kernel
     def _p_kick(self):
         """The deferred second half-kick of the last step (velocities at the full step)."""
-        dt = self.dt[None]
-        self.n_go[None] = self.kick_due[None] * self.n_free[None]
+        dt = self.s.dt[None]
+        self.n_go[None] = self.kick_due[None] * self.s.n_free[None]
         self.kick_due[None] = 0
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for i in range(self.n_go[None]):
-            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
-            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
+            self.s.v[i] += 0.5 * dt * self.s.inv_m[i] * self.s.f[i]
+            self.s.om[i] += 0.5 * dt * self.s.inv_I[i] * self.s.tq[i]
 
     @ti.kernel
     def _forces_kernel(self, kn: ti.f64, kt: ti.f64, cdamp: ti.f64, mu: ti.f64):
         self.go[None] = 1
-        self.n_go[None] = self.N
+        self.n_go[None] = self.s.N
         self._p_forces(kn, kt, cdamp, mu, 0.0, -1)
 
     @ti.func
@@ -320,14 +320,14 @@ class ParallelLoop(TimeLoop):
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for k in range(self.n_go[None]):
-            fk = ti.Vector([0.0, 0.0], dt=self.real)
-            if ti.static(self.effects.gravity):
-                if self.kind[k] == 0:
-                    fk = self.gravity[None] / self.inv_m[k]
-            tk = ti.cast(0.0, self.real)
-            wf = ti.Vector([0.0, 0.0], dt=self.real)
-            wt = ti.cast(0.0, self.real)
-            wG = ti.cast(0.0, self.real)
+            fk = ti.Vector([0.0, 0.0], dt=self.s.real)
+            if ti.static(self.s.effects.gravity):
+                if self.s.kind[k] == 0:
+                    fk = self.s.gravity[None] / self.s.inv_m[k]
+            tk = ti.cast(0.0, self.s.real)
+            wf = ti.Vector([0.0, 0.0], dt=self.s.real)
+            wt = ti.cast(0.0, self.s.real)
+            wG = ti.cast(0.0, self.s.real)
             # Two passes over k's row on a CPU, as the serial loop does over its list: a
             # branch-free one that finds the entries in contact (about half are, close to at
             # random, and the mispredicted branch cost more than a force), then their forces.
@@ -338,11 +338,11 @@ class ParallelLoop(TimeLoop):
                 for s in range(self.cnt[k]):
                     q = self._slot(k, s)
                     p = self.nb[q]
-                    d = self._min_image(self.x[ti.max(k, p)] - self.x[ti.min(k, p)])
-                    rsum = self.rad[k] + self.rad[p]
+                    d = self._min_image(self.s.x[ti.max(k, p)] - self.s.x[ti.min(k, p)])
+                    rsum = self.s.rad[k] + self.s.rad[p]
                     touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
                     self.tsl[self._slot(k, nt)] = q
-                    if ti.static(self.effects.friction):
+                    if ti.static(self.s.effects.friction):
                         # a pair that separated forgets its history
                         self.hist[q] = ti.select(touch != 0, self.hist[q], 0.0)
                     nt += touch
@@ -358,84 +358,84 @@ class ParallelLoop(TimeLoop):
                 # from the two sides.)
                 i = ti.min(k, p)
                 j = ti.max(k, p)
-                d = self._min_image(self.x[j] - self.x[i])
-                rsum = self.rad[i] + self.rad[j]
+                d = self._min_image(self.s.x[j] - self.s.x[i])
+                rsum = self.s.rad[i] + self.s.rad[j]
                 r2 = d.dot(d)
                 if ti.static(self._compact) or r2 < rsum * rsum:
                     r = ti.sqrt(r2)
                     n = d / r
                     overlap = rsum - r
-                    if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
+                    if overlap > 0.5 * ti.min(self.s.rad[i], self.s.rad[j]):
                         self._fail(ERR_OVERLAP, i, step)
                     gn = self.gns[q]
-                    vrel = self.vp[i] - self.vp[j]
-                    vrel_t = self.v[i] - self.v[j]
-                    wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
-                    h = ti.cast(0.0, self.real)
-                    if ti.static(self.effects.friction):
+                    vrel = self.s.vp[i] - self.s.vp[j]
+                    vrel_t = self.s.v[i] - self.s.v[j]
+                    wsum = self.s.rad[i] * self.s.om[i] + self.s.rad[j] * self.s.om[j]
+                    h = ti.cast(0.0, self.s.real)
+                    if ti.static(self.s.effects.friction):
                         h = self.hist[q]
                     fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu,
-                                                 h, hdt, self.effects.friction)
-                    if ti.static(self.effects.friction):
+                                                 h, hdt, self.s.effects.friction)
+                    if ti.static(self.s.effects.friction):
                         self.hist[q] = hnew
                     fown = ti.select(k == i, fi, -fi)     # the force on k
                     fk += fown
-                    tk += self.rad[k] * ft
-                    if ti.static(self.effects.n_walls > 0):
-                        if self.kind[k] > 0:
+                    tk += self.s.rad[k] * ft
+                    if ti.static(self.s.effects.n_walls > 0):
+                        if self.s.kind[k] > 0:
                             wf += fown
-                            wt += self.rad[k] * ft
+                            wt += self.s.rad[k] * ft
                             wG += gn * self._servo_weight(k, n)
                 else:
-                    if ti.static(self.effects.friction):
+                    if ti.static(self.s.effects.friction):
                         self.hist[q] = 0.0   # a pair that separated forgets its history
-            self.f[k] = fk
-            self.tq[k] = tk
-            if ti.static(self.effects.n_walls > 0):
+            self.s.f[k] = fk
+            self.s.tq[k] = tk
+            if ti.static(self.s.effects.n_walls > 0):
                 self.wg_f[k] = wf
                 self.wg_t[k] = wt
                 self.wg_G[k] = wG
-        if ti.static(self.effects.n_walls > 0):
+        if ti.static(self.s.effects.n_walls > 0):
             if self.go[None] == 1:
-                for w in ti.static(range(self.effects.n_walls)):
-                    self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
-                    self.w_torque[w] = 0.0
-                    self.w_fn[w] = 0.0
-                    self.w_G[w] = 0.0
+                for w in ti.static(range(self.s.effects.n_walls)):
+                    self.s.w_force[w] = ti.Vector([0.0, 0.0], dt=self.s.real)
+                    self.s.w_torque[w] = 0.0
+                    self.s.w_fn[w] = 0.0
+                    self.s.w_G[w] = 0.0
             # The walls' sums in a fixed order: each chunk of WALL_CHUNK wall grains summed by
             # one thread, then the chunks on one thread.  (All of them on one thread costs a
             # GPU a memory latency per wall grain: ~0.5 ms a step for a few hundred.)
             self.n_ch[None] = self.go[None] * (
-                (self.N - self.n_free[None] + WALL_CHUNK - 1) // WALL_CHUNK)
+                (self.s.N - self.s.n_free[None] + WALL_CHUNK - 1) // WALL_CHUNK)
             if ti.static(self._one_thread):
                 ti.loop_config(serialize=True)
             for c in range(self.n_ch[None]):
                 self._wall_chunk(c)
             ti.loop_config(serialize=True)
             for c in range(self.n_ch[None]):
-                for w in ti.static(range(self.effects.n_walls)):
-                    self.w_force[w] += self.ch_f[c, w]
-                    self.w_torque[w] += self.ch_t[c, w]
-                    self.w_fn[w] += self.ch_fn[c, w]
-                    self.w_G[w] += self.ch_G[c, w]
+                for w in ti.static(range(self.s.effects.n_walls)):
+                    self.s.w_force[w] += self.ch_f[c, w]
+                    self.s.w_torque[w] += self.ch_t[c, w]
+                    self.s.w_fn[w] += self.ch_fn[c, w]
+                    self.s.w_G[w] += self.ch_G[c, w]
             if self.go[None] == 1 and step >= 0:
-                for w in ti.static(range(self.effects.n_walls)):
-                    self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
-                    self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
-                    self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
+                for w in ti.static(range(self.s.effects.n_walls)):
+                    self.s.w_fsum[w] += ti.cast(self.s.w_force[w], ti.f64)
+                    self.s.w_tsum[w] += ti.cast(self.s.w_torque[w], ti.f64)
+                    self.s.w_fnsum[w] += ti.cast(self.s.w_fn[w], ti.f64)
 
     @ti.func
     def _servo_weight(self, k, n):
         """(n . e)^2 for the servo direction e of wall grain k's wall (0 for other grains)."""
-        c2 = ti.cast(0.0, self.real)
-        w = self.kind[k] - 1
-        for m in ti.static(range(self.effects.n_walls)):
+        c2 = ti.cast(0.0, self.s.real)
+        w = self.s.kind[k] - 1
+        for m in ti.static(range(self.s.effects.n_walls)):
             if w == m:
                 if ti.static(self._servo[m] == 1):
-                    c = n.dot(self.w_dir[m])
+                    c = n.dot(self.s.w_dir[m])
                     c2 = c * c
                 if ti.static(self._servo[m] == 2):
-                    c = n.dot(radial_unit(self.x0[k], self.w_centre[m]))
+                    c = n.dot(radial_unit(self.s.x0[k], self.s.w_centre[m]))
                     c2 = c * c
         return c2
 
@@ -443,26 +443,26 @@ class ParallelLoop(TimeLoop):
     def _wall_chunk(self, c):
         """Sum chunk c of the wall grains into each wall's force, torque about its centre and
         servo normal force and dashpot (what the serial loop's ``_on_wall`` adds per contact)."""
-        W = ti.static(self.effects.n_walls)
-        f = ti.Matrix.zero(self.real, W, 2)
-        t = ti.Vector.zero(self.real, W)
-        fn = ti.Vector.zero(self.real, W)
-        G = ti.Vector.zero(self.real, W)
-        i0 = self.n_free[None] + c * WALL_CHUNK
-        for i in range(i0, ti.min(i0 + WALL_CHUNK, self.N)):
-            w = self.kind[i] - 1
+        W = ti.static(self.s.effects.n_walls)
+        f = ti.Matrix.zero(self.s.real, W, 2)
+        t = ti.Vector.zero(self.s.real, W)
+        fn = ti.Vector.zero(self.s.real, W)
+        G = ti.Vector.zero(self.s.real, W)
+        i0 = self.s.n_free[None] + c * WALL_CHUNK
+        for i in range(i0, ti.min(i0 + WALL_CHUNK, self.s.N)):
+            w = self.s.kind[i] - 1
             F = self.wg_f[i]
             for m in ti.static(range(W)):
                 if w == m:
-                    rel = self._min_image(self.x[i] - self.w_centre[m])
+                    rel = self._min_image(self.s.x[i] - self.s.w_centre[m])
                     f[m, 0] += F[0]
                     f[m, 1] += F[1]
                     t[m] += rel[0] * F[1] - rel[1] * F[0] + self.wg_t[i]
                     if ti.static(self._servo[m] == 1):
-                        fn[m] += F.dot(self.w_dir[m])
+                        fn[m] += F.dot(self.s.w_dir[m])
                         G[m] += self.wg_G[i]
                     if ti.static(self._servo[m] == 2):
-                        fn[m] += F.dot(radial_unit(self.x0[i], self.w_centre[m]))
+                        fn[m] += F.dot(radial_unit(self.s.x0[i], self.s.w_centre[m]))
                         G[m] += self.wg_G[i]
         for m in ti.static(range(W)):
             self.ch_f[c, m] = ti.Vector([f[m, 0], f[m, 1]])
@@ -475,11 +475,11 @@ class ParallelLoop(TimeLoop):
         c = 0
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
-        for k in range(self.N):
+        for k in range(self.s.N):
             for s in range(self.cnt[k]):
                 j = self.nb[self._slot(k, s)]
-                d = self._min_image(self.x[j] - self.x[k])
-                rs = self.rad[k] + self.rad[j]
+                d = self._min_image(self.s.x[j] - self.s.x[k])
+                rs = self.s.rad[k] + self.s.rad[j]
                 if j > k and d.dot(d) < rs * rs:
                     c += 1
         return c
@@ -487,7 +487,7 @@ class ParallelLoop(TimeLoop):
     @ti.kernel
     def _p_build(self, step: ti.i64, kn: ti.f64, cdamp: ti.f64):
         """New sorted rows from the positions; histories carried over from the old rows."""
-        N = self.N
+        N = self.s.N
         # keep the old rows (their histories)
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
@@ -496,24 +496,24 @@ class ParallelLoop(TimeLoop):
             for s in range(self.cnt[k]):
                 q = self._slot(k, s)
                 self.onb[q] = self.nb[q]
-                if ti.static(self.effects.friction):
+                if ti.static(self.s.effects.friction):
                     self.ohist[q] = self.hist[q]
         nc, csz = self._cell_grid()
         self.nc[None] = nc
         self.csz[None] = csz
         self.ok[None] = 1
         self.ovf[None] = N
-        if nc[0] * nc[1] > self.max_cells:
+        if nc[0] * nc[1] > self.s.max_cells:
             self._fail(ERR_CELLS, 0, step)
             self.ok[None] = 0
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for i in range(N):
-            lo_ = self.lo[None]
-            hi_ = self.hi[None]
-            p = self.x[i]
-            vv = self.v[i]
-            w = self.om[i]
+            lo_ = self.s.lo[None]
+            hi_ = self.s.hi[None]
+            p = self.s.x[i]
+            vv = self.s.v[i]
+            w = self.s.om[i]
             if ti.math.isinf(p[0]) or ti.math.isnan(p[0]) or ti.math.isinf(p[1]) \
                     or ti.math.isnan(p[1]) or ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) \
                     or ti.math.isinf(vv[0]) or ti.math.isinf(vv[1]) or ti.math.isnan(w) \
@@ -537,7 +537,7 @@ class ParallelLoop(TimeLoop):
         if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
         for i in range(self.n_go[None]):
-            q = (self.x[i] - self.lo[None]) / self.csz[None]
+            q = (self.s.x[i] - self.s.lo[None]) / self.csz[None]
             cx = ti.min(ti.max(ti.cast(ti.floor(q[0]), ti.i32), 0), self.nc[None][0] - 1)
             cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), self.nc[None][1] - 1)
             c = cy * self.nc[None][0] + cx
@@ -563,7 +563,7 @@ class ParallelLoop(TimeLoop):
     @ti.func
     def _build_row(self, k, step, kn, cdamp):
         nc = self.nc[None]
-        skin = ti.cast(self.skin_value, self.real)
+        skin = ti.cast(self.s.skin_value, self.s.real)
         c = self.grain_cell[k]
         cx = c % nc[0]
         cy = c // nc[0]
@@ -573,12 +573,12 @@ class ParallelLoop(TimeLoop):
                 ux = cx + dx
                 uy = cy + dy
                 valid = 1
-                if ti.static(self.effects.periodic[0]):
+                if ti.static(self.s.effects.periodic[0]):
                     ux = (ux + nc[0]) % nc[0]
                 else:
                     if ux < 0 or ux >= nc[0]:
                         valid = 0
-                if ti.static(self.effects.periodic[1]):
+                if ti.static(self.s.effects.periodic[1]):
                     uy = (uy + nc[1]) % nc[1]
                 else:
                     if uy < 0 or uy >= nc[1]:
@@ -588,9 +588,9 @@ class ParallelLoop(TimeLoop):
                     for m in range(ti.min(self.cell_count[u], CELL_CAPACITY)):
                         j = self.cgr[u * CELL_CAPACITY + m]
                         # (wall-wall pairs are not listed: wall grains do not move apart)
-                        if j != k and (self.kind[k] == 0 or self.kind[j] == 0):
-                            d = self._min_image(self.x[j] - self.x[k])
-                            rc = self.rad[k] + self.rad[j] + skin
+                        if j != k and (self.s.kind[k] == 0 or self.s.kind[j] == 0):
+                            d = self._min_image(self.s.x[j] - self.s.x[k])
+                            rc = self.s.rad[k] + self.s.rad[j] + skin
                             if d.dot(d) < rc * rc:
                                 if n < self.M:
                                     self.nb[self._slot(k, n)] = j
@@ -613,15 +613,15 @@ class ParallelLoop(TimeLoop):
         for a in range(n):
             j = self.nb[self._slot(k, a)]
             self.gns[self._slot(k, a)] = pair_damping(
-                1.0 / (self.inv_m[ti.min(k, j)] + self.inv_m[ti.max(k, j)]), kn, cdamp)
-        if ti.static(self.effects.friction):
+                1.0 / (self.s.inv_m[ti.min(k, j)] + self.s.inv_m[ti.max(k, j)]), kn, cdamp)
+        if ti.static(self.s.effects.friction):
             for a in range(n):
                 j = self.nb[self._slot(k, a)]
-                h = ti.cast(0.0, self.real)
+                h = ti.cast(0.0, self.s.real)
                 for b in range(self.ocnt[k]):
                     q = self._slot(k, b)
                     if self.onb[q] == j:
                         h = self.ohist[q]
                 self.hist[self._slot(k, a)] = h
-        self.dsp[k] = ti.Vector([0.0, 0.0], dt=self.real)
+        self.s.dsp[k] = ti.Vector([0.0, 0.0], dt=self.s.real)
 

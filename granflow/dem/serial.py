@@ -35,15 +35,15 @@ from granflow.dem.walls import radial_unit
 class SerialLoop(TimeLoop):
     """The serial time loop (see the module docstring)."""
 
-    def __init__(self, engine):
-        super().__init__(engine)
+    def __init__(self, state):
+        super().__init__(state)
         #: pairs the half list holds (what an overflow names)
-        self.cap = int(self.max_pairs_per_grain * self.N)
+        self.cap = int(self.s.max_pairs_per_grain * self.s.N)
         self._alloc_contacts()
 
     def _alloc_contacts(self):
         """The half neighbour list."""
-        R, N = self.real, self.N
+        R, N = self.s.real, self.s.N
         self.np = ti.field(ti.i32, ())
         # (one slot more than the capacity: the build writes every candidate pair and counts
         # only those within the cut-off, so a pair past the capacity needs somewhere to go)
@@ -57,9 +57,9 @@ class SerialLoop(TimeLoop):
         self.cd = ti.Vector.field(2, R, self.cap)
         self.gn = ti.field(ti.f64, self.cap)     # each listed pair's dashpot g_n, set at build
         # the build's cells as a counting sort
-        self.cell_start = ti.field(ti.i32, self.max_cells + 1)
+        self.cell_start = ti.field(ti.i32, self.s.max_cells + 1)
         self.cell_grains = ti.field(ti.i32, N)
-        if self.effects.friction:
+        if self.s.effects.friction:
             self.hist = ti.field(R, self.cap)
             self.ohist = ti.field(R, self.cap)
         else:
@@ -85,7 +85,7 @@ class SerialLoop(TimeLoop):
         """Up to n steps in one launch (to the next list rebuild), then the rebuild if one is
         due; returns the steps done.  Errors are left in the flag for the engine to raise."""
         k = self._advance(n, step, kn, kt, cdamp, mu)
-        if self.err[None] == 0 and self.maxd2[None] > (0.5 * self.skin_value) ** 2:
+        if self.s.err[None] == 0 and self.maxd2[None] > (0.5 * self.s.skin_value) ** 2:
             self.rebuild(step + k, kn, cdamp)
         return k
 
@@ -130,56 +130,56 @@ class SerialLoop(TimeLoop):
         m2 = 0.0 * dt
         tot = 0.0 * dt
         ti.loop_config(serialize=True)
-        for i in range(self.n_free[None]):
-            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
-            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
-            self.vp[i] = self.v[i] + 0.5 * dt * self.inv_m[i] * self.f[i]
-            step = self.v[i] * dt
-            self.x[i] = self._wrap_pos(self.x[i] + step)
-            self.dsp[i] += step
-            m2 = ti.max(m2, self.dsp[i].dot(self.dsp[i]))
-            tot += self.dsp[i].dot(self.dsp[i])
+        for i in range(self.s.n_free[None]):
+            self.s.v[i] += 0.5 * dt * self.s.inv_m[i] * self.s.f[i]
+            self.s.om[i] += 0.5 * dt * self.s.inv_I[i] * self.s.tq[i]
+            self.s.vp[i] = self.s.v[i] + 0.5 * dt * self.s.inv_m[i] * self.s.f[i]
+            step = self.s.v[i] * dt
+            self.s.x[i] = self._wrap_pos(self.s.x[i] + step)
+            self.s.dsp[i] += step
+            m2 = ti.max(m2, self.s.dsp[i].dot(self.s.dsp[i]))
+            tot += self.s.dsp[i].dot(self.s.dsp[i])
         # ti.max drops NaN, so the maximum alone would never trigger the rebuild whose checks
         # report a non-finite grain.  The plain sum propagates NaN / inf; force the rebuild
         # then (it names the grain).
         if ti.math.isnan(tot) or ti.math.isinf(tot):
-            m2 = ti.cast(1e30, self.real)
+            m2 = ti.cast(1e30, self.s.real)
         return m2
 
     @ti.func
     def _kick(self, dt):
         ti.loop_config(serialize=True)
-        for i in range(self.n_free[None]):
-            self.v[i] += 0.5 * dt * self.inv_m[i] * self.f[i]
-            self.om[i] += 0.5 * dt * self.inv_I[i] * self.tq[i]
+        for i in range(self.s.n_free[None]):
+            self.s.v[i] += 0.5 * dt * self.s.inv_m[i] * self.s.f[i]
+            self.s.om[i] += 0.5 * dt * self.s.inv_I[i] * self.s.tq[i]
 
     @ti.func
     def _move_walls(self, dt):
         m2 = 0.0 * dt
-        if ti.static(self.effects.n_walls > 0):
+        if ti.static(self.s.effects.n_walls > 0):
             self._wall_bodies(dt)
             if ti.static(self._walls_move):
                 ti.loop_config(serialize=True)
-                for i in range(self.n_free[None], self.N):
+                for i in range(self.s.n_free[None], self.s.N):
                     m2 = ti.max(m2, self._place_wall_grain(i))
         return m2
 
     @ti.func
     def _forces(self, kn, kt, cdamp, mu, hdt, step):
         ti.loop_config(serialize=True)
-        for i in range(self.N):
-            self.f[i] = ti.Vector([0.0, 0.0], dt=self.real)
-            if ti.static(self.effects.gravity):  # (the field is not even read without gravity)
-                if self.kind[i] == 0:
-                    self.f[i] = self.gravity[None] / self.inv_m[i]
-            self.tq[i] = 0.0
-        if ti.static(self.effects.n_walls > 0):  # (not compiled in without walls)
+        for i in range(self.s.N):
+            self.s.f[i] = ti.Vector([0.0, 0.0], dt=self.s.real)
+            if ti.static(self.s.effects.gravity):  # (the field is not even read without gravity)
+                if self.s.kind[i] == 0:
+                    self.s.f[i] = self.s.gravity[None] / self.s.inv_m[i]
+            self.s.tq[i] = 0.0
+        if ti.static(self.s.effects.n_walls > 0):  # (not compiled in without walls)
             ti.loop_config(serialize=True)
-            for w in range(self.W):
-                self.w_force[w] = ti.Vector([0.0, 0.0], dt=self.real)
-                self.w_torque[w] = 0.0
-                self.w_fn[w] = 0.0
-                self.w_G[w] = 0.0
+            for w in range(self.s.W):
+                self.s.w_force[w] = ti.Vector([0.0, 0.0], dt=self.s.real)
+                self.s.w_torque[w] = 0.0
+                self.s.w_fn[w] = 0.0
+                self.s.w_G[w] = 0.0
         # Two passes over the pairs: the first, without branches, finds the pairs in contact
         # (a listed pair is in contact or not about as often as not, and the mispredicted
         # branch on it cost more than its force), the second computes their forces in list
@@ -189,12 +189,12 @@ class SerialLoop(TimeLoop):
         for p in range(self.np[None]):
             i = self.pi[p]
             j = self.pj[p]
-            d = self._min_image(self.x[j] - self.x[i])
-            rsum = self.rad[i] + self.rad[j]
+            d = self._min_image(self.s.x[j] - self.s.x[i])
+            rsum = self.s.rad[i] + self.s.rad[j]
             touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
             self.cl[nc] = p
             self.cd[nc] = d
-            if ti.static(self.effects.friction):
+            if ti.static(self.s.effects.friction):
                 # a pair that separated forgets its history
                 self.hist[p] = ti.select(touch != 0, self.hist[p], 0.0)
             nc += touch
@@ -204,67 +204,67 @@ class SerialLoop(TimeLoop):
             i = self.pi[p]
             j = self.pj[p]
             d = self.cd[k]
-            rsum = self.rad[i] + self.rad[j]
+            rsum = self.s.rad[i] + self.s.rad[j]
             r2 = d.dot(d)
             r = ti.sqrt(r2)
             n = d / r
             overlap = rsum - r
-            if overlap > 0.5 * ti.min(self.rad[i], self.rad[j]):
+            if overlap > 0.5 * ti.min(self.s.rad[i], self.s.rad[j]):
                 self._fail(ERR_OVERLAP, i, step)
             gn = self.gn[p]
-            vrel = self.vp[i] - self.vp[j]
+            vrel = self.s.vp[i] - self.s.vp[j]
             # half-step velocities for the tangential increment (see contacts.py)
-            vrel_t = self.v[i] - self.v[j]
-            wsum = self.rad[i] * self.om[i] + self.rad[j] * self.om[j]
-            h = ti.cast(0.0, self.real)
-            if ti.static(self.effects.friction):
+            vrel_t = self.s.v[i] - self.s.v[j]
+            wsum = self.s.rad[i] * self.s.om[i] + self.s.rad[j] * self.s.om[j]
+            h = ti.cast(0.0, self.s.real)
+            if ti.static(self.s.effects.friction):
                 h = self.hist[p]
             fi, ft, hnew = hooke_history(n, vrel, vrel_t, wsum, overlap, gn, kn, kt, mu, h,
-                                         hdt, self.effects.friction)
-            if ti.static(self.effects.friction):
+                                         hdt, self.s.effects.friction)
+            if ti.static(self.s.effects.friction):
                 self.hist[p] = hnew
-            self.f[i] += fi
-            self.f[j] -= fi
-            self.tq[i] += self.rad[i] * ft
-            self.tq[j] += self.rad[j] * ft
-            if ti.static(self.effects.n_walls > 0):
+            self.s.f[i] += fi
+            self.s.f[j] -= fi
+            self.s.tq[i] += self.s.rad[i] * ft
+            self.s.tq[j] += self.s.rad[j] * ft
+            if ti.static(self.s.effects.n_walls > 0):
                 # (j > i and wall grains come last: of a listed pair only j can be a wall's)
-                if self.kind[j] > 0:
-                    self._on_wall(j, -fi, self.rad[j] * ft, n, gn)
-        if ti.static(self.effects.n_walls > 0):
+                if self.s.kind[j] > 0:
+                    self._on_wall(j, -fi, self.s.rad[j] * ft, n, gn)
+        if ti.static(self.s.effects.n_walls > 0):
             # (step -1 is set_state's force evaluation, not a step: the sums hold exactly the
             # terms wall_sums()["steps"] counts)
             if step >= 0:
                 ti.loop_config(serialize=True)
-                for w in range(self.effects.n_walls):
-                    self.w_fsum[w] += ti.cast(self.w_force[w], ti.f64)
-                    self.w_tsum[w] += ti.cast(self.w_torque[w], ti.f64)
-                    self.w_fnsum[w] += ti.cast(self.w_fn[w], ti.f64)
+                for w in range(self.s.effects.n_walls):
+                    self.s.w_fsum[w] += ti.cast(self.s.w_force[w], ti.f64)
+                    self.s.w_tsum[w] += ti.cast(self.s.w_torque[w], ti.f64)
+                    self.s.w_fnsum[w] += ti.cast(self.s.w_fn[w], ti.f64)
 
     @ti.func
     def _on_wall(self, i, force, torque, n, gd):
         """Force on wall grain i; n the contact normal, gd its dashpot coefficient."""
-        w = self.kind[i] - 1
-        self.w_force[w] += force
-        rel = self._min_image(self.x[i] - self.w_centre[w])
-        self.w_torque[w] += rel[0] * force[1] - rel[1] * force[0] + torque
-        for k in ti.static(range(self.effects.n_walls)):
+        w = self.s.kind[i] - 1
+        self.s.w_force[w] += force
+        rel = self._min_image(self.s.x[i] - self.s.w_centre[w])
+        self.s.w_torque[w] += rel[0] * force[1] - rel[1] * force[0] + torque
+        for k in ti.static(range(self.s.effects.n_walls)):
             if w == k:
                 if ti.static(self._servo[k] == 1):
-                    self.w_fn[k] += force.dot(self.w_dir[k])
-                    c = n.dot(self.w_dir[k])
-                    self.w_G[k] += gd * c * c
+                    self.s.w_fn[k] += force.dot(self.s.w_dir[k])
+                    c = n.dot(self.s.w_dir[k])
+                    self.s.w_G[k] += gd * c * c
                 if ti.static(self._servo[k] == 2):
-                    er = radial_unit(self.x0[i], self.w_centre[k])
-                    self.w_fn[k] += force.dot(er)
+                    er = radial_unit(self.s.x0[i], self.s.w_centre[k])
+                    self.s.w_fn[k] += force.dot(er)
                     c = n.dot(er)
-                    self.w_G[k] += gd * c * c
+                    self.s.w_G[k] += gd * c * c
 
     @ti.kernel
     def _advance(self, nmax: ti.i32, step0: ti.i64, kn: ti.f64, kt: ti.f64, cdamp: ti.f64,
                  mu: ti.f64) -> ti.i32:
-        dt = self.dt[None]
-        lim = (0.5 * self.skin_value) ** 2
+        dt = self.s.dt[None]
+        lim = (0.5 * self.s.skin_value) ** 2
         s = 0
         while s < nmax:
             # The list is rebuilt *before* the forces of a step whose drift took a grain past
@@ -282,7 +282,7 @@ class SerialLoop(TimeLoop):
             self._forces(kn, kt, cdamp, mu, dt, step0 + s)
             self._kick(dt)
             s += 1
-            if self.err[None] != 0:
+            if self.s.err[None] != 0:
                 break
         self.steps_done[None] = s
         return self.steps_done[None]
@@ -297,9 +297,9 @@ class SerialLoop(TimeLoop):
         """Pair p of the new list: its dashpot, and its history from the old list."""
         i = self.pi[p]
         j = self.pj[p]
-        self.gn[p] = pair_damping(1.0 / (self.inv_m[i] + self.inv_m[j]), kn, cdamp)
-        if ti.static(self.effects.friction):
-            h = ti.cast(0.0, self.real)
+        self.gn[p] = pair_damping(1.0 / (self.s.inv_m[i] + self.s.inv_m[j]), kn, cdamp)
+        if ti.static(self.s.effects.friction):
+            h = ti.cast(0.0, self.s.real)
             for q in range(self.orow[i], self.orow[i + 1]):
                 if self.opj[q] == j:
                     h = self.ohist[q]
@@ -308,7 +308,7 @@ class SerialLoop(TimeLoop):
     @ti.kernel
     def _set_pair_damping(self, kn: ti.f64, cdamp: ti.f64):
         for p in range(self.np[None]):
-            self.gn[p] = pair_damping(1.0 / (self.inv_m[self.pi[p]] + self.inv_m[self.pj[p]]),
+            self.gn[p] = pair_damping(1.0 / (self.s.inv_m[self.pi[p]] + self.s.inv_m[self.pj[p]]),
                                       kn, cdamp)
 
     @ti.kernel
@@ -317,8 +317,8 @@ class SerialLoop(TimeLoop):
         for p in range(self.np[None]):
             i = self.pi[p]
             j = self.pj[p]
-            d = self._min_image(self.x[j] - self.x[i])
-            rs = self.rad[i] + self.rad[j]
+            d = self._min_image(self.s.x[j] - self.s.x[i])
+            rs = self.s.rad[i] + self.s.rad[j]
             if d.dot(d) < rs * rs:
                 c += 1
         return c
@@ -329,23 +329,23 @@ class SerialLoop(TimeLoop):
             n_old = self.np[None]
             for p in range(n_old):
                 self.opj[p] = self.pj[p]
-                if ti.static(self.effects.friction):
+                if ti.static(self.s.effects.friction):
                     self.ohist[p] = self.hist[p]
-            for i in range(self.N + 1):
+            for i in range(self.s.N + 1):
                 self.orow[i] = self.row[i]
-            lo = self.lo[None]
-            hi = self.hi[None]
+            lo = self.s.lo[None]
+            hi = self.s.hi[None]
             nc, csz = self._cell_grid()
             ncells = nc[0] * nc[1]
             ok = 1
-            if ncells > self.max_cells:
+            if ncells > self.s.max_cells:
                 self._fail(ERR_CELLS, 0, step)
                 ok = 0
             for c in range(ncells + 1):
                 if c < ncells:
                     self.cell_count[c] = 0
-            for i in range(self.N):
-                p = self.x[i]
+            for i in range(self.s.N):
+                p = self.s.x[i]
                 if not (ti.math.isinf(p[0]) or ti.math.isnan(p[0]) or ti.math.isinf(p[1])
                         or ti.math.isnan(p[1])):
                     if p[0] < lo[0] or p[0] > hi[0] or p[1] < lo[1] or p[1] > hi[1]:
@@ -354,15 +354,15 @@ class SerialLoop(TimeLoop):
                 else:
                     self._fail(ERR_NONFINITE, i, step)
                     ok = 0
-                vv = self.v[i]
-                w = self.om[i]
+                vv = self.s.v[i]
+                w = self.s.om[i]
                 if ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) or ti.math.isinf(vv[0]) \
                         or ti.math.isinf(vv[1]) or ti.math.isnan(w) or ti.math.isinf(w):
                     self._fail(ERR_NONFINITE, i, step)
                     ok = 0
             if ok == 1:
-                for i in range(self.N):
-                    q = (self.x[i] - lo) / csz
+                for i in range(self.s.N):
+                    q = (self.s.x[i] - lo) / csz
                     cx = ti.min(ti.max(ti.cast(ti.floor(q[0]), ti.i32), 0), nc[0] - 1)
                     cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), nc[1] - 1)
                     c = cy * nc[0] + cx
@@ -374,14 +374,14 @@ class SerialLoop(TimeLoop):
                     acc += self.cell_count[c]
                     self.cell_count[c] = 0
                 self.cell_start[ncells] = acc
-                for i in range(self.N):
+                for i in range(self.s.N):
                     c = self.grain_cell[i]
                     self.cell_grains[self.cell_start[c] + self.cell_count[c]] = i
                     self.cell_count[c] += 1
-                skin = ti.cast(self.skin_value, self.real)
+                skin = ti.cast(self.s.skin_value, self.s.real)
                 npairs = 0
-                ovf = self.N   # first grain whose row did not fit
-                for i in range(self.N):
+                ovf = self.s.N   # first grain whose row did not fit
+                for i in range(self.s.N):
                     self.row[i] = npairs
                     c = self.grain_cell[i]
                     cx = c % nc[0]
@@ -391,17 +391,17 @@ class SerialLoop(TimeLoop):
                     # are contiguous in cell_grains (cells are numbered row by row), so they
                     # are scanned as one range -- the same grains in the same order as cell
                     # by cell -- except across a periodic x edge, where they are not.
-                    if i < self.n_free[None]:
+                    if i < self.s.n_free[None]:
                         for dy in range(-1, 2):
                             uy = cy + dy
                             valid = 1
-                            if ti.static(self.effects.periodic[1]):
+                            if ti.static(self.s.effects.periodic[1]):
                                 uy = (uy + nc[1]) % nc[1]
                             else:
                                 if uy < 0 or uy >= nc[1]:
                                     valid = 0
                             nseg = 1
-                            if ti.static(self.effects.periodic[0]):
+                            if ti.static(self.s.effects.periodic[0]):
                                 if cx == 0 or cx == nc[0] - 1:
                                     nseg = 3
                             if valid == 1:
@@ -417,8 +417,8 @@ class SerialLoop(TimeLoop):
                                     # and which half is close to random)
                                     for k in range(k0, k1):
                                         j = self.cell_grains[k]
-                                        d = self._min_image(self.x[j] - self.x[i])
-                                        rc = self.rad[i] + self.rad[j] + skin
+                                        d = self._min_image(self.s.x[j] - self.s.x[i])
+                                        rc = self.s.rad[i] + self.s.rad[j] + skin
                                         near = ti.cast(j > i and d.dot(d) < rc * rc, ti.i32)
                                         slot = ti.min(npairs, self.cap)
                                         self.pi[slot] = i
@@ -426,13 +426,13 @@ class SerialLoop(TimeLoop):
                                         npairs += near
                     if npairs > self.cap:
                         ovf = ti.min(ovf, i)  # (the first grain past the capacity)
-                self.row[self.N] = ti.min(npairs, self.cap)
+                self.row[self.s.N] = ti.min(npairs, self.cap)
                 if npairs > self.cap:
                     self._fail(ERR_OVERFLOW, ovf, step)
                     npairs = self.cap
                 self.np[None] = npairs
                 for p in range(npairs):
                     self._list_pair(p, kn, cdamp)
-                for i in range(self.N):
-                    self.dsp[i] = ti.Vector([0.0, 0.0], dt=self.real)
+                for i in range(self.s.N):
+                    self.s.dsp[i] = ti.Vector([0.0, 0.0], dt=self.s.real)
             self.maxd2[None] = 0.0

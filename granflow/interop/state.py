@@ -135,7 +135,7 @@ def params_from_engine(eng, label: str = "") -> DemParams:
                                   [w.omega for w in walls], [w.P for w in walls],
                                   [w.L for w in walls], [w.g_p for w in walls]),
                      periodic=tuple(eng.effects.periodic), friction=eng.effects.friction,
-                     skin=eng.skin_value, label=label)
+                     skin=eng.s.skin_value, label=label)
 
 
 def _drive_settings(eff, *drives):
