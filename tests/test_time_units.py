@@ -28,6 +28,36 @@ def test_the_papers_time_unit_in_engine_units():
     assert units.spec_time(2.0, P_wall=4.0) == pytest.approx(math.sqrt(math.pi) / 2)
 
 
+def test_the_unit_groups_have_one_definition_each():
+    """tau_c, the time step in tau_c, the dashpot's damping and the wall speed of v_tilde
+    (section 2.1, 4.1) as granflow.units defines them, for the engine's material as for the
+    scenes' (granflow.dem.material.Material delegates to them)."""
+    from granflow.dem.material import Material
+    from granflow.scenes.base import spec_dt
+
+    mat = Material(kn=2e4, e=0.3)
+    tc = math.sqrt(units.GRAIN_MASS * (math.pi**2 + math.log(0.3) ** 2) / (4.0 * 2e4))
+    assert mat.tau_c() == units.tau_c(2e4, 0.3) == pytest.approx(tc, rel=1e-15)
+    assert mat.dt(0.05) == 0.05 * mat.tau_c()
+    spec = load_spec(ROOT / "experiments" / "annular.toml", overrides={"run.dt_over_tau_c": 0.02})
+    assert spec_dt(spec) == 0.02 * units.tau_c(float(spec.material.kn_over_P)
+                                               * float(spec.loading.P_wall), spec.material.e)
+    # the paper's g_n is the pair law's dashpot c(e) sqrt(m_eff k_n) at m_eff = m / 2
+    le = math.log(0.3)
+    assert units.g_n(2e4, 0.3) == pytest.approx(
+        math.sqrt(units.GRAIN_MASS * 2e4) * -2.0 * le / math.sqrt(2.0 * (math.pi**2 + le**2)),
+        rel=1e-14)
+    v = units.wall_speed(0.02, 12.0, 2.0)
+    assert v == pytest.approx(0.02 * 12.0 * math.sqrt(2.0 / units.GRAIN_MASS), rel=1e-15)
+    assert units.v_tilde(v, 12.0, 2.0) == pytest.approx(0.02, rel=1e-15)
+    # the annulus' step is the one conversion of its spec's dt_over_tau_c
+    scene = build_scene(load_spec(ROOT / "experiments" / "annular.toml",
+                                  overrides={"geometry.sizes": [6.0],
+                                             "geometry.outer_radius_over_R": [2.0]}), 0)
+    assert scene.dt == spec_dt(load_spec(ROOT / "experiments" / "annular.toml"))
+    assert scene.wall_speed(0.01) == units.wall_speed(0.01, scene.R, scene.p_wall)
+
+
 def test_a_chute_target_averages_19470_paper_time_units():
     spec = load_spec(ROOT / "experiments" / "chute.toml",
                      overrides={"geometry.sizes": [10.0]})
