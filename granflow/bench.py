@@ -62,6 +62,37 @@ def shear_engine(pk, v_wall: float, *, dt_over_tauc: float = 0.05, friction: boo
     return scene.engine(scene.v_tilde(v_wall))
 
 
+def _timed_runs(eng, steps: int, repeats: int, n: int, wall_grains: int, say) -> dict:
+    """``repeats`` timed runs of ``steps`` steps of ``eng`` (``n`` free grains): the rates of
+    the median run, and each run's time, rebuilds and contacts."""
+    secs, rebuilds, contacts = [], [], []
+    for k in range(repeats):
+        r0 = eng.n_rebuilds
+        t0 = time.perf_counter()
+        eng.run(steps)
+        secs.append(time.perf_counter() - t0)
+        rebuilds.append(eng.n_rebuilds - r0)
+        contacts.append(eng.n_contacts())
+        say(f"run {k + 1}/{repeats}: {steps} steps in {secs[-1]:.3f} s "
+            f"({n * steps / secs[-1]:.3g} grain-steps/s), {rebuilds[-1]} rebuilds")
+    sec = statistics.median(secs)
+    return {
+        "grains": n,
+        "steps": int(steps),
+        "seconds": sec,
+        "grain_steps_per_s": n * steps / sec,
+        "steps_per_s": steps / sec,
+        "repeats": int(repeats),
+        "seconds_all": secs,
+        "grain_steps_per_s_all": [n * steps / s for s in secs],
+        "wall_grains": wall_grains,
+        "contacts_per_grain": statistics.median(contacts) / n,
+        "rebuilds": statistics.median(rebuilds),
+        "rebuilds_all": rebuilds,
+        "steps_per_rebuild": steps / max(1.0, statistics.median(rebuilds)),
+    }
+
+
 def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "float64",
               threads: int = 1, repeats: int = 3, warmup: int | None = None,
               inertial: float = 0.02, dt_over_tauc: float = 0.05, seed: int = 0,
@@ -106,35 +137,12 @@ def run_bench(grains: int, steps: int, *, arch: str = "cpu", precision: str = "f
     t_warm = time.perf_counter() - t0
     say(f"compiled in {t_compile:.1f} s; warm-up {warmup} steps in {t_warm:.2f} s")
 
-    secs, rebuilds, contacts = [], [], []
     eng.wall_sums(reset=True)
-    for k in range(repeats):
-        r0 = eng.n_rebuilds
-        t0 = time.perf_counter()
-        eng.run(steps)
-        secs.append(time.perf_counter() - t0)
-        rebuilds.append(eng.n_rebuilds - r0)
-        contacts.append(eng.n_contacts())
-        say(f"run {k + 1}/{repeats}: {steps} steps in {secs[-1]:.3f} s "
-            f"({pk.n_free * steps / secs[-1]:.3g} grain-steps/s), {rebuilds[-1]} rebuilds")
+    timing = _timed_runs(eng, steps, repeats, pk.n_free, pk.n_total - pk.n_free, say)
     sums = eng.wall_sums(reset=True)
     ke = float(eng.kinetic_energy().mean())
-    sec = statistics.median(secs)
-    n = pk.n_free
     return {
-        "grains": n,
-        "steps": int(steps),
-        "seconds": sec,
-        "grain_steps_per_s": n * steps / sec,
-        "steps_per_s": steps / sec,
-        "repeats": int(repeats),
-        "seconds_all": secs,
-        "grain_steps_per_s_all": [n * steps / s for s in secs],
-        "wall_grains": pk.n_total - n,
-        "contacts_per_grain": statistics.median(contacts) / n,
-        "rebuilds": statistics.median(rebuilds),
-        "rebuilds_all": rebuilds,
-        "steps_per_rebuild": steps / max(1.0, statistics.median(rebuilds)),
+        **timing,
         "warmup_steps": warmup,
         "warmup_seconds": t_warm,
         "compile_seconds": t_compile,

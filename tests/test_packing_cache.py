@@ -116,6 +116,7 @@ def _in_function(name: str):
     ("scenes/channel/packing.py", _append_comment, {"planar", "gravity", "inclined"}),
     ("scenes/annular/packing.py", _append_comment, {"annular"}),
     ("scenes/inclined/packing.py", _append_comment, {"inclined"}),
+    ("scenes/preparation.py", _append_comment, {"planar", "annular", "gravity", "inclined"}),
     ("scenes/planar_gravity/packing.py", _in_function("settle_under_gravity"), {"gravity"}),
     ("scenes/planar_gravity/packing.py", _in_function("_settle_under_gravity"), {"gravity"}),
     # the scenes make no packing: an edit of one keeps every key

@@ -334,18 +334,7 @@ class ParallelLoop(TimeLoop):
             # On a GPU one pass with the branch (a warp diverges either way; memory is dear).
             nt = self.cnt[k]
             if ti.static(self._compact):
-                nt = 0
-                for s in range(self.cnt[k]):
-                    q = self._slot(k, s)
-                    p = self.nb[q]
-                    d = self._min_image(self.s.x[ti.max(k, p)] - self.s.x[ti.min(k, p)])
-                    rsum = self.s.rad[k] + self.s.rad[p]
-                    touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
-                    self.tsl[self._slot(k, nt)] = q
-                    if ti.static(self.s.effects.friction):
-                        # a pair that separated forgets its history
-                        self.hist[q] = ti.select(touch != 0, self.hist[q], 0.0)
-                    nt += touch
+                nt = self._touching(k)
             for c in range(nt):
                 q = self._slot(k, c)
                 if ti.static(self._compact):
@@ -396,33 +385,57 @@ class ParallelLoop(TimeLoop):
                 self.wg_t[k] = wt
                 self.wg_G[k] = wG
         if ti.static(self.s.effects.n_walls > 0):
-            if self.go[None] == 1:
-                for w in ti.static(range(self.s.effects.n_walls)):
-                    self.s.w_force[w] = ti.Vector([0.0, 0.0], dt=self.s.real)
-                    self.s.w_torque[w] = 0.0
-                    self.s.w_fn[w] = 0.0
-                    self.s.w_G[w] = 0.0
-            # The walls' sums in a fixed order: each chunk of WALL_CHUNK wall grains summed by
-            # one thread, then the chunks on one thread.  (All of them on one thread costs a
-            # GPU a memory latency per wall grain: ~0.5 ms a step for a few hundred.)
-            self.n_ch[None] = self.go[None] * (
-                (self.s.N - self.s.n_free[None] + WALL_CHUNK - 1) // WALL_CHUNK)
-            if ti.static(self._one_thread):
-                ti.loop_config(serialize=True)
-            for c in range(self.n_ch[None]):
-                self._wall_chunk(c)
+            self._wall_sums(step)
+
+    @ti.func
+    def _touching(self, k):
+        """The entries of k's row in contact, listed at the front of its slots in ``tsl`` (the
+        compact pass of :meth:`_p_forces`); returns their count."""
+        nt = 0
+        for s in range(self.cnt[k]):
+            q = self._slot(k, s)
+            p = self.nb[q]
+            d = self._min_image(self.s.x[ti.max(k, p)] - self.s.x[ti.min(k, p)])
+            rsum = self.s.rad[k] + self.s.rad[p]
+            touch = ti.cast(d.dot(d) < rsum * rsum, ti.i32)
+            self.tsl[self._slot(k, nt)] = q
+            if ti.static(self.s.effects.friction):
+                # a pair that separated forgets its history
+                self.hist[q] = ti.select(touch != 0, self.hist[q], 0.0)
+            nt += touch
+        return nt
+
+    @ti.func
+    def _wall_sums(self, step):
+        """Each wall's force, torque and servo sums from its grains' (``wg_*``), in a fixed
+        order, and their sums over the steps."""
+        if self.go[None] == 1:
+            for w in ti.static(range(self.s.effects.n_walls)):
+                self.s.w_force[w] = ti.Vector([0.0, 0.0], dt=self.s.real)
+                self.s.w_torque[w] = 0.0
+                self.s.w_fn[w] = 0.0
+                self.s.w_G[w] = 0.0
+        # The walls' sums in a fixed order: each chunk of WALL_CHUNK wall grains summed by
+        # one thread, then the chunks on one thread.  (All of them on one thread costs a
+        # GPU a memory latency per wall grain: ~0.5 ms a step for a few hundred.)
+        self.n_ch[None] = self.go[None] * (
+            (self.s.N - self.s.n_free[None] + WALL_CHUNK - 1) // WALL_CHUNK)
+        if ti.static(self._one_thread):
             ti.loop_config(serialize=True)
-            for c in range(self.n_ch[None]):
-                for w in ti.static(range(self.s.effects.n_walls)):
-                    self.s.w_force[w] += self.ch_f[c, w]
-                    self.s.w_torque[w] += self.ch_t[c, w]
-                    self.s.w_fn[w] += self.ch_fn[c, w]
-                    self.s.w_G[w] += self.ch_G[c, w]
-            if self.go[None] == 1 and step >= 0:
-                for w in ti.static(range(self.s.effects.n_walls)):
-                    self.s.w_fsum[w] += ti.cast(self.s.w_force[w], ti.f64)
-                    self.s.w_tsum[w] += ti.cast(self.s.w_torque[w], ti.f64)
-                    self.s.w_fnsum[w] += ti.cast(self.s.w_fn[w], ti.f64)
+        for c in range(self.n_ch[None]):
+            self._wall_chunk(c)
+        ti.loop_config(serialize=True)
+        for c in range(self.n_ch[None]):
+            for w in ti.static(range(self.s.effects.n_walls)):
+                self.s.w_force[w] += self.ch_f[c, w]
+                self.s.w_torque[w] += self.ch_t[c, w]
+                self.s.w_fn[w] += self.ch_fn[c, w]
+                self.s.w_G[w] += self.ch_G[c, w]
+        if self.go[None] == 1 and step >= 0:
+            for w in ti.static(range(self.s.effects.n_walls)):
+                self.s.w_fsum[w] += ti.cast(self.s.w_force[w], ti.f64)
+                self.s.w_tsum[w] += ti.cast(self.s.w_torque[w], ti.f64)
+                self.s.w_fnsum[w] += ti.cast(self.s.w_fn[w], ti.f64)
 
     @ti.func
     def _servo_weight(self, k, n):

@@ -323,18 +323,124 @@ class SerialLoop(TimeLoop):
                 c += 1
         return c
 
+    # The build, in the steps of its one serial kernel (_build).
+    @ti.func
+    def _keep_old_list(self):
+        """The list being replaced: its partners and histories by row (carried over)."""
+        n_old = self.np[None]
+        for p in range(n_old):
+            self.opj[p] = self.pj[p]
+            if ti.static(self.s.effects.friction):
+                self.ohist[p] = self.hist[p]
+        for i in range(self.s.N + 1):
+            self.orow[i] = self.row[i]
+
+    @ti.func
+    def _grains_ok(self, step):
+        """1 when every grain is finite and inside the bounds, else 0 (the flag names the
+        grain)."""
+        lo = self.s.lo[None]
+        hi = self.s.hi[None]
+        ok = 1
+        for i in range(self.s.N):
+            p = self.s.x[i]
+            if not (ti.math.isinf(p[0]) or ti.math.isnan(p[0]) or ti.math.isinf(p[1])
+                    or ti.math.isnan(p[1])):
+                if p[0] < lo[0] or p[0] > hi[0] or p[1] < lo[1] or p[1] > hi[1]:
+                    self._fail(ERR_LOST, i, step)
+                    ok = 0
+            else:
+                self._fail(ERR_NONFINITE, i, step)
+                ok = 0
+            vv = self.s.v[i]
+            w = self.s.om[i]
+            if ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) or ti.math.isinf(vv[0]) \
+                    or ti.math.isinf(vv[1]) or ti.math.isnan(w) or ti.math.isinf(w):
+                self._fail(ERR_NONFINITE, i, step)
+                ok = 0
+        return ok
+
+    @ti.func
+    def _sort_into_cells(self, nc, csz, ncells):
+        """The grains by cell (a counting sort: cell_start, cell_grains)."""
+        lo = self.s.lo[None]
+        for i in range(self.s.N):
+            q = (self.s.x[i] - lo) / csz
+            cx = ti.min(ti.max(ti.cast(ti.floor(q[0]), ti.i32), 0), nc[0] - 1)
+            cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), nc[1] - 1)
+            c = cy * nc[0] + cx
+            self.grain_cell[i] = c
+            self.cell_count[c] += 1
+        acc = 0
+        for c in range(ncells):
+            self.cell_start[c] = acc
+            acc += self.cell_count[c]
+            self.cell_count[c] = 0
+        self.cell_start[ncells] = acc
+        for i in range(self.s.N):
+            c = self.grain_cell[i]
+            self.cell_grains[self.cell_start[c] + self.cell_count[c]] = i
+            self.cell_count[c] += 1
+
+    @ti.func
+    def _list_rows(self, nc):
+        """Each grain's row of partners j > i within the cut-off (pi, pj, row); returns the
+        pairs found (more than the capacity: an overflow) and the first grain whose row did
+        not fit."""
+        skin = ti.cast(self.s.skin_value, self.s.real)
+        npairs = 0
+        ovf = self.s.N   # first grain whose row did not fit
+        for i in range(self.s.N):
+            self.row[i] = npairs
+            c = self.grain_cell[i]
+            cx = c % nc[0]
+            cy = c // nc[0]
+            # Wall grains come last and wall-wall pairs are not listed, so a wall grain's row
+            # (partners j > i) is empty.  The three cells of a cell row are contiguous in
+            # cell_grains (cells are numbered row by row), so they are scanned as one range --
+            # the same grains in the same order as cell by cell -- except across a periodic x
+            # edge, where they are not.
+            if i < self.s.n_free[None]:
+                for dy in range(-1, 2):
+                    uy = cy + dy
+                    valid = 1
+                    if ti.static(self.s.effects.periodic[1]):
+                        uy = (uy + nc[1]) % nc[1]
+                    else:
+                        if uy < 0 or uy >= nc[1]:
+                            valid = 0
+                    nseg = 1
+                    if ti.static(self.s.effects.periodic[0]):
+                        if cx == 0 or cx == nc[0] - 1:
+                            nseg = 3
+                    if valid == 1:
+                        for sg in range(nseg):
+                            ua = ti.max(cx - 1, 0)
+                            ub = ti.min(cx + 1, nc[0] - 1)
+                            if nseg == 3:
+                                ua = (cx + sg - 1 + nc[0]) % nc[0]
+                                ub = ua
+                            k0 = self.cell_start[uy * nc[0] + ua]
+                            k1 = self.cell_start[uy * nc[0] + ub + 1]
+                            # (no branch per candidate: about half have j < i, and which half
+                            # is close to random)
+                            for k in range(k0, k1):
+                                j = self.cell_grains[k]
+                                d = self._min_image(self.s.x[j] - self.s.x[i])
+                                rc = self.s.rad[i] + self.s.rad[j] + skin
+                                near = ti.cast(j > i and d.dot(d) < rc * rc, ti.i32)
+                                slot = ti.min(npairs, self.cap)
+                                self.pi[slot] = i
+                                self.pj[slot] = j
+                                npairs += near
+            if npairs > self.cap:
+                ovf = ti.min(ovf, i)  # (the first grain past the capacity)
+        return npairs, ovf
+
     @ti.kernel
     def _build(self, step: ti.i64, kn: ti.f64, cdamp: ti.f64):
         for _ in range(1):
-            n_old = self.np[None]
-            for p in range(n_old):
-                self.opj[p] = self.pj[p]
-                if ti.static(self.s.effects.friction):
-                    self.ohist[p] = self.hist[p]
-            for i in range(self.s.N + 1):
-                self.orow[i] = self.row[i]
-            lo = self.s.lo[None]
-            hi = self.s.hi[None]
+            self._keep_old_list()
             nc, csz = self._cell_grid()
             ncells = nc[0] * nc[1]
             ok = 1
@@ -344,88 +450,10 @@ class SerialLoop(TimeLoop):
             for c in range(ncells + 1):
                 if c < ncells:
                     self.cell_count[c] = 0
-            for i in range(self.s.N):
-                p = self.s.x[i]
-                if not (ti.math.isinf(p[0]) or ti.math.isnan(p[0]) or ti.math.isinf(p[1])
-                        or ti.math.isnan(p[1])):
-                    if p[0] < lo[0] or p[0] > hi[0] or p[1] < lo[1] or p[1] > hi[1]:
-                        self._fail(ERR_LOST, i, step)
-                        ok = 0
-                else:
-                    self._fail(ERR_NONFINITE, i, step)
-                    ok = 0
-                vv = self.s.v[i]
-                w = self.s.om[i]
-                if ti.math.isnan(vv[0]) or ti.math.isnan(vv[1]) or ti.math.isinf(vv[0]) \
-                        or ti.math.isinf(vv[1]) or ti.math.isnan(w) or ti.math.isinf(w):
-                    self._fail(ERR_NONFINITE, i, step)
-                    ok = 0
+            ok = ok * self._grains_ok(step)
             if ok == 1:
-                for i in range(self.s.N):
-                    q = (self.s.x[i] - lo) / csz
-                    cx = ti.min(ti.max(ti.cast(ti.floor(q[0]), ti.i32), 0), nc[0] - 1)
-                    cy = ti.min(ti.max(ti.cast(ti.floor(q[1]), ti.i32), 0), nc[1] - 1)
-                    c = cy * nc[0] + cx
-                    self.grain_cell[i] = c
-                    self.cell_count[c] += 1
-                acc = 0
-                for c in range(ncells):
-                    self.cell_start[c] = acc
-                    acc += self.cell_count[c]
-                    self.cell_count[c] = 0
-                self.cell_start[ncells] = acc
-                for i in range(self.s.N):
-                    c = self.grain_cell[i]
-                    self.cell_grains[self.cell_start[c] + self.cell_count[c]] = i
-                    self.cell_count[c] += 1
-                skin = ti.cast(self.s.skin_value, self.s.real)
-                npairs = 0
-                ovf = self.s.N   # first grain whose row did not fit
-                for i in range(self.s.N):
-                    self.row[i] = npairs
-                    c = self.grain_cell[i]
-                    cx = c % nc[0]
-                    cy = c // nc[0]
-                    # Wall grains come last and wall-wall pairs are not listed, so a wall
-                    # grain's row (partners j > i) is empty.  The three cells of a cell row
-                    # are contiguous in cell_grains (cells are numbered row by row), so they
-                    # are scanned as one range -- the same grains in the same order as cell
-                    # by cell -- except across a periodic x edge, where they are not.
-                    if i < self.s.n_free[None]:
-                        for dy in range(-1, 2):
-                            uy = cy + dy
-                            valid = 1
-                            if ti.static(self.s.effects.periodic[1]):
-                                uy = (uy + nc[1]) % nc[1]
-                            else:
-                                if uy < 0 or uy >= nc[1]:
-                                    valid = 0
-                            nseg = 1
-                            if ti.static(self.s.effects.periodic[0]):
-                                if cx == 0 or cx == nc[0] - 1:
-                                    nseg = 3
-                            if valid == 1:
-                                for sg in range(nseg):
-                                    ua = ti.max(cx - 1, 0)
-                                    ub = ti.min(cx + 1, nc[0] - 1)
-                                    if nseg == 3:
-                                        ua = (cx + sg - 1 + nc[0]) % nc[0]
-                                        ub = ua
-                                    k0 = self.cell_start[uy * nc[0] + ua]
-                                    k1 = self.cell_start[uy * nc[0] + ub + 1]
-                                    # (no branch per candidate: about half have j < i,
-                                    # and which half is close to random)
-                                    for k in range(k0, k1):
-                                        j = self.cell_grains[k]
-                                        d = self._min_image(self.s.x[j] - self.s.x[i])
-                                        rc = self.s.rad[i] + self.s.rad[j] + skin
-                                        near = ti.cast(j > i and d.dot(d) < rc * rc, ti.i32)
-                                        slot = ti.min(npairs, self.cap)
-                                        self.pi[slot] = i
-                                        self.pj[slot] = j
-                                        npairs += near
-                    if npairs > self.cap:
-                        ovf = ti.min(ovf, i)  # (the first grain past the capacity)
+                self._sort_into_cells(nc, csz, ncells)
+                npairs, ovf = self._list_rows(nc)
                 self.row[self.s.N] = ti.min(npairs, self.cap)
                 if npairs > self.cap:
                     self._fail(ERR_OVERFLOW, ovf, step)

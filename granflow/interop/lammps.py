@@ -180,6 +180,64 @@ def _wall_lines(w) -> tuple[list[str], dict]:
     return lines, {"fx": f"v_{g}_fx", "fy": f"v_{g}_fy", "torque": tq, "normal": fn}
 
 
+def _deck_head(params: DemParams, data_file: str, *, nsteps: int, every: int, walls_file: str,
+               dump_file: str, dump_every: int) -> list[str]:
+    """The deck's header: its variables (section 2.1's contact law among them), the box and
+    the data file."""
+    co = pair_coefficients(params.kn, params.kt, params.e, params.mu_surf)
+    mu = co["mu"] if params.friction else 0.0
+    bnd = " ".join("p" if p else "m" for p in params.periodic) + " p"
+    return [f"# granflow -> LAMMPS: {params.label or 'a granflow state'}",
+            "# written by granflow.interop.lammps; mapping of every parameter: docs/interop.md",
+            f"#   lmp -in THIS_FILE   (or mpirun -np 2 lmp -in THIS_FILE), in the folder of "
+            f"{data_file}",
+            "# run lengths and files can be changed with -var NAME VALUE", "",
+            f"variable        data index {data_file}",
+            f"variable        nsteps index {int(nsteps)}      # steps to run",
+            f"variable        every index {int(every)}       # steps per averaging block",
+            f"variable        walls index {walls_file}   # per-block wall forces (output)",
+            f"variable        dump_every index {int(dump_every)}   # > 0: dump for OVITO",
+            f"variable        dump index {dump_file}", "",
+            "# section 2.1 (units d = rho_s = P_wall = 1)",
+            f"variable        kn equal {_f(co['kn'])}",
+            f"variable        kt equal {_f(co['kt'])}",
+            f"variable        e equal {_f(params.e)}",
+            f"variable        mu equal {_f(mu)}",
+            f"variable        gamman equal {_f(co['gamma_n'])}   "
+            "# damping_ratio(e) sqrt(k_n / (m/2)) = 2 g_n / m",
+            f"variable        tsuji_e equal {_f(co['tsuji_e'])}   "
+            "# damping tsuji's alpha(tsuji_e) = damping_ratio(e)",
+            f"variable        dt equal {_f(params.dt)}",
+            f"variable        skin equal {_f(params.skin)}", "",
+            "dimension       2", "units           lj", "atom_style      sphere",
+            f"boundary        {bnd}", "newton          off", "comm_modify     vel yes", "",
+            "read_data       ${data}", "",
+            "group           flow type 1"]
+
+
+def _output_lines(cols: list[str]) -> list[str]:
+    """The deck's per-block output (the wall columns ``cols``, grain counts, kinetic energy)
+    and its run."""
+    return ["", "# per block: wall forces, grain counts, kinetic energy per free grain "
+            "(translational + rotational, disk inertia)",
+            "compute         prad flow property/atom radius omegaz",
+            "variable        eka atom 0.5*mass*(vx*vx+vy*vy)+0.25*mass*c_prad[1]^2*c_prad[2]^2",
+            "compute         eksum flow reduce sum v_eka",
+            "variable        nflow equal count(flow)",
+            "variable        natoms equal count(all)",
+            "variable        ekin equal c_eksum/count(flow)",
+            "fix             wallavg all ave/time 1 ${every} ${every} "
+            + " ".join(cols + ["v_nflow", "v_natoms", "v_ekin"])
+            + ' file ${walls} format " %.12g"',
+            'if "${dump_every} > 0" then "dump gfdump all custom ${dump_every} ${dump} '
+            'id type radius x y z vx vy vz omegaz"',
+            "",
+            "thermo_style    custom step atoms v_ekin",
+            "thermo_modify   lost error norm no",
+            "thermo          ${every}",
+            "run             ${nsteps}"]
+
+
 def deck_text(params: DemParams, data_file: str, *, pair: str = "hooke", nsteps: int = 10000,
               every: int = 1000, walls_file: str = "walls.txt", dump_file: str = "dump.lammpstrj",
               dump_every: int = 0) -> str:
@@ -189,36 +247,9 @@ def deck_text(params: DemParams, data_file: str, *, pair: str = "hooke", nsteps:
     names = [w.name for w in params.walls]
     if len(set(names)) != len(names) or not all(n.isidentifier() for n in names):
         raise ValueError(f"wall names must be distinct identifiers, got {names}")
-    co = pair_coefficients(params.kn, params.kt, params.e, params.mu_surf)
-    mu = co["mu"] if params.friction else 0.0
+    L = _deck_head(params, data_file, nsteps=nsteps, every=every, walls_file=walls_file,
+                   dump_file=dump_file, dump_every=dump_every)
     ntypes = 1 + len(params.walls)
-    bnd = " ".join("p" if p else "m" for p in params.periodic) + " p"
-    L = [f"# granflow -> LAMMPS: {params.label or 'a granflow state'}",
-         "# written by granflow.interop.lammps; mapping of every parameter: docs/interop.md",
-         f"#   lmp -in THIS_FILE   (or mpirun -np 2 lmp -in THIS_FILE), in the folder of "
-         f"{data_file}",
-         "# run lengths and files can be changed with -var NAME VALUE", "",
-         f"variable        data index {data_file}",
-         f"variable        nsteps index {int(nsteps)}      # steps to run",
-         f"variable        every index {int(every)}       # steps per averaging block",
-         f"variable        walls index {walls_file}   # per-block wall forces (output)",
-         f"variable        dump_every index {int(dump_every)}   # > 0: dump for OVITO",
-         f"variable        dump index {dump_file}", "",
-         "# section 2.1 (units d = rho_s = P_wall = 1)",
-         f"variable        kn equal {_f(co['kn'])}",
-         f"variable        kt equal {_f(co['kt'])}",
-         f"variable        e equal {_f(params.e)}",
-         f"variable        mu equal {_f(mu)}",
-         f"variable        gamman equal {_f(co['gamma_n'])}   "
-         "# damping_ratio(e) sqrt(k_n / (m/2)) = 2 g_n / m",
-         f"variable        tsuji_e equal {_f(co['tsuji_e'])}   "
-         "# damping tsuji's alpha(tsuji_e) = damping_ratio(e)",
-         f"variable        dt equal {_f(params.dt)}",
-         f"variable        skin equal {_f(params.skin)}", "",
-         "dimension       2", "units           lj", "atom_style      sphere",
-         f"boundary        {bnd}", "newton          off", "comm_modify     vel yes", "",
-         "read_data       ${data}", "",
-         "group           flow type 1"]
     L += [f"group           {w.name} type {w.kind + 1}" for w in params.walls]
     excl = " ".join(f"exclude type {a} {b}" for a in range(2, ntypes + 1)
                     for b in range(a, ntypes + 1))
@@ -245,24 +276,7 @@ def deck_text(params: DemParams, data_file: str, *, pair: str = "hooke", nsteps:
         lines, out = _wall_lines(w)
         L += [""] + lines
         cols += [out["fx"], out["fy"], out["torque"], out["normal"]]
-    L += ["", "# per block: wall forces, grain counts, kinetic energy per free grain "
-          "(translational + rotational, disk inertia)",
-          "compute         prad flow property/atom radius omegaz",
-          "variable        eka atom 0.5*mass*(vx*vx+vy*vy)+0.25*mass*c_prad[1]^2*c_prad[2]^2",
-          "compute         eksum flow reduce sum v_eka",
-          "variable        nflow equal count(flow)",
-          "variable        natoms equal count(all)",
-          "variable        ekin equal c_eksum/count(flow)",
-          "fix             wallavg all ave/time 1 ${every} ${every} "
-          + " ".join(cols + ["v_nflow", "v_natoms", "v_ekin"])
-          + ' file ${walls} format " %.12g"',
-          'if "${dump_every} > 0" then "dump gfdump all custom ${dump_every} ${dump} '
-          'id type radius x y z vx vy vz omegaz"',
-          "",
-          "thermo_style    custom step atoms v_ekin",
-          "thermo_modify   lost error norm no",
-          "thermo          ${every}",
-          "run             ${nsteps}"]
+    L += _output_lines(cols)
     return "\n".join(L) + "\n"
 
 

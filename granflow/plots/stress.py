@@ -56,6 +56,36 @@ def plot_stress_ramps(cfg: str, ramps: list, summary: list, flow_curves, path) -
     plt.close(fig)
 
 
+def _plot_ramp(ax, strip, r: dict, keep) -> None:
+    """One ramp's held steps: flowing and creeping ones on ``ax`` (mu_applied, v_tilde), the
+    arrested ones as bounds in ``strip``; ``keep(label, handle)`` collects the legend."""
+    mk, c, lab = STYLE[r["direction"]]
+    steps = r["steps_held"]
+    kinds = [step_kind(h) for h in steps]
+    mu = np.array([h["mu_applied"] for h in steps], float)
+    v = np.array([h["v_tilde"] for h in steps], float)
+    fl = np.array([k == "flowing" for k in kinds])
+    cr = np.array([k == "creeping" for k in kinds])
+    ar = np.array([k == "arrested" for k in kinds])
+    if fl.any():
+        (h,) = ax.plot(mu[fl], v[fl], mk + "-", color=c, ms=6, lw=0.9, label=f"{lab}: flowing")
+        keep(h.get_label(), h)
+    if cr.any():
+        (h,) = ax.plot(mu[cr], v[cr], mk, color=c, mfc="w", ms=6, ls="none",
+                       label=f"{r['direction']}: creeping (not flowing by the criterion)")
+        keep(h.get_label(), h)
+    if ar.any():
+        y0 = BOUND_Y[r["direction"]]
+        (h,) = strip.plot(mu[ar], np.full(ar.sum(), y0), mk, color=c, mfc="w", ms=6,
+                          ls="none", label=f"{r['direction']}: arrested (a bound: "
+                                           "the wall at rest)")
+        for m in mu[ar]:
+            strip.annotate("", xy=(m, 0.0), xytext=(m, y0 - 0.12),
+                           arrowprops=dict(arrowstyle="-|>", color=c, lw=0.9,
+                                           mutation_scale=8))
+        keep(h.get_label(), h)
+
+
 def stress_ramps_figure(cfg: str, ramps: list, summary: list, flow_curves):
     """The figure of :func:`plot_stress_ramps` (a pyplot Figure: close it when done)."""
     sizes = [s["size"] for s in summary]
@@ -78,33 +108,7 @@ def stress_ramps_figure(cfg: str, ramps: list, summary: list, flow_curves):
         strip = fig.add_subplot(grid[1, col], sharex=ax)
         size = row["size"]
         for r in (r for r in ramps if float(r["size"]) == float(size)):
-            mk, c, lab = STYLE[r["direction"]]
-            steps = r["steps_held"]
-            kinds = [step_kind(h) for h in steps]
-            mu = np.array([h["mu_applied"] for h in steps], float)
-            v = np.array([h["v_tilde"] for h in steps], float)
-            fl = np.array([k == "flowing" for k in kinds])
-            cr = np.array([k == "creeping" for k in kinds])
-            ar = np.array([k == "arrested" for k in kinds])
-            if fl.any():
-                (h,) = ax.plot(mu[fl], v[fl], mk + "-", color=c, ms=6, lw=0.9,
-                               label=f"{lab}: flowing")
-                keep(h.get_label(), h)
-            if cr.any():
-                (h,) = ax.plot(mu[cr], v[cr], mk, color=c, mfc="w", ms=6, ls="none",
-                               label=f"{r['direction']}: creeping (not flowing by the "
-                                     "criterion)")
-                keep(h.get_label(), h)
-            if ar.any():
-                y0 = BOUND_Y[r["direction"]]
-                (h,) = strip.plot(mu[ar], np.full(ar.sum(), y0), mk, color=c, mfc="w", ms=6,
-                                  ls="none", label=f"{r['direction']}: arrested (a bound: "
-                                                   "the wall at rest)")
-                for m in mu[ar]:
-                    strip.annotate("", xy=(m, 0.0), xytext=(m, y0 - 0.12),
-                                   arrowprops=dict(arrowstyle="-|>", color=c, lw=0.9,
-                                                   mutation_scale=8))
-                keep(h.get_label(), h)
+            _plot_ramp(ax, strip, r, keep)
         for key, c, lab in (("cessation", "C0", "cessation bracket (down)"),
                             ("startup", "C3", "start-up bracket (up)")):
             b = row.get(key)

@@ -86,14 +86,16 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from granflow import units
-from granflow.dem import Effects, Material, Wall, WallMode, acquire_engine, backend, wall_sum
+from granflow.dem import Effects, Material, Wall, WallMode, acquire_engine, wall_sum
 from granflow.scenes.cache import ENGINE_SOURCES, cache_dir, cached_packing, source_hash
 from granflow.scenes.prepared import PreparedGrains
+from granflow.scenes.preparation import (light_servo_damping, preparation_steps,
+                                         preparation_threads)
 
 #: bump when the preparation changes, so that cached packings are not reused
 ANNULUS_VERSION = 2   # 2: prepared under the semi-implicit servo
 #: the code that makes an annular packing: its cache key hashes these files' bytes
-ANNULUS_SOURCES = ("scenes/annular/packing.py",) + ENGINE_SOURCES
+ANNULUS_SOURCES = ("scenes/annular/packing.py", "scenes/preparation.py") + ENGINE_SOURCES
 
 #: inner wall constructions (``AnnularParams.inner_wall``): "ring", the paper's ring of
 #: touching 2 d grains (section 4.2, footnote); "layer", a ring set back by ``wall_layer``
@@ -404,11 +406,49 @@ def annular_cache_path(p: AnnularParams):
             / f"annular-R{p.R:g}-Ro{p.outer_ratio:g}-N{n}-s{p.seed}-{p.key()}.npz")
 
 
+def _compress(eng, p: AnnularParams, N: int, Rad, rc_start: float, rw: float, g_p: tuple,
+              say):
+    """The outer ring (its grains' centre circle starting at radius ``rc_start``, grains of
+    radius ``rw``) servo-controlled onto the grains at P_wall in two stages: "compress", the
+    light servo (``g_p[0]``) until nearly static, then "paper", the paper's g_p (``g_p[1]``)
+    until static within p_tol; the servo's length follows the ring, rattlers are stopped after every
+    chunk.  Returns ({stage: its duration}, ring pressure, KE per grain)."""
+    dt = eng.dt_value
+    _, chunk, max_steps = preparation_steps(dt, p.max_time)
+    debug = bool(os.environ.get("GRANFLOW_PACKING_DEBUG"))
+    times = {}
+    for stage, gp, ke_stop in (("compress", g_p[0], 10.0 * p.ke_relax),
+                               ("paper", g_p[1], p.ke_relax)):
+        done = 0
+        while True:
+            R_o = rc_start + float(eng.wall_radius_change("outer")) - rw
+            L = 2.0 * math.pi * R_o  # the servo's length follows the ring
+            eng.set_servo("outer", p.p_wall, L, gp)
+            eng.wall_sums(reset=True)
+            eng.run(chunk)
+            done += chunk
+            sums = eng.wall_sums(reset=True)
+            wall_p = float(wall_sum(sums, "normal", "outer")) / sums["steps"] / L
+            n_stopped = _stop_rattlers(eng, N, Rad)
+            ke = float(eng.kinetic_energy().mean())
+            if debug:
+                say(f"  {stage} t={done * dt:.1f} R_o={R_o:.3f} KE/grain={ke:.3g} "
+                    f"P={wall_p:.4f} rattlers={n_stopped} rebuilds={eng.n_rebuilds}")
+            if done >= 3 * chunk and ke < ke_stop and abs(wall_p / p.p_wall - 1.0) < p.p_tol:
+                break
+            if done >= max_steps:
+                raise RuntimeError(
+                    f"annular packing R={p.R:g}, R_o/R={p.outer_ratio:g}, N={N}: stage "
+                    f"{stage!r} did not settle in {p.max_time} time units (KE/grain "
+                    f"{ke:.3g}, ring pressure {wall_p:.4g}, R_o = {R_o:.3f})")
+        times[stage] = done * dt
+    return times, wall_p, ke
+
+
 def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
     """Run the preparation (no cache).  Deterministic for given parameters."""
 
     say = progress or (lambda msg: None)
-    debug = bool(os.environ.get("GRANFLOW_PACKING_DEBUG"))
     t_start = time.perf_counter()
     rng = np.random.default_rng(p.seed)
     n_layer = p.layer_grains()
@@ -440,48 +480,14 @@ def prepare_annular_packing(p: AnnularParams, progress=None) -> AnnularPacking:
     # the effects of the runs (so the ring geometry is that of AnnularPacking.walls())
     eff = annular_effects(friction=True)
     h = rc_start + rw + max(4.0, 0.1 * rc_start)
-    # deterministic whatever the caller's settings: CPU, float64; the thread count does not
-    # change the trajectory (serial loops), so keep the current one if already CPU/float64
-    cur = backend.current()
-    threads = cur[2] if cur is not None and cur[:2] == ("cpu", "float64") else 1
-    eng = _prep_engine(eff, mat, X.shape[0], dt, ((-h, h), (-h, h)), threads,
+    eng = _prep_engine(eff, mat, X.shape[0], dt, ((-h, h), (-h, h)), preparation_threads(),
                        max(rw, 0.5 * dmax))
     eng.set_state(X, Rad, K, v=V)
     eng.set_wall_omega("inner", 0.0)
 
     gp_paper = units.g_p(p.kn, factor=p.g_p_factor)
-    L_nom = 2.0 * math.pi * p.R_o_nominal
-    gp_fast = min(gp_paper, max(gp_paper / 8.0, 2.0 * dt * p.kn * L_nom))
-    steps_per_unit = max(1, int(round(1.0 / dt)))
-    chunk = 2 * steps_per_unit
-    max_steps = int(p.max_time * steps_per_unit)
-    R_o = rc_start - rw
-    times = {}
-    for stage, gp, ke_stop in (("compress", gp_fast, 10.0 * p.ke_relax),
-                               ("paper", gp_paper, p.ke_relax)):
-        done = 0
-        while True:
-            R_o = rc_start + float(eng.wall_radius_change("outer")) - rw
-            L = 2.0 * math.pi * R_o  # the servo's length follows the ring
-            eng.set_servo("outer", p.p_wall, L, gp)
-            eng.wall_sums(reset=True)
-            eng.run(chunk)
-            done += chunk
-            sums = eng.wall_sums(reset=True)
-            wall_p = float(wall_sum(sums, "normal", "outer")) / sums["steps"] / L
-            n_stopped = _stop_rattlers(eng, N, Rad)
-            ke = float(eng.kinetic_energy().mean())
-            if debug:
-                say(f"  {stage} t={done * dt:.1f} R_o={R_o:.3f} KE/grain={ke:.3g} "
-                    f"P={wall_p:.4f} rattlers={n_stopped} rebuilds={eng.n_rebuilds}")
-            if done >= 3 * chunk and ke < ke_stop and abs(wall_p / p.p_wall - 1.0) < p.p_tol:
-                break
-            if done >= max_steps:
-                raise RuntimeError(
-                    f"annular packing R={p.R:g}, R_o/R={p.outer_ratio:g}, N={N}: stage "
-                    f"{stage!r} did not settle in {p.max_time} time units (KE/grain "
-                    f"{ke:.3g}, ring pressure {wall_p:.4g}, R_o = {R_o:.3f})")
-        times[stage] = done * dt
+    gp_fast = light_servo_damping(gp_paper, dt, p.kn, 2.0 * math.pi * p.R_o_nominal)
+    times, wall_p, ke = _compress(eng, p, N, Rad, rc_start, rw, (gp_fast, gp_paper), say)
 
     st = eng.state()
     R_o = rc_start + float(eng.wall_radius_change("outer")) - rw

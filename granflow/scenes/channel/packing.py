@@ -54,18 +54,20 @@ from pathlib import Path
 import numpy as np
 
 from granflow import units
-from granflow.dem import backend, new_engine, wall_sum
+from granflow.dem import new_engine, wall_sum
 from granflow.dem.effects import Effects, Wall, WallMode
 from granflow.dem.material import Material
 from granflow.scenes.cache import ENGINE_SOURCES, cache_dir, cached_packing, source_hash
 from granflow.scenes.prepared import PreparedGrains
+from granflow.scenes.preparation import (light_servo_damping, preparation_steps,
+                                         preparation_threads)
 
 #: bump when the preparation changes, so that cached packings are not reused (the cache keys
 #: also hash the preparation's source, :data:`PACKING_SOURCES`, so an edit needs no bump)
 PACKING_VERSION = 3   # 2: polydisperse wall rows; 3: prepared under the semi-implicit servo
 
 #: the code that makes a planar packing: its cache key hashes these files' bytes
-PACKING_SOURCES = ("scenes/channel/packing.py",) + ENGINE_SOURCES
+PACKING_SOURCES = ("scenes/channel/packing.py", "scenes/preparation.py") + ENGINE_SOURCES
 
 #: wall constructions of the channel cells (``PackingParams.wall``).
 #:
@@ -431,45 +433,16 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     X = np.concatenate([x, bottom, top])
     R = np.concatenate([radius, rb, rt])
     K = np.concatenate([np.zeros(N, np.int32), np.ones(L, np.int32), np.full(L, 2, np.int32)])
-
-    mat = Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e, mu_surf=p.mu_prep)
-    dt = mat.dt(p.dt_over_tauc)
-    eff = Effects(friction=True, gravity=True, periodic=(True, False),
-                  walls=(Wall("bottom", mode=WallMode.FIXED),
-                         Wall("top", mode=WallMode.TRANSLATE, servo="translate",
-                              servo_dir=(0.0, 1.0))))
-    # Deterministic regardless of the caller's settings: CPU, float64; the thread count does
-    # not change the trajectory, so keep the current one if Taichi is already on CPU/float64.
-    cur = backend.current()
-    threads = cur[2] if cur is not None and cur[:2] == ("cpu", "float64") else 1
-    eng = new_engine(eff, mat, X.shape[0], dt=dt,
-                     bounds=((0.0, float(L)), (-1.0, y_start + 2.0)), precision="float64",
-                     arch="cpu", threads=threads,
-                     max_radius=max(0.5, float(R.max())))   # (wall rows are rescaled: larger)
+    eng = _preparation_engine(p, X.shape[0], L, y_start, float(R.max()))
+    dt = eng.dt_value
     v0 = np.zeros_like(X)
     G = p.sediment_pressure * p.p_wall / (p.phi_guess * H_est)
     v0[:N] = rng.normal(0.0, 0.1 * math.sqrt(G * H_est), (N, 2))
     eng.set_state(X, R, K, v=v0)
     eng.set_gravity((0.0, -G))
     eng.set_servo("top", 0.0, float(L), 1e300)  # parked: no force on it, it does not move
-    steps_per_unit = max(1, int(round(1.0 / dt)))
-    chunk = 2 * steps_per_unit
-    max_steps = int(p.max_time * steps_per_unit)
-
-    # 2. sedimentation
-    done = 0
-    while True:
-        eng.run(chunk)
-        done += chunk
-        ke = float(eng.kinetic_energy().mean())
-        if os.environ.get("GRANFLOW_PACKING_DEBUG"):
-            say(f"  sediment t={done * dt:.1f} KE/grain={ke:.3g} rebuilds={eng.n_rebuilds}")
-        if ke < p.ke_sediment and done >= 10 * steps_per_unit:
-            break
-        if done >= max_steps:
-            raise RuntimeError(f"packing N={N}: sedimentation did not settle in {p.max_time} "
-                               f"time units (mean KE per grain {ke:.3g})")
-    t_sed = done * dt
+    steps = preparation_steps(dt, p.max_time)
+    t_sed, ke = _sediment(eng, p, N, steps, say)
     say(f"packing N={N}: sedimented in {t_sed:.1f} time units (KE/grain {ke:.2g})")
 
     # 3. top wall on the pile, gravity off, servo to P_wall
@@ -482,13 +455,71 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
     OM = np.concatenate([st["om"][:N], np.zeros(2 * L)])
     eng.set_state(X, R, K, v=V, omega=OM)
     gp_paper = units.g_p(p.kn, factor=p.g_p_factor)
-    gp_fast = min(gp_paper, max(gp_paper / 8.0, 2.0 * dt * p.kn * L))
+    gp_fast = light_servo_damping(gp_paper, dt, p.kn, L)
+    done_relax, wall_p, ke = _relax(eng, p, N, L, G, steps, (gp_fast, gp_paper), say)
+    st = eng.state()
+    xw, vw, omw = st["x"], st["v"], st["om"]
+    y_top_now = float(np.mean(xw[K == 2, 1]))
+    if n_layer:
+        xw, R, K, vw, omw = freeze_layers(xw, R, K, vw, omw, n_layer)
+    pk = Packing(x=np.ascontiguousarray(xw), radius=R, kind=K, v=vw, omega=omw,
+                 L=float(L), y_top=y_top_now, params=p)
+    pk.info = {"sediment_time": t_sed, "relax_time": done_relax * dt,
+               "gravity_sediment": G, "g_p_fast": gp_fast, "g_p": gp_paper,
+               "wall_pressure": wall_p, "ke_per_grain": ke, "phi_bulk": pk.phi,
+               "wall": p.wall, "wall_layer_grains": int(n_layer),
+               "seconds": time.perf_counter() - t_start, "steps": int(eng.step),
+               "python": sys.version.split()[0]}
+    say(f"packing N={N}: relaxed in {done_relax * dt:.1f} time units, phi = {pk.phi:.4f}, "
+        f"wall pressure {wall_p:.4f}, {pk.info['seconds']:.1f} s")
+    return pk
+
+
+def _preparation_engine(p: PackingParams, n_total: int, L: int, y_start: float,
+                        r_max: float):
+    """A new engine of the preparation: the channel with gravity and the top wall on a servo,
+    its height from below the floor to above the lattice."""
+    mat = Material(kn=p.kn, kt_over_kn=p.kt_over_kn, e=p.e, mu_surf=p.mu_prep)
+    eff = Effects(friction=True, gravity=True, periodic=(True, False),
+                  walls=(Wall("bottom", mode=WallMode.FIXED),
+                         Wall("top", mode=WallMode.TRANSLATE, servo="translate",
+                              servo_dir=(0.0, 1.0))))
+    return new_engine(eff, mat, n_total, dt=mat.dt(p.dt_over_tauc),
+                      bounds=((0.0, float(L)), (-1.0, y_start + 2.0)), precision="float64",
+                      arch="cpu", threads=preparation_threads(),
+                      max_radius=max(0.5, r_max))   # (wall rows are rescaled: larger)
+
+
+def _sediment(eng, p: PackingParams, N: int, steps, say) -> tuple[float, float]:
+    """2. Sedimentation under gravity until the mean kinetic energy per grain is below
+    ``p.ke_sediment``: (its duration, that energy)."""
+    dt = eng.dt_value
+    steps_per_unit, chunk, max_steps = steps
+    done = 0
+    while True:
+        eng.run(chunk)
+        done += chunk
+        ke = float(eng.kinetic_energy().mean())
+        if os.environ.get("GRANFLOW_PACKING_DEBUG"):
+            say(f"  sediment t={done * dt:.1f} KE/grain={ke:.3g} rebuilds={eng.n_rebuilds}")
+        if ke < p.ke_sediment and done >= 10 * steps_per_unit:
+            return done * dt, ke
+        if done >= max_steps:
+            raise RuntimeError(f"packing N={N}: sedimentation did not settle in {p.max_time} "
+                               f"time units (mean KE per grain {ke:.3g})")
+
+
+def _relax(eng, p: PackingParams, N: int, L: int, G: float, steps, g_p: tuple, say):
+    """3. The pile under the servo wall at P_wall in three stages: "ramp", gravity switched
+    off linearly while the light servo (``g_p[0]``) pushes to P_wall (a sudden switch
+    releases the pile's elastic energy and throws it off the floor); "fast": no gravity,
+    light servo, until nearly static at P_wall; "paper": the paper's g_p (``g_p[1]``), until
+    static at P_wall within p_tol.  Returns (steps done, wall pressure, KE per grain)."""
+    dt = eng.dt_value
+    steps_per_unit, chunk, max_steps = steps
+    gp_fast, gp_paper = g_p
     debug = bool(os.environ.get("GRANFLOW_PACKING_DEBUG"))
     done_relax = 0
-    # "ramp": gravity switched off linearly while the light servo pushes to P_wall (a sudden
-    # switch releases the pile's elastic energy and throws it off the floor); "fast": no
-    # gravity, light servo, until nearly static at P_wall; "paper": the paper's g_p, until
-    # static at P_wall within p_tol.
     n_ramp = int(round(p.ramp_time * steps_per_unit))
     sub = max(1, n_ramp // 40)
     stages = (("ramp", gp_fast, n_ramp, n_ramp, None),
@@ -523,19 +554,4 @@ def prepare_planar_packing(p: PackingParams, progress=None) -> Packing:
                                    f"in {p.max_time} time units (KE/grain {ke:.3g}, wall "
                                    f"pressure {wall_p:.4g})")
         done_relax += done
-    st = eng.state()
-    xw, vw, omw = st["x"], st["v"], st["om"]
-    y_top_now = float(np.mean(xw[K == 2, 1]))
-    if n_layer:
-        xw, R, K, vw, omw = freeze_layers(xw, R, K, vw, omw, n_layer)
-    pk = Packing(x=np.ascontiguousarray(xw), radius=R, kind=K, v=vw, omega=omw,
-                 L=float(L), y_top=y_top_now, params=p)
-    pk.info = {"sediment_time": t_sed, "relax_time": done_relax * dt,
-               "gravity_sediment": G, "g_p_fast": gp_fast, "g_p": gp_paper,
-               "wall_pressure": wall_p, "ke_per_grain": ke, "phi_bulk": pk.phi,
-               "wall": p.wall, "wall_layer_grains": int(n_layer),
-               "seconds": time.perf_counter() - t_start, "steps": int(eng.step),
-               "python": sys.version.split()[0]}
-    say(f"packing N={N}: relaxed in {done_relax * dt:.1f} time units, phi = {pk.phi:.4f}, "
-        f"wall pressure {wall_p:.4f}, {pk.info['seconds']:.1f} s")
-    return pk
+    return done_relax, wall_p, ke

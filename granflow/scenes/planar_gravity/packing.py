@@ -20,9 +20,10 @@ from granflow import units
 from granflow.dem import acquire_engine, wall_sum
 from granflow.scenes.cache import cache_dir, cached_packing, source_hash
 from granflow.scenes.channel.packing import Packing
+from granflow.scenes.preparation import light_servo_damping
 
 #: the code that settles a packing under gravity (in the cache key, beside the packing's key)
-GRAVITY_SOURCES = ("scenes/planar_gravity/packing.py",)
+GRAVITY_SOURCES = ("scenes/planar_gravity/packing.py", "scenes/preparation.py")
 
 
 def settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: float = 0.1,
@@ -74,7 +75,7 @@ def _settle_under_gravity(pk: Packing, G: float, material, *, dt_over_tauc: floa
     eng.set_wall_velocity("top", (0.0, 0.0))
     eng.set_gravity((0.0, -float(G)))
     gp_paper = units.g_p(material.kn, factor=g_p_factor)
-    gp_fast = min(gp_paper, max(gp_paper / 8.0, 2.0 * dt * material.kn * pk.L))
+    gp_fast = light_servo_damping(gp_paper, dt, material.kn, pk.L)
     chunk = max(1, int(round(2.0 / dt)))
     t = 0.0
     for gp, stop in ((gp_fast, 10.0 * ke_stop), (gp_paper, ke_stop)):
