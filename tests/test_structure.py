@@ -193,14 +193,6 @@ def _name_branches(tree, config_names) -> list[int]:
     return sorted(set(out))
 
 
-#: hits in files whose owners have yet to move them to the scene table (issue 26): (file, the
-#: line's source); the test fails once one is gone, so that its entry is removed with it
-PENDING = {
-    # the mu(I) row's label: the configurations with ``mu_I`` in the scene table
-    ("granflow/runner/fit.py",
-     'rows.append(("planar_shear", m["residuals"], m["residuals_paper"]))'),
-}
-
 
 def test_no_configuration_name_branch_outside_the_scene_table_and_the_ngf_model():
     config_names = set(names())
@@ -214,8 +206,7 @@ def test_no_configuration_name_branch_outside_the_scene_table_and_the_ngf_model(
         lines = src.splitlines()
         found |= {(f"granflow/{rel}", lines[line - 1].strip())
                   for line in _name_branches(ast.parse(src), config_names)}
-    assert found - PENDING == set()
-    assert PENDING - found == set(), "fixed: remove these from PENDING"
+    assert found == set()
 
 
 def test_the_branch_check_finds_a_branch():

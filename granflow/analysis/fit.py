@@ -164,7 +164,7 @@ def _collect(run_dirs) -> tuple[list, list, list, list, list]:
         if conf is not None and conf.mu_I:
             pts = res.get("mu_I")
             if not pts:
-                notes.append(f"{name}: planar_shear run without DEM \"mu_I\" points (NGF-only run?)")
+                notes.append(f"{name}: {cfg} run without DEM \"mu_I\" points (NGF-only run?)")
             no_ierr = False
             for k, p in enumerate(pts or []):
                 I, mu, e = _num(p.get("I")), _num(p.get("mu")), _num(p.get("mu_err"))
@@ -598,14 +598,16 @@ def format_fit(result: dict) -> str:
              + ", ".join(f"{c} {n}" for c, n in counts.items()) + ")"]
     rows = []
     m = result["mu_I"]
+    # (the configurations whose runs gave the mu(I) points)
+    mu_cfgs = ", ".join(sorted({r["config"] for r in result["runs"] if r["n_mu_I"]}))
     if m:
-        lines += [f"local rheology mu = mu_s + b I: planar_shear, n = {m['n']} "
+        lines += [f"local rheology mu = mu_s + b I: {mu_cfgs}, n = {m['n']} "
                   f"(effective-variance WLS, {m['iterations']} iterations)",
                   f"  mu_s = {_fmt_iv(m['mu_s'], 4)}   paper {P['mu_s']}",
                   f"  b    = {_fmt_iv(m['b'], 3)}   paper {P['b']}",
                   f"  corr(mu_s, b) = {m['corr']:+.2f}   chi2/dof = {_fmt_chi2(m['chi2'], m['dof'])}"
                   f"   paper values: chi2 = {m['chi2_paper']:.3g}"]
-        rows.append(("planar_shear", m["residuals"], m["residuals_paper"]))
+        rows.append((mu_cfgs, m["residuals"], m["residuals_paper"]))
     t = result["thresholds"]
     if t:
         ms = t["mu_s"]
