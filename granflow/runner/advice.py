@@ -26,8 +26,6 @@ ENV = "GRANFLOW_ENGINE_WARNINGS"
 def _arrest_decides(cfg: str) -> bool:
     """Does this configuration's threshold come from a kinetic-energy arrest criterion (the
     gravity-driven ones of the scene table: chute, inclined plane)?"""
-    from granflow.scenes import configuration
-
     return bool(configuration(cfg).gravity_driven)
 
 

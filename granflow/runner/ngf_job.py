@@ -41,7 +41,8 @@ def run_ngf(spec, progress=None) -> tuple[dict, dict]:
     conf = configuration(spec.experiment.config)
     config = conf.ngf_config
     params = {"mu_s": ngf.mu_s, "b": ngf.b, "A": ngf.A}
-    out: dict = {"config": config or "planar_shear", **params}
+    # (a configuration without an NGF cell of its own, planar shear: its own name)
+    out: dict = {"config": config or spec.experiment.config, **params}
     tables: dict[str, list[dict]] = {}
     t0 = time.perf_counter()
 

@@ -10,7 +10,8 @@ gives now.  Each point records, when it is created (:func:`dependency_record`, s
   the "size" keys (``geometry.sizes[i]``), its own sweep value (and with ``run.warm_start``
   the values before it in its chain), and for stress ramps the "ramp" keys;
 * ``spec_sha256``: a hash of those entries;
-* ``engine_sha256``: a hash of the engine source (``granflow/dem/*.py``, read as bytes).
+* ``engine_sha256``: a hash of the source a point's bits pass through (:data:`ENGINE_SOURCES`:
+  the engine, units, scenes, measure, the point protocol; read as bytes).
 
 :func:`check_resume` compares the record of every stored point the new plan would reuse with
 what the spec gives now and raises :class:`ResumeRefused` -- one line naming each differing
