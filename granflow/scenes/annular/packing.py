@@ -201,9 +201,6 @@ class AnnularParams:
 
     def key(self) -> str:
         fields = asdict(self)
-        if self.inner_wall == "ring":       # (the paper's ring: keys as before the option)
-            fields.pop("inner_wall")
-            fields.pop("wall_layer")
         blob = json.dumps({"version": ANNULUS_VERSION, "source": source_hash(*ANNULUS_SOURCES),
                            **fields}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]

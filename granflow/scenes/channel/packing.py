@@ -128,12 +128,7 @@ class PackingParams:
             raise ValueError("wall = 'layer' needs the periodic length (length = L/d)")
 
     def key(self) -> str:
-        fields = {k: v for k, v in asdict(self).items() if not (k == "length" and v is None)}
-        if self.wall == "row":
-            fields.pop("wall")
-            fields.pop("wall_layer")
-        # (length None and the row wall's entries are left out, as before those options
-        # existed)
+        fields = asdict(self)
         blob = json.dumps({"version": PACKING_VERSION, "source": source_hash(*PACKING_SOURCES),
                            **fields}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
