@@ -90,6 +90,12 @@ def plan_steps(scene, value: float, run) -> dict:
     return out
 
 
+def _at_rest(ekin, k: int, arrest: float) -> bool:
+    """Whether the rows ``ekin`` (at least ``k`` of them) all lie below ``arrest`` > 0
+    (``run.ekin_arrest``: the packing at rest, section 4.3)."""
+    return arrest > 0 and len(ekin) >= max(1, k) and bool(np.all(np.asarray(ekin) < arrest))
+
+
 def warm_floor(pl: dict) -> dict:
     """An adaptive plan's floors for a warm-started point: the steady floor
     run.adaptive_min_fraction of the window, the start-up servo half of it."""
@@ -327,7 +333,7 @@ class PointRun:
         if not k and done < pl["n_steady_min"]:
             return
         k = k or MIN_ROWS // 4
-        if gravity and arrest > 0 and len(s["ekin"]) >= k and np.all(s["ekin"][-k:] < arrest):
+        if gravity and _at_rest(s["ekin"][-k:], k, arrest):
             self.steady_end, self.stopped["steady"] = self.done_steps, "arrested"
             return
         if done < pl["n_steady_min"]:
@@ -362,8 +368,8 @@ class PointRun:
             return
         n = self.n_window_rows              # (0 reused if gravity-driven)
         k = pl.get("n_confirm_rows", 0)
-        if gravity and arrest > 0 and k and n >= min(k, pl["snapshots"]) and \
-                np.all(s["ekin"][len(s["t"]) - n:] < arrest):
+        if gravity and k and _at_rest(s["ekin"][len(s["t"]) - n:], min(k, pl["snapshots"]),
+                                      arrest):
             # the averaging window at rest for the confirmation time (section 4.3's filtered
             # <E_kin> is then below the criterion too)
             self._average_done, self.stopped["average"] = True, "arrested"
@@ -376,7 +382,7 @@ class PointRun:
             ke = s["ekin"][win]
             flow = pl.get("flow", 0.0)
             self._holding = False
-            if arrest > 0 and np.all(ke < arrest):
+            if _at_rest(ke, 1, arrest):
                 self._average_done, self.stopped["average"] = True, "arrested"
             elif flow > 0 and near_level(ke, flow, min_rows=pl["rows_average_min"]):
                 # near its threshold the flow is intermittent and arrests after a waiting
